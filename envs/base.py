@@ -1,0 +1,94 @@
+"""Task protocols shared by analytic and MuJoCo tasks.
+
+A *contextual task* is a black-box episodic objective ``R(s, ω)``: contexts ``s`` are drawn by the
+task, parameters ``ω`` are chosen by the learner, and one call to :meth:`ContextualTask.evaluate`
+runs a whole batch of episodes. A *sequential task* is the multi-step variant used by
+time-indexed HiREPS (SPEC §1, Eq. 12–15): ``K`` decisions per episode, a reward after each
+decision and a final reward.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import torch
+
+__all__ = ["ContextualTask", "SequentialTask"]
+
+
+class ContextualTask(ABC):
+    """Batched contextual episodic objective ``R(s, ω)``.
+
+    Subclasses set :attr:`context_dim` and :attr:`param_dim` and implement
+    :meth:`sample_contexts` and :meth:`evaluate`. ``context_dim = 0`` is the context-free case; its
+    contexts are tensors of shape `n x 0`.
+    """
+
+    context_dim: int
+    param_dim: int
+
+    @abstractmethod
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draw ``n`` contexts from the task's context distribution μ(s).
+
+        Returns:
+            `n x context_dim` tensor.
+        """
+
+    @abstractmethod
+    def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """Run one episode per row and return the returns.
+
+        Args:
+            contexts: `n x context_dim`.
+            params: `n x param_dim` upper-level parameters ω.
+
+        Returns:
+            `n` returns R(s_i, ω_i).
+        """
+
+    @property
+    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Lower and upper bounds of ω (each `param_dim`), or ``None`` if unbounded."""
+        return None
+
+    def initial_params(self) -> torch.Tensor:
+        """A sensible starting mean for ω (`param_dim`); zeros unless a task knows better."""
+        return torch.zeros(self.param_dim, dtype=torch.float64)
+
+    def optimum(self, contexts: torch.Tensor) -> torch.Tensor | None:
+        """The best achievable return per context (`n`), where the task knows it."""
+        return None
+
+
+class SequentialTask(ABC):
+    """Batched sequential task with ``horizon`` decisions per episode.
+
+    The protocol is stateful over one batch of episodes: :meth:`reset` starts ``n`` episodes and
+    returns their first contexts, each :meth:`step` applies one parameter vector per episode and
+    returns the step rewards and next contexts, and :meth:`final_reward` pays r_F(s_{K+1}) after
+    the last step.
+    """
+
+    context_dim: int
+    param_dim: int
+    horizon: int
+
+    @abstractmethod
+    def reset(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Start ``n`` episodes; returns the first contexts, `n x context_dim`."""
+
+    @abstractmethod
+    def step(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Apply ``params`` (`n x param_dim`); returns rewards `n` and next contexts."""
+
+    @abstractmethod
+    def final_reward(self) -> torch.Tensor:
+        """Final reward r_F(s_{K+1}) of the current episodes, `n`."""
+
+    @property
+    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        return None
+
+    def initial_params(self) -> torch.Tensor:
+        return torch.zeros(self.param_dim, dtype=torch.float64)

@@ -1,0 +1,1 @@
+"""Learned forward models (``torchreps.models``), usable without any policy-search code."""
