@@ -1,0 +1,134 @@
+"""Reward model of the "GP direct" baseline: one GP from (s, ω) to R (SPEC §5–6)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from ._checks import as_tensor, check_matrix
+from .gp import FitResult, GPForwardModel
+
+__all__ = ["GPRewardModel"]
+
+_FORMAT = "torchreps.models.GPRewardModel/1"
+
+
+class GPRewardModel(nn.Module):
+    """R(s, ω) ~ GP on the joined input x = [s, ω], a single-output :class:`GPForwardModel`.
+
+    Predictions follow R&W Eq. 2.25–2.26 on the standardised inputs and returns (see
+    :class:`GPForwardModel`); refits on growing data warm-start from the last hyperparameters.
+
+    Args:
+        gp: The configured single-output GP to use (default: ``GPForwardModel()``).
+    """
+
+    def __init__(self, gp: GPForwardModel | None = None) -> None:
+        super().__init__()
+        if gp is None:
+            gp = GPForwardModel()
+        if not isinstance(gp, GPForwardModel):
+            raise TypeError(f"gp must be a GPForwardModel, got {type(gp)!r}")
+        if gp.predict_differences:
+            raise ValueError("gp must not use predict_differences for a reward model")
+        self.gp = gp
+        self.context_dim: int | None = None
+
+    def _join(
+        self, contexts: Tensor | None, params: Tensor, *, fitting: bool
+    ) -> tuple[Tensor, int]:
+        """Returns x = [s, ω] (`... x (d_s + d_ω)`) and d_s."""
+        params = as_tensor(params, "params", dtype=self.gp.dtype, device=self.gp.device)
+        if params.dim() < 1:
+            raise ValueError(f"params must have shape (..., d_omega), got {tuple(params.shape)}")
+        if fitting:
+            params = check_matrix(params, "params")
+        if contexts is None:
+            contexts = params.new_zeros(*params.shape[:-1], 0)
+        contexts = as_tensor(contexts, "contexts", dtype=self.gp.dtype, device=self.gp.device)
+        if fitting and contexts.dim() == 1:
+            contexts = contexts.unsqueeze(-1)
+        if contexts.shape[:-1] != params.shape[:-1]:
+            raise ValueError(
+                f"contexts and params must share leading shape, got {tuple(contexts.shape)} "
+                f"and {tuple(params.shape)}"
+            )
+        if not fitting and contexts.shape[-1] != self.context_dim:
+            raise ValueError(
+                f"contexts must have {self.context_dim} column(s), got {tuple(contexts.shape)}"
+            )
+        return torch.cat([contexts, params], dim=-1), contexts.shape[-1]
+
+    def fit(
+        self, contexts: Tensor | None, params: Tensor, returns: Tensor, *, optimize: bool = True
+    ) -> FitResult | None:
+        """Fits R(s, ω) to observed returns.
+
+        Args:
+            contexts: s, `N x d_s` (``None`` for a non-contextual task).
+            params: ω, `N x d_ω`.
+            returns: R, `N`.
+            optimize: Re-optimise the hyperparameters (else only condition on the data).
+
+        Returns:
+            The GP's :class:`FitResult` (``None`` without optimisation).
+        """
+        returns = as_tensor(returns, "returns", dtype=self.gp.dtype, device=self.gp.device)
+        if returns.dim() != 1:
+            raise ValueError(f"returns must be 1-D (N), got shape {tuple(returns.shape)}")
+        X, context_dim = self._join(contexts, params, fitting=True)
+        result = self.gp.fit(X, returns, optimize=optimize)
+        self.context_dim = context_dim
+        return result
+
+    def predict(
+        self, contexts: Tensor | None, params: Tensor, *, observation_noise: bool = True
+    ) -> tuple[Tensor, Tensor]:
+        """Mean and variance of R at (s, ω), each `...` for inputs `... x d_s`, `... x d_ω`."""
+        self._require_fitted()
+        return self.gp.predict(
+            self._join(contexts, params, fitting=False)[0], observation_noise=observation_noise
+        )
+
+    def sample(
+        self,
+        contexts: Tensor | None,
+        params: Tensor,
+        generator: torch.Generator | None = None,
+        sample_shape: torch.Size | tuple[int, ...] = (),
+    ) -> Tensor:
+        """Draws R ~ N(μ, σ²) independently per point, `sample_shape x ...`."""
+        self._require_fitted()
+        return self.gp.sample(
+            self._join(contexts, params, fitting=False)[0],
+            generator=generator,
+            sample_shape=sample_shape,
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Writes the context dimension and the GP checkpoint to ``path``."""
+        self._require_fitted()
+        torch.save(
+            {"format": _FORMAT, "context_dim": self.context_dim, "gp": self.gp.to_checkpoint()},
+            path,
+        )
+
+    @classmethod
+    def load(
+        cls, path: str | Path, map_location: torch.device | str | None = None
+    ) -> GPRewardModel:
+        """Rebuilds a model written by :meth:`save`."""
+        blob = torch.load(path, map_location=map_location, weights_only=True)
+        if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
+            raise ValueError(f"path {str(path)!r} does not hold a saved GPRewardModel")
+        model = cls(GPForwardModel.from_checkpoint(blob["gp"], map_location=map_location))
+        model.context_dim = int(blob["context_dim"])
+        return model
+
+    def _require_fitted(self) -> None:
+        if self.context_dim is None or not self.gp.is_fitted:
+            raise RuntimeError(
+                "GPRewardModel is not fitted yet; call fit(contexts, params, returns)"
+            )
