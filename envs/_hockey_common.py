@@ -1,0 +1,299 @@
+"""Table, pucks and contact physics shared by the hockey tasks.
+
+Geometry and units (SI: metres, seconds, kilograms). The table top is the plane ``z = 0`` of the
+robot's base frame (the arm stands at the origin at the near end of the table, z up). Each puck
+is a flat cylinder with three slide joints (x, y, z): it translates freely, rests on the table
+under gravity and does not spin, which is what an air-hockey puck on a low-friction table does
+for the purposes of these tasks.
+
+Contacts are explicit ``<pair>`` elements so that each pair has its own law:
+
+* puck–table: Coulomb friction μ_p (elliptic cone), so a puck launched with speed v slides
+  ``v² / (2 μ_p g)`` before it stops (tested);
+* puck–puck and stick–puck: frictionless (condim 1) with a deliberate coefficient of
+  restitution e. The normal contact is a linear spring-damper in MuJoCo's constraint space,
+  given by a *direct* ``solref = (−k, −b)`` (stiffness, damping) and a constant impedance, so
+  the response does not depend on the masses or the impact speed. k fixes the contact duration
+  (k = (π / t_c)² for the undamped case); b is calibrated numerically (bisection on a two-puck
+  model at the task's time step) so that the simulated e equals the configured one — the
+  continuous-time formula is off by a few percent because the contact releases as soon as the
+  spring-damper force would pull. Direct solref is stable at 1–2 ms steps; a soft
+  time-constant solref with little damping gains energy on slide joints and is not used.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+__all__ = [
+    "GRAVITY",
+    "MALLET_GEOM",
+    "Puck",
+    "add_contact_pair",
+    "add_mallet",
+    "add_puck",
+    "add_table",
+    "solve_ik",
+    "puck_qpos_slice",
+    "restitution_solref",
+    "slide_distance",
+]
+
+GRAVITY = 9.81
+# Impedance of the spring-damper contacts: constant (no dependence on penetration), close to 1.
+_SOLIMP_HARD = (0.99, 0.99, 0.001, 0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class Puck:
+    """A puck: flat cylinder of ``radius`` and ``height`` (m), ``mass`` (kg), sliding friction
+    coefficient ``friction`` against the table (dimensionless)."""
+
+    name: str
+    radius: float = 0.04
+    height: float = 0.02
+    mass: float = 0.1
+    friction: float = 0.05
+    rgba: tuple[float, float, float, float] = (0.1, 0.1, 0.1, 1.0)
+
+
+def add_table(
+    spec: mujoco.MjSpec,
+    x_range: tuple[float, float] = (-0.3, 3.2),
+    y_range: tuple[float, float] = (-1.0, 1.6),
+    thickness: float = 0.05,
+) -> str:
+    """Add the table top (plane ``z = 0``) and a visual slab under it; returns the plane's name."""
+    cx, cy = 0.5 * (x_range[0] + x_range[1]), 0.5 * (y_range[0] + y_range[1])
+    hx, hy = 0.5 * (x_range[1] - x_range[0]), 0.5 * (y_range[1] - y_range[0])
+    wb = spec.worldbody
+    wb.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        pos=[cx, cy, 0.0],
+        size=[hx, hy, 0.1],
+        rgba=[0.85, 0.88, 0.92, 1.0],
+        contype=0,
+        conaffinity=0,
+    )
+    wb.add_geom(
+        name="table_slab",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=[cx, cy, -0.5 * thickness - 1e-3],
+        size=[hx, hy, 0.5 * thickness],
+        rgba=[0.45, 0.3, 0.2, 1.0],
+        contype=0,
+        conaffinity=0,
+    )
+    return "table"
+
+
+def add_puck(spec: mujoco.MjSpec, puck: Puck, xy: tuple[float, float]) -> str:
+    """Add ``puck`` resting on the table at ``xy`` with slide joints ``{name}_x/_y/_z``.
+
+    The joints' zero is the initial position, so qpos of the puck is its displacement; use
+    :func:`puck_qpos_slice` and the body's initial position to get world coordinates. Returns the
+    geom's name (the puck's name).
+    """
+    body = spec.worldbody.add_body(name=puck.name, pos=[xy[0], xy[1], 0.5 * puck.height])
+    for axis, suffix in zip(np.eye(3), "xyz", strict=True):
+        body.add_joint(name=f"{puck.name}_{suffix}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+    body.add_geom(
+        name=puck.name,
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[puck.radius, 0.5 * puck.height, 0.0],
+        mass=puck.mass,
+        rgba=list(puck.rgba),
+        contype=0,
+        conaffinity=0,
+    )
+    return puck.name
+
+
+def add_contact_pair(
+    spec: mujoco.MjSpec,
+    geom1: str,
+    geom2: str,
+    *,
+    friction: float | None = None,
+    solref: tuple[float, float] | None = None,
+) -> None:
+    """Add an explicit contact pair.
+
+    With ``friction`` the pair has sliding friction (condim 3, elliptic cone set on the model);
+    without it the pair is frictionless (condim 1). ``solref`` (direct ``(−k, −b)``) makes it a
+    spring-damper contact with constant impedance, see :func:`restitution_solref`.
+    """
+    pair = spec.add_pair(geomname1=geom1, geomname2=geom2)
+    if friction is None:
+        pair.condim = 1
+    else:
+        pair.condim = 3
+        pair.friction = [friction, friction, 0.0, 0.0, 0.0]
+    if solref is not None:
+        pair.solref = list(solref)
+        pair.solimp = list(_SOLIMP_HARD)
+
+
+MALLET_GEOM = "mallet"
+
+
+def add_mallet(
+    spec: mujoco.MjSpec,
+    length: float = 0.25,
+    radius: float = 0.035,
+    height: float = 0.03,
+    mass: float = 0.3,
+) -> str:
+    """Mount the hockey stick on the arm's ``tool`` site and return the striking geom's name.
+
+    The stick is a shaft of ``length`` (m) along the flange's z axis ending in a cylindrical
+    mallet head (``radius``, ``height``), like an air-hockey mallet: rotationally symmetric
+    about the flange axis, so only the flange's position and pointing direction matter. The
+    site ``mallet_center`` marks the head's centre. Only explicit contact pairs touch it.
+    """
+    tool = spec.site("tool")
+    link7 = tool.parent
+    body = link7.add_body(name="stick", pos=list(tool.pos), gravcomp=1.0)
+    body.add_geom(
+        name="stick_shaft",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[0.0, 0.0, 0.0, 0.0, 0.0, length],
+        size=[0.012, 0.0, 0.0],
+        mass=0.5 * mass,
+        rgba=[0.2, 0.2, 0.2, 1.0],
+        contype=0,
+        conaffinity=0,
+    )
+    body.add_geom(
+        name=MALLET_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[0.0, 0.0, length + 0.5 * height],
+        size=[radius, 0.5 * height, 0.0],
+        mass=0.5 * mass,
+        rgba=[0.8, 0.1, 0.1, 1.0],
+        contype=0,
+        conaffinity=0,
+    )
+    body.add_site(name="mallet_center", pos=[0.0, 0.0, length + 0.5 * height], size=[0.01, 0, 0])
+    return MALLET_GEOM
+
+
+def solve_ik(
+    model: mujoco.MjModel,
+    site: str,
+    position: np.ndarray,
+    z_axis: np.ndarray,
+    q_init: np.ndarray,
+    n_iter: int = 200,
+    damping: float = 1e-3,
+) -> np.ndarray:
+    """Damped least-squares IK of the arm (first 7 qpos) for a site position and z-axis direction.
+
+    Args:
+        model: compiled task model (the arm's joints are qpos[:7]).
+        site: name of the site to place.
+        position: desired world position `3`.
+        z_axis: desired direction of the site's z axis `3` (normalised here).
+        q_init: starting configuration `7`.
+
+    Returns:
+        Joint angles `7` within the joint ranges.
+    """
+    data = mujoco.MjData(model)
+    site_id = model.site(site).id
+    z_des = np.asarray(z_axis, dtype=np.float64) / np.linalg.norm(z_axis)
+    q = np.array(q_init, dtype=np.float64)
+    lo, hi = model.jnt_range[:7, 0], model.jnt_range[:7, 1]
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    for _ in range(n_iter):
+        data.qpos[:7] = q
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        z_cur = data.site_xmat[site_id].reshape(3, 3)[:, 2]
+        err = np.concatenate([position - data.site_xpos[site_id], np.cross(z_cur, z_des)])
+        if np.linalg.norm(err) < 1e-10:
+            break
+        mujoco.mj_jacSite(model, data, jacp, jacr, site_id)
+        jac = np.concatenate([jacp[:, :7], jacr[:, :7]])
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err)
+        q = np.clip(q + dq, lo, hi)
+    return q
+
+
+def _measured_restitution(stiffness: float, damping: float, timestep: float) -> float:
+    """Simulated e of a head-on impact of two equal frictionless pucks (no gravity, no table)."""
+    spec = mujoco.MjSpec()
+    spec.option.timestep = timestep
+    spec.option.gravity = [0.0, 0.0, 0.0]
+    for i, x in enumerate((0.0, 0.1)):
+        body = spec.worldbody.add_body(name=f"p{i}", pos=[x, 0.0, 0.0])
+        body.add_joint(type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1.0, 0.0, 0.0])
+        body.add_geom(
+            name=f"p{i}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[0.04, 0.01, 0.0],
+            mass=0.1,
+            contype=0,
+            conaffinity=0,
+        )
+    add_contact_pair(spec, "p0", "p1", solref=(-stiffness, -damping))
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    v0 = 1.0
+    data.qpos[:] = [0.0, 0.0]
+    data.qvel[:] = [v0, 0.0]
+    # 0.02 m gap at 1 m/s, then the contact; simulate well past its end.
+    n_steps = int(math.ceil((0.02 / v0 + 20.0 * math.pi / math.sqrt(stiffness)) / timestep))
+    for _ in range(n_steps):
+        mujoco.mj_step(model, data)
+    return float((data.qvel[1] - data.qvel[0]) / v0)
+
+
+@functools.lru_cache(maxsize=32)
+def restitution_solref(
+    restitution: float, contact_time: float = 0.016, timestep: float = 0.002
+) -> tuple[float, float]:
+    """Direct ``solref = (−k, −b)`` giving coefficient of restitution ``restitution``.
+
+    k = (π / t_c)² sets the contact duration t_c (s) of the undamped contact; the damping b is
+    found by bisection so that the simulated restitution at ``timestep`` equals ``restitution``
+    to 1e-4. Pure function of its arguments (hence cached).
+
+    Raises:
+        ValueError: if ``restitution`` is outside (0, 1] or the contact spans fewer than 4 steps.
+    """
+    if not 0.0 < restitution <= 1.0:
+        raise ValueError(f"restitution must be in (0, 1], got {restitution}")
+    if contact_time < 4 * timestep:
+        raise ValueError(
+            f"contact_time must span at least 4 time steps ({4 * timestep} s), got {contact_time}"
+        )
+    stiffness = (math.pi / contact_time) ** 2
+    omega = math.sqrt(stiffness)
+    lo, hi = 0.0, 4.0 * omega
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if _measured_restitution(stiffness, mid, timestep) > restitution:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-6 * omega:
+            break
+    return -stiffness, -0.5 * (lo + hi)
+
+
+def puck_qpos_slice(model: mujoco.MjModel, name: str) -> slice:
+    """qpos indices of the puck's (x, y, z) slide joints (contiguous)."""
+    adr = model.jnt_qposadr[model.joint(f"{name}_x").id]
+    return slice(int(adr), int(adr) + 3)
+
+
+def slide_distance(speed: np.ndarray | float, friction: float) -> np.ndarray | float:
+    """Distance v² / (2 μ g) a puck launched with ``speed`` slides before it stops."""
+    return np.square(speed) / (2.0 * friction * GRAVITY)
