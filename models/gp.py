@@ -368,7 +368,8 @@ class GPForwardModel(ForwardModel):
                     opt = torch.optim.Adam(params, lr=self.lr)
                     previous = math.inf
                     for iterations in range(1, self.max_iter + 1):  # noqa: B007
-                        value = float(opt.step(closure))
+                        opt.step(closure)
+                        value = history[-1]
                         bar.update(1)
                         if abs(previous - value) <= self.tolerance * max(1.0, abs(value)):
                             converged = True
