@@ -150,7 +150,7 @@ class GPForwardModel(ForwardModel):
         max_iter: int = 200,
         lr: float = 0.05,
         tolerance: float = 1e-5,
-        noise_lower_bound: float = 1e-6,
+        noise_lower_bound: float = 1e-5,
         use_priors: bool = True,
         warm_start: bool = True,
         min_points: int = 3,
