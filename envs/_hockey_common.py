@@ -29,6 +29,9 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+import torch
+
+from .arm import arm_spec
 
 __all__ = [
     "GRAVITY",
@@ -38,10 +41,14 @@ __all__ = [
     "add_mallet",
     "add_puck",
     "add_table",
-    "solve_ik",
+    "build_hockey_model",
+    "closest_approach",
+    "minimum_jerk_hit",
     "puck_qpos_slice",
+    "rest_position",
     "restitution_solref",
     "slide_distance",
+    "solve_ik",
 ]
 
 GRAVITY = 9.81
@@ -249,7 +256,7 @@ def _measured_restitution(stiffness: float, damping: float, timestep: float) -> 
     data.qpos[:] = [0.0, 0.0]
     data.qvel[:] = [v0, 0.0]
     # 0.02 m gap at 1 m/s, then the contact; simulate well past its end.
-    n_steps = int(math.ceil((0.02 / v0 + 20.0 * math.pi / math.sqrt(stiffness)) / timestep))
+    n_steps = math.ceil((0.02 / v0 + 20.0 * math.pi / math.sqrt(stiffness)) / timestep)
     for _ in range(n_steps):
         mujoco.mj_step(model, data)
     return float((data.qvel[1] - data.qvel[0]) / v0)
@@ -297,3 +304,87 @@ def puck_qpos_slice(model: mujoco.MjModel, name: str) -> slice:
 def slide_distance(speed: np.ndarray | float, friction: float) -> np.ndarray | float:
     """Distance v² / (2 μ g) a puck launched with ``speed`` slides before it stops."""
     return np.square(speed) / (2.0 * friction * GRAVITY)
+
+
+def rest_position(pos: torch.Tensor, vel: torch.Tensor, friction: float) -> torch.Tensor:
+    """Where a freely sliding puck comes to rest: ``x + v̂ |v|² / (2 μ g)`` (Coulomb friction).
+
+    Args:
+        pos, vel: planar positions and velocities `* x 2` (m, m/s).
+        friction: sliding friction coefficient μ.
+
+    Returns:
+        Rest positions `* x 2`.
+    """
+    return pos + vel * vel.norm(dim=-1, keepdim=True) / (2.0 * friction * GRAVITY)
+
+
+def closest_approach(start: torch.Tensor, end: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """Distance of ``point`` from the straight segment ``start → end`` (all `* x 2`); `*`."""
+    seg = end - start
+    length_sq = (seg * seg).sum(-1).clamp(min=1e-300)
+    s = (((point - start) * seg).sum(-1) / length_sq).clamp(0.0, 1.0)
+    return (start + s[..., None] * seg - point).norm(dim=-1)
+
+
+#: Height of the mallet head's centre above the table when it strikes (m): its bottom face
+#: clears the table by 3 mm and it covers the lower 17 mm of a 20 mm puck.
+MALLET_HEIGHT = 0.018
+
+
+def build_hockey_model(
+    pucks: list[Puck],
+    restitution: float = 0.8,
+    stick_restitution: float = 0.8,
+    contact_time: float = 0.016,
+    timestep: float = 0.002,
+) -> mujoco.MjModel:
+    """Compile arm + stick + table + ``pucks`` (in qpos order after the arm's 7 joints).
+
+    Every puck body sits at the world origin, so its (x, y) slide coordinates are its world
+    position on the table. Contacts: each puck–table (Coulomb, its own μ), each puck–puck and
+    mallet–puck (frictionless, restitution ``restitution`` / ``stick_restitution``),
+    mallet–table (frictionless, default soft contact) so the stick cannot pass through the table.
+    """
+    spec = arm_spec()
+    spec.option.timestep = timestep
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    table = add_table(spec)
+    mallet = add_mallet(spec)
+    for puck in pucks:
+        add_puck(spec, puck, (0.0, 0.0))
+        add_contact_pair(spec, table, puck.name, friction=puck.friction)
+        add_contact_pair(
+            spec,
+            mallet,
+            puck.name,
+            solref=restitution_solref(stick_restitution, contact_time, timestep),
+        )
+    for i, first in enumerate(pucks):
+        for second in pucks[i + 1 :]:
+            add_contact_pair(
+                spec,
+                first.name,
+                second.name,
+                solref=restitution_solref(restitution, contact_time, timestep),
+            )
+    add_contact_pair(spec, mallet, table)
+    return spec.compile()
+
+
+def minimum_jerk_hit(
+    q_start: np.ndarray, q_hit: np.ndarray, qd_hit: np.ndarray, duration: float, dt: float
+) -> np.ndarray:
+    """Demonstration of a hit: quintic from rest at ``q_start`` to ``(q_hit, qd_hit)`` with zero
+    acceleration at both ends, sampled at ``dt`` over ``duration`` s; `N x 7`."""
+    t = np.arange(round(duration / dt) + 1)[:, None] * dt
+    big_t = duration
+    lhs = np.array(
+        [
+            [big_t**3, big_t**4, big_t**5],
+            [3 * big_t**2, 4 * big_t**3, 5 * big_t**4],
+            [6 * big_t, 12 * big_t**2, 20 * big_t**3],
+        ]
+    )
+    coef = np.linalg.solve(lhs, np.stack([q_hit - q_start, qd_hit, np.zeros_like(qd_hit)]))
+    return q_start + coef[0] * t**3 + coef[1] * t**4 + coef[2] * t**5

@@ -1,0 +1,393 @@
+"""Robot hockey target shooting (SPEC §7; Kupcsik et al., AAAI 2013, Sec. 5).
+
+Geometry (metres, robot base frame, z up; the table top is z = 0, see :mod:`._hockey_common`):
+
+* the arm stands at the origin; a stick with a cylindrical mallet head (radius 3.5 cm) is
+  mounted on its flange, pointing down;
+* the *control puck* (radius 4 cm, 0.1 kg) starts at rest at ``CTRL_START = (0.0, 0.7)``, beside
+  the robot, so that a sweep of the arm about its base joint drives it along +x;
+* the *target puck* (same puck) starts at ``b = (b_x, b_y)``, b_x ∈ [1.5, 2.5], b_y ∈ [0.5, 1.0]
+  (the simulation ranges of the original work, unchanged);
+* both pucks slide with Coulomb friction μ = 0.05 (an air-hockey-like table: a puck launched at
+  1 m/s slides 1.02 m); puck–puck and mallet–puck impacts are frictionless with restitution 0.8.
+
+Context ``s = [b_x, b_y, d*]``, d* ∈ [0, 1] m the desired travel distance of the target puck.
+
+Parameters ω (15): the hitting DMP's final joint positions g (7, rad), final joint velocities ġ
+(7, rad/s) and its time scale τ (1; the movement lasts ``τ · movement_duration`` s). The shape
+weights are fixed, imitated from a demonstration: a smooth swing from the rest pose behind the
+control puck that strikes it towards the centre of the target range; :meth:`initial_params`
+returns that demonstration's ω.
+
+Return (SPEC §7): ``R = −min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²`` with d_T the distance between
+the target puck's start and rest positions. The episode is simulated for ``duration`` s; the
+remaining free slide of each puck afterwards is added in closed form (a puck at speed v on
+Coulomb friction stops after v²/(2μg) along a straight line), and ``info["unresolved"]`` flags
+episodes where the control puck would still reach the target after the simulated window.
+Parameters whose DMP leaves the joint position or velocity limits are not simulated and get
+``−invalid_penalty · (1 + excess)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from torchreps.primitives import DMP, ParamLayout
+
+from . import _hockey_common as hc
+from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .base import ContextualTask
+from .execution import Executor
+
+__all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
+
+#: Start of the control puck on the table (m).
+CTRL_START = (0.0, 0.7)
+# IK seed: elbow up, flange pointing down, arm turned towards +y.
+_IK_SEED = np.array([1.6, 0.3, 0.0, 1.6, 0.0, 1.2, 0.0])
+
+
+@dataclass(frozen=True)
+class HitDemo:
+    """A demonstrated hit: rest pose, contact pose and velocity, movement time, trajectory."""
+
+    q_rest: np.ndarray
+    q_hit: np.ndarray
+    qd_hit: np.ndarray
+    movement_time: float
+    positions: np.ndarray
+
+
+def hit_demonstration(
+    model: mujoco.MjModel,
+    puck_xy: tuple[float, float],
+    direction: np.ndarray,
+    speed: float,
+    puck_radius: float = 0.04,
+    backswing: float = 0.2,
+    dt: float = 0.002,
+) -> HitDemo:
+    """A swing that meets the puck at ``puck_xy`` moving along ``direction`` at ``speed`` m/s.
+
+    Contact pose q_hit: mallet centre at ``puck_xy − (r_puck + r_mallet) n̂`` (n̂ = ``direction``),
+    stick vertical (IK). Contact velocity q̇_hit: the joint velocity of least limit-weighted norm
+    that moves the mallet centre at ``speed · n̂`` (position only; the stick may tilt). The swing
+    accelerates from rest over ``T = 2 · backswing / speed`` with the minimum-jerk velocity
+    profile ``q̇(t) = q̇_hit (3 s² − 2 s³)``, ``s = t / T``, so it starts at rest in
+    ``q_rest = q_hit − q̇_hit T / 2`` (≈ ``backswing`` m behind the contact point) and never
+    moves faster than at contact.
+    """
+    n_hat = np.asarray(direction, dtype=np.float64)
+    n_hat = n_hat / np.linalg.norm(n_hat)
+    mallet_r = float(model.geom(hc.MALLET_GEOM).size[0])
+    contact = np.array(puck_xy) - (puck_radius + mallet_r) * n_hat
+    q_hit = hc.solve_ik(
+        model,
+        "mallet_center",
+        np.array([*contact, hc.MALLET_HEIGHT]),
+        np.array([0, 0, -1.0]),
+        _IK_SEED,
+    )
+    data = _data_at(model, q_hit)
+    jacp = np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, data, jacp, None, model.site("mallet_center").id)
+    w = np.diag(VELOCITY_LIMITS.numpy())
+    target_vel = speed * np.array([*n_hat, 0.0])
+    qd_hit = w @ np.linalg.lstsq(jacp[:, :N_DOFS] @ w, target_vel, rcond=None)[0]
+    movement_time = 2.0 * backswing / speed
+    q_rest = q_hit - 0.5 * movement_time * qd_hit
+    positions = hc.minimum_jerk_hit(q_rest, q_hit, qd_hit, movement_time, dt)
+    return HitDemo(q_rest, q_hit, qd_hit, movement_time, positions)
+
+
+def _data_at(model: mujoco.MjModel, q: np.ndarray) -> mujoco.MjData:
+    data = mujoco.MjData(model)
+    data.qpos[:N_DOFS] = q
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    return data
+
+
+class HockeyShooter:
+    """The arm shooting the control puck at a resting target puck: scene, DMP and batched shots.
+
+    Shared by :class:`HockeyTargetShooting` and the sequential hockey task. Every shot starts
+    with the arm at rest in the demonstration's rest pose, the control puck at rest at
+    :data:`CTRL_START` and the target puck at rest at a given position.
+
+    Args:
+        ctrl_puck, target_puck: the two pucks (their friction and mass set the physics).
+        restitution, stick_restitution: puck–puck and mallet–puck restitution.
+        duration: simulated time per shot (s).
+        movement_duration: nominal DMP duration (s).
+        n_basis: DMP basis functions per joint.
+        demo_aim: a point (m) the demonstration shoots at.
+        demo_speed: mallet speed of the demonstration at contact (m/s).
+        movement_horizon: time (s) after which every movement has ended and braked; the arm
+            holds its position from then on.
+        n_threads: rollout threads.
+    """
+
+    def __init__(
+        self,
+        ctrl_puck: hc.Puck,
+        target_puck: hc.Puck,
+        restitution: float,
+        stick_restitution: float,
+        duration: float,
+        movement_duration: float,
+        n_basis: int,
+        demo_aim: tuple[float, float],
+        demo_speed: float,
+        movement_horizon: float,
+        n_threads: int | None,
+    ) -> None:
+        if not duration > 0:
+            raise ValueError(f"duration must be > 0 s, got {duration}")
+        self.ctrl_puck, self.target_puck = ctrl_puck, target_puck
+        self.model = hc.build_hockey_model([ctrl_puck, target_puck], restitution, stick_restitution)
+        self.dt = float(self.model.opt.timestep)
+        self.duration = float(duration)
+        self.movement_duration = float(movement_duration)
+        self._c = hc.puck_qpos_slice(self.model, ctrl_puck.name).start
+        self._t = hc.puck_qpos_slice(self.model, target_puck.name).start
+        aim = np.asarray(demo_aim, dtype=np.float64) - np.asarray(CTRL_START)
+        self.demo = hit_demonstration(
+            self.model, CTRL_START, aim, demo_speed, ctrl_puck.radius, dt=self.dt
+        )
+        self.demo_tau = self.demo.movement_time / self.movement_duration
+        # The DMP grid covers the longest movement plus its braking phase; afterwards the arm
+        # holds the (settled) final position, which saves DMP work on the puck-sliding phase.
+        dmp_horizon = min(duration, movement_horizon)
+        self.dmp = DMP(N_DOFS, n_basis, movement_duration, self.dt, horizon=dmp_horizon)
+        self.n_steps = round(duration / self.dt)
+        self.dmp.weights.copy_(self.dmp.imitate(torch.from_numpy(self.demo.positions)))
+        self.q_rest = torch.from_numpy(self.demo.q_rest)
+        self.executor = Executor(self.model, n_threads=2 if n_threads is None else n_threads)
+
+    def trajectories(
+        self, goal: torch.Tensor, goal_vel: torch.Tensor, tau: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Desired joint positions and velocities `n x (n_steps + 1) x 7` from the rest pose."""
+        n = goal.shape[0]
+        q, qd, _ = self.dmp.trajectory(
+            self.q_rest.expand(n, N_DOFS),
+            torch.zeros(n, N_DOFS, dtype=torch.float64),
+            goal,
+            goal_vel,
+            tau,
+        )
+        hold = self.n_steps + 1 - q.shape[1]
+        if hold > 0:
+            q = torch.cat([q, q[:, -1:].expand(n, hold, N_DOFS)], dim=1)
+            qd = torch.cat([qd, torch.zeros(n, hold, N_DOFS, dtype=qd.dtype)], dim=1)
+        return q, qd
+
+    def initial_states(self, target_xy: torch.Tensor) -> torch.Tensor:
+        """Full-physics start states `n x nstate` for target positions `n x 2`."""
+        n = target_xy.shape[0]
+        ctrl_xy = torch.tensor(CTRL_START, dtype=torch.float64).expand(n, 2)
+        names = (self.ctrl_puck.name, self.target_puck.name)
+        qpos = {
+            f"{name}_{axis}": xy[:, i : i + 1]
+            for name, xy in zip(names, (ctrl_xy, target_xy), strict=True)
+            for i, axis in enumerate("xy")
+        }
+        return self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos=qpos)
+
+    def shoot(
+        self,
+        target_xy: torch.Tensor,
+        goal: torch.Tensor,
+        goal_vel: torch.Tensor,
+        tau: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """Execute one shot per row (one batched rollout).
+
+        Args:
+            target_xy: target puck positions `n x 2` (m). goal, goal_vel: `n x 7`. tau: `n`.
+
+        Returns:
+            dict of `n`-leading tensors: ``valid`` (within the joint limits, simulated and
+            stable), ``limit_excess`` (largest joint position (rad) plus velocity (rad/s)
+            excess of the desired trajectory; 0 if within the limits), ``ctrl_path``,
+            ``target_path`` (`n x T x 2` at every physics step, NaN where not simulated),
+            ``ctrl_rest``, ``target_rest`` (`n x 2`, where each puck stops after its
+            closed-form free slide), ``hit_time`` (first motion of the control puck, s),
+            ``contact_time`` (first puck–puck contact, s; NaN if none) and ``unresolved`` (the
+            control puck would still reach the target after the simulated window).
+        """
+        q_des, qd_des = self.trajectories(goal, goal_vel, tau)
+        res = self.executor.run(q_des, qd_des, initial_state=self.initial_states(target_xy))
+        qpos, qvel = res.qpos, res.qvel
+        c, t = self._c, self._t
+        ctrl_path, target_path = qpos[..., c : c + 2], qpos[..., t : t + 2]
+        ctrl_rest = hc.rest_position(
+            ctrl_path[:, -1], qvel[:, -1, c : c + 2], self.ctrl_puck.friction
+        )
+        target_rest = hc.rest_position(
+            target_path[:, -1], qvel[:, -1, t : t + 2], self.target_puck.friction
+        )
+        times = res.time
+        speed = qvel[..., c : c + 2].norm(dim=-1)
+        gap = (
+            (ctrl_path - target_path).norm(dim=-1) - self.ctrl_puck.radius - self.target_puck.radius
+        )
+        tail_gap = hc.closest_approach(ctrl_path[:, -1], ctrl_rest, target_path[:, -1])
+        return {
+            "valid": res.ok,
+            "limit_excess": res.position_excess + res.velocity_excess,
+            "ctrl_path": ctrl_path,
+            "target_path": target_path,
+            "ctrl_rest": ctrl_rest,
+            "target_rest": target_rest,
+            "hit_time": _first_time(speed > 1e-2, times),
+            "contact_time": _first_time(gap < 1e-3, times),
+            "unresolved": tail_gap < self.ctrl_puck.radius + self.target_puck.radius,
+        }
+
+
+def _first_time(event: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+    """First time of ``event`` (`n x T` bool) per row, NaN if it never happens."""
+    first = torch.where(event.any(-1), times[event.to(torch.int8).argmax(-1)], float("nan"))
+    return first.to(torch.float64)
+
+
+def check_inputs(
+    task: ContextualTask, contexts: torch.Tensor, params: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Validate a batch (shapes, finiteness) and return float64 CPU copies."""
+    if not isinstance(contexts, torch.Tensor) or not isinstance(params, torch.Tensor):
+        raise TypeError("contexts and params must be torch.Tensor")
+    if contexts.ndim != 2 or contexts.shape[1] != task.context_dim:
+        raise ValueError(
+            f"contexts must have shape (n, {task.context_dim}), got {tuple(contexts.shape)}"
+        )
+    if params.ndim != 2 or params.shape[1] != task.param_dim:
+        raise ValueError(f"params must have shape (n, {task.param_dim}), got {tuple(params.shape)}")
+    if contexts.shape[0] != params.shape[0]:
+        raise ValueError(
+            "contexts and params must have the same batch size, got "
+            f"{contexts.shape[0]} and {params.shape[0]}"
+        )
+    contexts = contexts.detach().to("cpu", torch.float64)
+    params = params.detach().to("cpu", torch.float64)
+    if not torch.isfinite(contexts).all():
+        raise ValueError("contexts must be finite")
+    return contexts, params
+
+
+class HockeyTargetShooting(ContextualTask):
+    """Contextual hockey target shooting: 3 context and 15 parameter dimensions (module doc).
+
+    Args:
+        duration: simulated time per episode (s); the free slides afterwards are closed-form.
+        movement_duration: nominal DMP duration (s); the movement lasts ``τ`` times this.
+        n_basis: DMP basis functions per joint.
+        friction: sliding friction μ of both pucks on the table.
+        puck_mass: mass of each puck (kg).
+        restitution: puck–puck coefficient of restitution.
+        stick_restitution: mallet–puck coefficient of restitution.
+        demo_speed: mallet speed (m/s) of the demonstration swing at contact.
+        tau_range: bounds of τ.
+        invalid_penalty: returns of parameters outside the joint limits are
+            ``−invalid_penalty · (1 + excess)`` (excess: relative limit excess, capped at 10).
+        n_threads: rollout threads.
+    """
+
+    context_dim = 3
+    param_dim = 15
+    #: Layout of ω: final joint positions (rad), final joint velocities (rad/s), time scale.
+    layout = ParamLayout([("goal", N_DOFS), ("goal_vel", N_DOFS), ("tau", 1)])
+    #: Context box: b_x, b_y (m) and d* (m).
+    context_low = (1.5, 0.5, 0.0)
+    context_high = (2.5, 1.0, 1.0)
+
+    def __init__(
+        self,
+        duration: float = 3.0,
+        movement_duration: float = 0.5,
+        n_basis: int = 20,
+        friction: float = 0.05,
+        puck_mass: float = 0.1,
+        restitution: float = 0.8,
+        stick_restitution: float = 0.8,
+        demo_speed: float = 1.1,
+        tau_range: tuple[float, float] = (0.3, 2.0),
+        invalid_penalty: float = 10.0,
+        n_threads: int | None = None,
+    ) -> None:
+        if not 0.0 < tau_range[0] < tau_range[1]:
+            raise ValueError(f"tau_range must satisfy 0 < low < high, got {tau_range}")
+        if not friction > 0:
+            raise ValueError(f"friction must be > 0, got {friction}")
+        if not invalid_penalty > 0:
+            raise ValueError(f"invalid_penalty must be > 0, got {invalid_penalty}")
+        self.invalid_penalty = float(invalid_penalty)
+        self.tau_range = (float(tau_range[0]), float(tau_range[1]))
+        aim = 0.5 * (np.array(self.context_low[:2]) + np.array(self.context_high[:2]))
+        self.shooter = HockeyShooter(
+            hc.Puck("ctrl", mass=puck_mass, friction=friction, rgba=(0.1, 0.3, 0.9, 1.0)),
+            hc.Puck("target", mass=puck_mass, friction=friction, rgba=(0.9, 0.2, 0.1, 1.0)),
+            restitution,
+            stick_restitution,
+            duration,
+            movement_duration,
+            n_basis,
+            tuple(aim),
+            demo_speed,
+            self.tau_range[1] * movement_duration + 0.5,
+            n_threads,
+        )
+        self.model = self.shooter.model
+
+    @property
+    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """g within the joint ranges, ġ within the velocity limits, τ within ``tau_range``."""
+        lo = torch.cat([-POSITION_LIMITS, -VELOCITY_LIMITS, torch.tensor([self.tau_range[0]])])
+        hi = torch.cat([POSITION_LIMITS, VELOCITY_LIMITS, torch.tensor([self.tau_range[1]])])
+        return lo, hi
+
+    def initial_params(self) -> torch.Tensor:
+        """The demonstration's ω: contact pose, contact velocity and time scale."""
+        demo = self.shooter.demo
+        return torch.cat(
+            [
+                torch.from_numpy(demo.q_hit),
+                torch.from_numpy(demo.qd_hit),
+                torch.tensor([self.shooter.demo_tau], dtype=torch.float64),
+            ]
+        )
+
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Uniform contexts in the box ``context_low`` – ``context_high``; `n x 3`."""
+        if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+            raise ValueError(f"n must be a non-negative int, got {n!r}")
+        lo = torch.tensor(self.context_low, dtype=torch.float64)
+        hi = torch.tensor(self.context_high, dtype=torch.float64)
+        return lo + (hi - lo) * torch.rand(n, 3, generator=generator, dtype=torch.float64)
+
+    def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """Returns `n` of one batched rollout (module docstring)."""
+        return self.rollout(contexts, params)["return"]
+
+    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Run the episodes; returns the per-episode information of :meth:`HockeyShooter.shoot`
+        plus ``return`` `n`, ``min_distance`` (min_t ‖x_ctrl − b‖, m) and ``travel`` (d_T, m)."""
+        contexts, params = check_inputs(self, contexts, params)
+        parts = self.layout.split(params)
+        tau = parts["tau"][:, 0].clamp(min=self.tau_range[0] * 1e-3)
+        info = self.shooter.shoot(contexts[:, :2], parts["goal"], parts["goal_vel"], tau)
+        b, d_star = contexts[:, :2], contexts[:, 2]
+        sim_min = (info["ctrl_path"] - b[:, None]).norm(dim=-1).amin(dim=-1)
+        tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], b)
+        info["min_distance"] = torch.minimum(sim_min, tail_min)
+        info["travel"] = (info["target_rest"] - b).norm(dim=-1)
+        reward = -(info["min_distance"] ** 2) - (info["travel"] - d_star) ** 2
+        penalty = -self.invalid_penalty * (1.0 + info["limit_excess"].clamp(max=10.0))
+        info["return"] = torch.where(info["valid"], reward, penalty)
+        return info

@@ -1,0 +1,268 @@
+"""Sequential robot hockey: three shots to push the target puck into the best zone (SPEC §7).
+
+Same table, arm and stick as :mod:`.hockey` (robot base frame, metres). Per episode:
+
+* the target puck starts at rest at the context position ``s_1 = x_target ∈ [0.8, 1.0] ×
+  [0.6, 0.8]`` (1.0–1.28 m from the robot);
+* each of the ``horizon = 3`` shots starts with the arm at rest and the control puck at rest at
+  :data:`~.hockey.CTRL_START` (it is returned to the robot after every shot); the target puck
+  stays where the previous shot left it (its rest position after the closed-form free slide);
+* after every shot the reward is ``r_k = −min_t ‖x_ctrl(t) − x_target,k‖`` (m), with x_target,k
+  the target's position at the start of shot k; the next context is the target's new position;
+* at the end, ``r_F`` pays the zone of the target's distance from the robot's base:
+  1.4–1.8 m → 1, 1.8–2.2 m → 2, 2.2–2.6 m → 3, elsewhere 0.
+
+Parameters per shot (14): the hitting DMP's final joint positions (7, rad) and velocities
+(7, rad/s); its time scale is fixed to the demonstration's.
+
+Physics chosen for the intended structure (SPEC §7): the control puck slides easily
+(μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes quickly (μ_T = 0.2, 0.4 kg);
+restitution 0.8. A head-on impact gives the target ``v_T = m_c (1 + e) / (m_c + m_T) v_c =
+0.36 v_c`` and it stops after ``v_T² / (2 μ_T g)``; the stick's speed is bounded by the arm's joint
+velocity limits, so every shot moves the target a bounded distance and zone 3 is out of reach
+of one shot from the start but reachable in two or three. The numbers of the structure check
+are in :data:`STRUCTURE` (measured by ``tests/envs/test_sequential_hockey.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from torchreps.primitives import ParamLayout
+
+from . import _hockey_common as hc
+from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .base import ContextualTask, SequentialTask
+from .hockey import HockeyShooter
+
+__all__ = ["ZONES", "EpisodicSequentialHockey", "SequentialHockey", "zone_reward"]
+
+#: Zones as (inner radius, outer radius, reward) of the target's distance from the robot (m).
+ZONES = ((1.4, 1.8, 1.0), (1.8, 2.2, 2.0), (2.2, 2.6, 3.0))
+
+
+def zone_reward(target_xy: torch.Tensor) -> torch.Tensor:
+    """Final reward r_F of target positions `* x 2`: the zone value of ‖x_target‖, else 0."""
+    dist = target_xy.norm(dim=-1)
+    reward = torch.zeros_like(dist)
+    for inner, outer, value in ZONES:
+        reward = torch.where((dist >= inner) & (dist < outer), value, reward)
+    return torch.where(torch.isfinite(dist), reward, torch.zeros_like(dist))
+
+
+class SequentialHockey(SequentialTask):
+    """Three-shot hockey with the :class:`SequentialTask` protocol (reset, step, final_reward).
+
+    Args:
+        shot_duration: simulated time per shot (s); the free slides afterwards are closed-form.
+        movement_duration: nominal DMP duration (s).
+        n_basis: DMP basis functions per joint.
+        ctrl_friction, target_friction: sliding friction μ of the control and target puck.
+        ctrl_mass, target_mass: puck masses (kg).
+        restitution: puck–puck and mallet–puck coefficient of restitution.
+        demo_speed: mallet speed (m/s) of the demonstration shot at contact.
+        invalid_penalty: reward of a shot outside the joint limits is
+            ``−invalid_penalty · (1 + excess)`` and the target does not move.
+        n_threads: rollout threads.
+    """
+
+    context_dim = 2
+    param_dim = 14
+    horizon = 3
+    #: Layout of the per-shot ω: final joint positions (rad) and velocities (rad/s).
+    layout = ParamLayout([("goal", N_DOFS), ("goal_vel", N_DOFS)])
+    #: Start box of the target puck (m).
+    context_low = (0.8, 0.6)
+    context_high = (1.0, 0.8)
+
+    def __init__(
+        self,
+        shot_duration: float = 2.5,
+        movement_duration: float = 0.5,
+        n_basis: int = 20,
+        ctrl_friction: float = 0.02,
+        target_friction: float = 0.2,
+        ctrl_mass: float = 0.1,
+        target_mass: float = 0.4,
+        restitution: float = 0.8,
+        demo_speed: float = 1.4,
+        invalid_penalty: float = 1.0,
+        n_threads: int | None = None,
+    ) -> None:
+        for name, value in (
+            ("ctrl_friction", ctrl_friction),
+            ("target_friction", target_friction),
+            ("ctrl_mass", ctrl_mass),
+            ("target_mass", target_mass),
+            ("invalid_penalty", invalid_penalty),
+        ):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        self.invalid_penalty = float(invalid_penalty)
+        aim = 0.5 * (np.array(self.context_low) + np.array(self.context_high))
+        self.shooter = HockeyShooter(
+            hc.Puck("ctrl", mass=ctrl_mass, friction=ctrl_friction, rgba=(0.1, 0.3, 0.9, 1.0)),
+            hc.Puck(
+                "target", mass=target_mass, friction=target_friction, rgba=(0.9, 0.2, 0.1, 1.0)
+            ),
+            restitution,
+            restitution,
+            shot_duration,
+            movement_duration,
+            n_basis,
+            tuple(aim),
+            demo_speed,
+            movement_duration * 2.0 + 0.5,
+            n_threads,
+        )
+        self.model = self.shooter.model
+        self.tau = self.shooter.demo_tau
+        self._target: torch.Tensor | None = None
+        self._step = 0
+        self.last_info: dict[str, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------ protocol
+
+    @property
+    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """g within the joint ranges, ġ within the velocity limits."""
+        return torch.cat([-POSITION_LIMITS, -VELOCITY_LIMITS]), torch.cat(
+            [POSITION_LIMITS, VELOCITY_LIMITS]
+        )
+
+    def initial_params(self) -> torch.Tensor:
+        """The demonstration shot's ω (14): contact pose and velocity towards the start box."""
+        demo = self.shooter.demo
+        return torch.cat([torch.from_numpy(demo.q_hit), torch.from_numpy(demo.qd_hit)])
+
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Uniform start positions of the target puck, `n x 2`."""
+        if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+            raise ValueError(f"n must be a non-negative int, got {n!r}")
+        lo = torch.tensor(self.context_low, dtype=torch.float64)
+        hi = torch.tensor(self.context_high, dtype=torch.float64)
+        return lo + (hi - lo) * torch.rand(n, 2, generator=generator, dtype=torch.float64)
+
+    def reset(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Start ``n`` episodes at sampled target positions; returns them, `n x 2`."""
+        return self.reset_to(self.sample_contexts(n, generator))
+
+    def reset_to(self, contexts: torch.Tensor) -> torch.Tensor:
+        """Start episodes with the target puck at ``contexts`` (`n x 2`, m)."""
+        if not isinstance(contexts, torch.Tensor) or contexts.ndim != 2 or contexts.shape[1] != 2:
+            raise ValueError(f"contexts must be an (n, 2) tensor, got {contexts!r}")
+        if not torch.isfinite(contexts).all():
+            raise ValueError("contexts must be finite")
+        self._target = contexts.detach().to("cpu", torch.float64).clone()
+        self._step = 0
+        return self._target.clone()
+
+    def step(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Shoot once per episode; returns rewards r_k `n` and the target's new positions `n x 2`.
+
+        Per-shot information (paths, contacts, validity) is kept in :attr:`last_info`.
+        """
+        if self._target is None:
+            raise RuntimeError("call reset() before step()")
+        if self._step >= self.horizon:
+            raise RuntimeError(f"the episodes already had their {self.horizon} shots; reset()")
+        n = self._target.shape[0]
+        if not isinstance(params, torch.Tensor):
+            raise TypeError("params must be a torch.Tensor")
+        if params.shape != (n, self.param_dim):
+            raise ValueError(
+                f"params must have shape ({n}, {self.param_dim}), got {tuple(params.shape)}"
+            )
+        params = params.detach().to("cpu", torch.float64)
+        parts = self.layout.split(params)
+        tau = torch.full((n,), self.tau, dtype=torch.float64)
+        info = self.shooter.shoot(self._target, parts["goal"], parts["goal_vel"], tau)
+        start = self._target
+        sim_min = (info["ctrl_path"] - start[:, None]).norm(dim=-1).amin(dim=-1)
+        tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], start)
+        info["min_distance"] = torch.minimum(sim_min, tail_min)
+        penalty = -self.invalid_penalty * (1.0 + info["limit_excess"].clamp(max=10.0))
+        reward = torch.where(info["valid"], -info["min_distance"], penalty)
+        moved = info["valid"][:, None] & torch.isfinite(info["target_rest"])
+        self._target = torch.where(moved, info["target_rest"], start)
+        info["reward"] = reward
+        info["target_start"] = start
+        self.last_info = info
+        self._step += 1
+        return reward, self._target.clone()
+
+    def final_reward(self) -> torch.Tensor:
+        """Zone reward r_F of the target's current positions, `n` (see :data:`ZONES`)."""
+        if self._target is None:
+            raise RuntimeError("call reset() before final_reward()")
+        return zone_reward(self._target)
+
+    # ------------------------------------------------------------------ helpers
+
+    def run_episodes(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Run whole episodes with one parameter vector per shot.
+
+        Args:
+            contexts: target start positions `n x 2`.
+            params: `n x horizon x 14` (or `n x 42`, shots concatenated).
+
+        Returns:
+            dict with ``return`` (Σ_k r_k + r_F) `n`, ``rewards`` `n x horizon`, ``final``
+            (r_F) `n`, ``targets`` `n x (horizon + 1) x 2` (target positions before each shot
+            and at the end) and ``valid`` `n x horizon`.
+        """
+        n = contexts.shape[0] if isinstance(contexts, torch.Tensor) else -1
+        if not isinstance(params, torch.Tensor):
+            raise TypeError("params must be a torch.Tensor")
+        if params.shape == (n, self.horizon * self.param_dim):
+            params = params.reshape(n, self.horizon, self.param_dim)
+        if params.shape != (n, self.horizon, self.param_dim):
+            raise ValueError(
+                f"params must have shape ({n}, {self.horizon}, {self.param_dim}) or "
+                f"({n}, {self.horizon * self.param_dim}), got {tuple(params.shape)}"
+            )
+        targets = [self.reset_to(contexts)]
+        rewards, valid = [], []
+        for k in range(self.horizon):  # the K = 3 decisions are sequential by definition
+            r, nxt = self.step(params[:, k])
+            rewards.append(r)
+            valid.append(self.last_info["valid"])
+            targets.append(nxt)
+        final = self.final_reward()
+        rewards_t = torch.stack(rewards, dim=1)
+        return {
+            "return": rewards_t.sum(1) + final,
+            "rewards": rewards_t,
+            "final": final,
+            "targets": torch.stack(targets, dim=1),
+            "valid": torch.stack(valid, dim=1),
+        }
+
+
+class EpisodicSequentialHockey(ContextualTask):
+    """The sequential task as one contextual episode: ω = the three shots' 42 parameters.
+
+    For the episodic-REPS baseline of SPEC §6; the return is Σ_k r_k + r_F of
+    :class:`SequentialHockey` (same keyword arguments).
+    """
+
+    context_dim = 2
+    param_dim = 42
+
+    def __init__(self, **config: float) -> None:
+        self.sequential = SequentialHockey(**config)
+
+    @property
+    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        lo, hi = self.sequential.param_bounds
+        return lo.repeat(3), hi.repeat(3)
+
+    def initial_params(self) -> torch.Tensor:
+        return self.sequential.initial_params().repeat(3)
+
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.sequential.sample_contexts(n, generator)
+
+    def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        return self.sequential.run_episodes(contexts, params)["return"]
