@@ -59,7 +59,7 @@ VELOCITY_LIMITS: torch.Tensor = torch.tensor(
     [85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0], dtype=torch.float64
 ) * _DEG
 
-#: A comfortable rest configuration (elbow bent, flange pointing forward-down); shape `7`.
+#: A rest configuration away from all joint limits (elbow bent, flange near upright); shape `7`.
 HOME: torch.Tensor = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0], dtype=torch.float64)
 
 

@@ -1,0 +1,415 @@
+"""Batched execution of desired joint trajectories on a MuJoCo model with ``mujoco.rollout``.
+
+The model is the arm of :mod:`.arm` plus whatever a task attached (tools, pucks, balls, extra
+actuators). The arm's 14 controls ``[q_des (7), qd_des (7)]`` must be the first 14 actuators
+(as they are in ``arm_spec()``); the arm joints are found through those actuators, so joint
+name prefixes and non-arm joints anywhere in ``qpos`` are fine.
+
+Timing convention. A desired trajectory ``(q_des, qd_des)`` of shape `B x T x 7` is sampled at
+``t_k = t_0 + k dt`` with ``dt = substeps * model.opt.timestep``. Physics step ``i`` (from time
+``i h`` to ``(i + 1) h``) gets the servo targets of its end time, linearly interpolated between
+grid samples (one step of look-ahead compensates the servo's lag). The result holds the state
+at the grid times ``t_0 .. t_{T-1}`` (row 0 is the initial state) and the sensor values *of
+those states*: ``mujoco.rollout`` records in ``sensordata[i]`` the sensors computed at the start
+of step ``i``, i.e. of ``state[i - 1]``, so one extra step is simulated and the rows are
+re-aligned here.
+
+Checks. Before simulating, every episode's ``q_des`` is checked against the joint ranges and
+``qd_des`` against the velocity limits (the velocity actuators' ``ctrlrange``); violating
+episodes are reported (``valid=False`` and the size of the violation) and not simulated (their
+states are NaN). After simulating, an episode whose state became non-finite or whose clock was
+reset by MuJoCo's instability check (``Nan, Inf or huge value`` warnings reset the data) is
+flagged ``diverged`` and a :class:`torchreps.NumericalWarning` is issued.
+
+Example::
+
+    model = spec.compile()
+    with Executor(model, n_threads=2) as ex:
+        res = ex.run(pos, vel, qpos={"puck/free": puck_qpos})   # pos, vel: B x T x 7
+        res.ok, res.qpos, ex.sensor(res, "tool_pos")
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from collections.abc import Mapping
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout as mj_rollout
+from torch import Tensor
+
+from torchreps.warnings import NumericalWarning
+
+__all__ = ["ARM_NU", "Execution", "Executor"]
+
+#: Number of arm controls at the start of ``ctrl``: ``[q_des (7), qd_des (7)]``.
+ARM_NU = 14
+_N_ARM = 7
+_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+@dataclasses.dataclass(frozen=True)
+class Execution:
+    """Result of :meth:`Executor.run` for a batch of B episodes on a grid of T times.
+
+    Attributes:
+        time: grid times ``t_0 + k dt``, `T`.
+        state: full physics state (``mjSTATE_FULLPHYSICS``) at the grid times, `B x T x nstate`.
+        qpos: `B x T x nq` (a view into ``state``). qvel: `B x T x nv`.
+        sensordata: sensor values of those states, `B x T x nsensordata`.
+        arm_q, arm_qd: the arm's joint positions / velocities, `B x T x 7`.
+        valid: `B` bool, the desired trajectory respected the limits (and was simulated).
+        diverged: `B` bool, the simulation became unstable (non-finite state or reset).
+        position_excess: `B`, largest violation of a joint range by ``q_des`` (rad; 0 if none).
+        velocity_excess: `B`, largest violation of a velocity limit by ``qd_des`` (rad/s).
+        diverged_at: `B` int64, first grid index where the episode diverged (-1 if it did not).
+    """
+
+    time: Tensor
+    state: Tensor
+    qpos: Tensor
+    qvel: Tensor
+    sensordata: Tensor
+    arm_q: Tensor
+    arm_qd: Tensor
+    valid: Tensor
+    diverged: Tensor
+    position_excess: Tensor
+    velocity_excess: Tensor
+    diverged_at: Tensor
+
+    @property
+    def ok(self) -> Tensor:
+        """`B` bool: simulated and stable (``valid & ~diverged``)."""
+        return self.valid & ~self.diverged
+
+    def report(self) -> str:
+        """One line per problematic episode (empty string if all are ok)."""
+        lines = []
+        for b in range(self.valid.shape[0]):
+            if not self.valid[b]:
+                lines.append(
+                    f"episode {b}: not simulated, limits exceeded by "
+                    f"{float(self.position_excess[b]):.4g} rad, "
+                    f"{float(self.velocity_excess[b]):.4g} rad/s"
+                )
+            elif self.diverged[b]:
+                lines.append(f"episode {b}: diverged at grid step {int(self.diverged_at[b])}")
+        return "\n".join(lines)
+
+
+class Executor:
+    """Executes batches of desired arm trajectories on one model with a persistent thread pool.
+
+    Args:
+        model: compiled model whose first 14 actuators are the arm's position (0..6) and
+            velocity (7..13) servos, e.g. ``arm_spec()`` plus a task's scene.
+        n_threads: worker threads of ``mujoco.rollout`` (≤ 1: run on the calling thread).
+            One :class:`mujoco.MjData` per thread is created once and reused.
+        substeps: physics steps per trajectory sample (``dt = substeps * timestep``).
+        check_limits: check position / velocity limits before simulating.
+        limit_tol: tolerance of the limit checks (rad, rad/s).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        n_threads: int = 2,
+        substeps: int = 1,
+        check_limits: bool = True,
+        limit_tol: float = 1e-9,
+    ):
+        if not isinstance(model, mujoco.MjModel):
+            raise TypeError(f"model: expected a mujoco.MjModel, got {type(model).__name__}")
+        if not isinstance(n_threads, int) or n_threads < 0:
+            raise ValueError(f"n_threads: expected an int >= 0, got {n_threads!r}")
+        if not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps: expected an int >= 1, got {substeps!r}")
+        if limit_tol < 0:
+            raise ValueError(f"limit_tol: expected >= 0, got {limit_tol!r}")
+        self.model = model
+        self.substeps = substeps
+        self.check_limits = check_limits
+        self.limit_tol = float(limit_tol)
+        self.dt = substeps * float(model.opt.timestep)
+        self._arm_joints = _arm_joints(model)
+        j = self._arm_joints
+        #: qpos / qvel addresses of the 7 arm joints.
+        self.arm_qpos_adr = np.asarray(model.jnt_qposadr[j], dtype=np.int64)
+        self.arm_qvel_adr = np.asarray(model.jnt_dofadr[j], dtype=np.int64)
+        #: Joint position limits of the arm, `7 x 2` (rad), from the model's ``jnt_range``.
+        self.position_limits = torch.as_tensor(model.jnt_range[j].copy(), dtype=torch.float64)
+        #: Velocity limits, `7` (rad/s), from the velocity actuators' ``ctrlrange``.
+        self.velocity_limits = torch.as_tensor(
+            model.actuator_ctrlrange[_N_ARM:ARM_NU, 1].copy(), dtype=torch.float64
+        )
+        self.nstate = mujoco.mj_stateSize(model, _FULL)
+        self.n_threads = n_threads
+        self._datas = [mujoco.MjData(model) for _ in range(max(n_threads, 1))]
+        self._rollout = mj_rollout.Rollout(nthread=n_threads if n_threads > 1 else 0)
+        # Reference initial state: model defaults (qpos0, zero velocity, time 0).
+        d = mujoco.MjData(model)
+        self._default_state = np.empty(self.nstate)
+        mujoco.mj_getState(model, d, self._default_state, _FULL)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def close(self) -> None:
+        """Shut the thread pool down (also done by ``with Executor(...)``)."""
+        self._rollout.close()
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ helpers
+
+    def sensor(self, result: Execution, name: str) -> Tensor:
+        """Columns of sensor ``name`` in ``result.sensordata``: `B x T x dim`."""
+        sid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+        if sid < 0:
+            raise ValueError(f"name: no sensor named {name!r} in the model")
+        adr, dim = int(self.model.sensor_adr[sid]), int(self.model.sensor_dim[sid])
+        return result.sensordata[..., adr : adr + dim]
+
+    def initial_state(
+        self,
+        q0: Tensor,
+        qd0: Tensor | None = None,
+        qpos: Mapping[str, Tensor] | None = None,
+        qvel: Mapping[str, Tensor] | None = None,
+    ) -> Tensor:
+        """Per-episode full physics states from the model defaults and overrides.
+
+        Args:
+            q0: arm joint positions, `B x 7`. qd0: arm joint velocities, `B x 7` (default 0).
+            qpos: joint name -> values `B x nq_joint` (or `nq_joint`), e.g. a free joint's
+                position and quaternion `B x 7`. qvel: joint name -> `B x nv_joint`.
+
+        Returns:
+            States `B x nstate` (float64, CPU), for ``run(..., initial_state=...)``.
+        """
+        q0 = _as_f64(q0, "q0")
+        if q0.ndim != 2 or q0.shape[-1] != _N_ARM:
+            raise ValueError(f"q0: expected shape (B, 7), got {tuple(q0.shape)}")
+        b = q0.shape[0]
+        state = torch.from_numpy(np.tile(self._default_state, (b, 1)))
+        m = self.model
+        qpos_off, qvel_off = 1, 1 + m.nq  # layout of mjSTATE_FULLPHYSICS: time, qpos, qvel, ...
+        state[:, qpos_off + self.arm_qpos_adr] = q0
+        if qd0 is not None:
+            qd0 = _as_f64(qd0, "qd0")
+            if qd0.shape != q0.shape:
+                raise ValueError(f"qd0: expected shape {tuple(q0.shape)}, got {tuple(qd0.shape)}")
+            state[:, qvel_off + self.arm_qvel_adr] = qd0
+        for arg, overrides, adr_of, size_of, off in (
+            ("qpos", qpos, m.jnt_qposadr, _qpos_size, qpos_off),
+            ("qvel", qvel, m.jnt_dofadr, _qvel_size, qvel_off),
+        ):
+            for name, value in (overrides or {}).items():
+                jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+                if jid < 0:
+                    raise ValueError(f"{arg}: no joint named {name!r} in the model")
+                size = size_of(int(m.jnt_type[jid]))
+                v = _as_f64(value, f"{arg}[{name!r}]")
+                if v.shape[-1:] != (size,) or v.ndim > 2 or (v.ndim == 2 and v.shape[0] != b):
+                    raise ValueError(
+                        f"{arg}[{name!r}]: expected shape ({b}, {size}) or ({size},), "
+                        f"got {tuple(v.shape)}"
+                    )
+                start = off + int(adr_of[jid])
+                state[:, start : start + size] = v
+        return state
+
+    def check(self, q_des: Tensor, qd_des: Tensor) -> tuple[Tensor, Tensor]:
+        """Largest limit violations per episode: ``(position_excess, velocity_excess)``, `B`."""
+        lo, hi = self.position_limits[:, 0], self.position_limits[:, 1]
+        pos_excess = torch.maximum(lo - q_des, q_des - hi).clamp(min=0.0)
+        vel_excess = (qd_des.abs() - self.velocity_limits).clamp(min=0.0)
+        pos_excess = pos_excess.nan_to_num(nan=float("inf")).amax(dim=(-2, -1))
+        vel_excess = vel_excess.nan_to_num(nan=float("inf")).amax(dim=(-2, -1))
+        return pos_excess, vel_excess
+
+    def controls(self, q_des: Tensor, qd_des: Tensor, extra_ctrl: Tensor | None = None):
+        """Control sequence `B x nstep x nu` (numpy float64) for the desired trajectory.
+
+        ``nstep = (T − 1) substeps + 1``; step ``i`` targets the desired state at its end time
+        ``(i + 1) h`` (linear interpolation; the last sample is held for the extra step).
+        """
+        b, t, _ = q_des.shape
+        target = torch.cat([q_des, qd_des], dim=-1)  # B x T x 14
+        s = self.substeps
+        if s == 1:
+            arm = torch.cat([target[:, 1:], target[:, -1:]], dim=1)
+        else:
+            frac = torch.arange(1, s + 1, dtype=torch.float64) / s  # s
+            lo, hi = target[:, :-1, None], target[:, 1:, None]
+            arm = (lo + (hi - lo) * frac[:, None]).reshape(b, (t - 1) * s, ARM_NU)
+            arm = torch.cat([arm, target[:, -1:]], dim=1)
+        nstep = arm.shape[1]
+        ctrl = np.zeros((b, nstep, self.model.nu))
+        ctrl[..., :ARM_NU] = arm.numpy()
+        if extra_ctrl is not None:
+            extra = _as_f64(extra_ctrl, "extra_ctrl").numpy()
+            if extra.shape[-1] != self.model.nu - ARM_NU:
+                raise ValueError(
+                    f"extra_ctrl: expected last dimension {self.model.nu - ARM_NU}, "
+                    f"got {extra.shape}"
+                )
+            ctrl[..., ARM_NU:] = extra
+        return ctrl
+
+    # ------------------------------------------------------------------ run
+
+    def run(
+        self,
+        q_des: Tensor,
+        qd_des: Tensor | None = None,
+        *,
+        initial_state: Tensor | None = None,
+        qpos: Mapping[str, Tensor] | None = None,
+        qvel: Mapping[str, Tensor] | None = None,
+        extra_ctrl: Tensor | None = None,
+    ) -> Execution:
+        """Simulate B episodes tracking the desired joint trajectories.
+
+        Args:
+            q_des: desired joint positions `B x T x 7` on the grid ``t_0 + k dt``.
+            qd_des: desired joint velocities `B x T x 7` (default: finite differences of
+                ``q_des``).
+            initial_state: full physics states `B x nstate` or `nstate` (see
+                :meth:`initial_state`); default: model defaults with the arm at
+                ``(q_des[:, 0], qd_des[:, 0])`` and the ``qpos``/``qvel`` overrides.
+            qpos, qvel: joint-name overrides of the default initial state (ignored when
+                ``initial_state`` is given).
+            extra_ctrl: controls of the non-arm actuators, broadcastable to
+                `B x nstep x (nu − 14)` (default 0).
+
+        Returns:
+            The :class:`Execution` (tensors float64 on ``q_des``'s device).
+        """
+        device = q_des.device if isinstance(q_des, Tensor) else torch.device("cpu")
+        q_des = _as_f64(q_des, "q_des")
+        if q_des.ndim != 3 or q_des.shape[-1] != _N_ARM or q_des.shape[1] < 2:
+            raise ValueError(f"q_des: expected shape (B, T >= 2, 7), got {tuple(q_des.shape)}")
+        if qd_des is None:
+            qd_des = torch.gradient(q_des, spacing=self.dt, dim=1)[0]
+        qd_des = _as_f64(qd_des, "qd_des")
+        if qd_des.shape != q_des.shape:
+            raise ValueError(f"qd_des: expected shape {tuple(q_des.shape)}, got {qd_des.shape}")
+        b, t, _ = q_des.shape
+
+        if initial_state is None:
+            state0 = self.initial_state(q_des[:, 0], qd_des[:, 0], qpos, qvel)
+        else:
+            state0 = _as_f64(initial_state, "initial_state")
+            if state0.shape[-1] != self.nstate or state0.ndim > 2:
+                raise ValueError(
+                    f"initial_state: expected shape (B, {self.nstate}), got {state0.shape}"
+                )
+            state0 = state0.expand(b, self.nstate)
+
+        if self.check_limits:
+            pos_excess, vel_excess = self.check(q_des, qd_des)
+            valid = (pos_excess <= self.limit_tol) & (vel_excess <= self.limit_tol)
+        else:
+            pos_excess = vel_excess = torch.zeros(b, dtype=torch.float64)
+            valid = torch.ones(b, dtype=torch.bool)
+
+        m = self.model
+        states = np.full((b, t, self.nstate), np.nan)
+        sensors = np.full((b, t, m.nsensordata), np.nan)
+        idx = np.flatnonzero(valid.numpy())
+        if idx.size:
+            ctrl = self.controls(q_des[idx], qd_des[idx], _take(extra_ctrl, idx, b))
+            init = np.ascontiguousarray(state0[idx].numpy())
+            st, sd = self._rollout.rollout(m, self._datas, init, ctrl)
+            grid = np.arange(t - 1) * self.substeps + self.substeps - 1  # after k substeps
+            states[idx, 0] = init
+            states[idx, 1:] = st[:, grid]
+            # sensordata[i] belongs to the state *before* step i (see module docstring).
+            sensors[idx] = sd[:, np.arange(t) * self.substeps]
+
+        time0 = state0[:, 0].numpy()
+        expected = time0[:, None] + np.arange(t) * self.dt
+        bad = ~np.isfinite(states).all(axis=-1) | (
+            np.abs(states[..., 0] - expected) > 0.25 * m.opt.timestep
+        )
+        bad[~valid.numpy()] = False
+        diverged = bad.any(axis=1)
+        diverged_at = np.where(diverged, bad.argmax(axis=1), -1)
+        if diverged.any():
+            warnings.warn(
+                f"{int(diverged.sum())} of {b} episodes diverged (MuJoCo instability); see "
+                "Execution.diverged",
+                NumericalWarning,
+                stacklevel=2,
+            )
+
+        def to(x):
+            return torch.from_numpy(x).to(device)
+
+        state_t = to(states)
+        qpos_t = state_t[..., 1 : 1 + m.nq]
+        qvel_t = state_t[..., 1 + m.nq : 1 + m.nq + m.nv]
+        return Execution(
+            time=to(expected[0] if b else np.arange(t) * self.dt),
+            state=state_t,
+            qpos=qpos_t,
+            qvel=qvel_t,
+            sensordata=to(sensors),
+            arm_q=qpos_t[..., torch.from_numpy(self.arm_qpos_adr).to(device)],
+            arm_qd=qvel_t[..., torch.from_numpy(self.arm_qvel_adr).to(device)],
+            valid=valid.to(device),
+            diverged=to(diverged),
+            position_excess=pos_excess.to(device),
+            velocity_excess=vel_excess.to(device),
+            diverged_at=to(diverged_at.astype(np.int64)),
+        )
+
+
+def _arm_joints(model: mujoco.MjModel) -> np.ndarray:
+    """Joint ids driven by actuators 0..6 (position) and 7..13 (velocity); checks the layout."""
+    if model.nu < ARM_NU:
+        raise ValueError(f"model: expected at least {ARM_NU} actuators, got nu={model.nu}")
+    trn = model.actuator_trntype[:ARM_NU]
+    if np.any(trn != int(mujoco.mjtTrn.mjTRN_JOINT)):
+        raise ValueError("model: the first 14 actuators must act on joints")
+    joints = model.actuator_trnid[:ARM_NU, 0]
+    if np.any(joints[:_N_ARM] != joints[_N_ARM:]) or len(set(joints[:_N_ARM])) != _N_ARM:
+        raise ValueError(
+            "model: actuators 0..6 and 7..13 must drive the same 7 distinct joints, in order"
+        )
+    if np.any(model.jnt_type[joints[:_N_ARM]] != int(mujoco.mjtJoint.mjJNT_HINGE)):
+        raise ValueError("model: the arm joints must be hinges")
+    return np.asarray(joints[:_N_ARM])
+
+
+def _qpos_size(jnt_type: int) -> int:
+    return {0: 7, 1: 4}.get(jnt_type, 1)  # free, ball, slide/hinge
+
+
+def _qvel_size(jnt_type: int) -> int:
+    return {0: 6, 1: 3}.get(jnt_type, 1)
+
+
+def _as_f64(x, name: str) -> Tensor:
+    try:
+        return torch.as_tensor(x).detach().to(device="cpu", dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name}: expected a tensor, got {type(x).__name__}") from err
+
+
+def _take(extra_ctrl, idx: np.ndarray, b: int):
+    """Rows ``idx`` of ``extra_ctrl`` when it has a batch dimension of size ``b``."""
+    if extra_ctrl is None:
+        return None
+    e = _as_f64(extra_ctrl, "extra_ctrl")
+    if e.ndim == 3 and e.shape[0] == b:
+        return e[torch.from_numpy(idx)]
+    return e
