@@ -15,7 +15,12 @@ from torchreps.warnings import NumericalWarning
 
 @contextlib.contextmanager
 def exact_solves(
-    *, max_cholesky_size: int, cholesky_max_tries: int, context: str, stacklevel: int = 4
+    *,
+    max_cholesky_size: int,
+    cholesky_max_tries: int,
+    context: str,
+    stacklevel: int = 4,
+    report: bool = True,
 ) -> Iterator[None]:
     """Forces Cholesky solves and re-emits jitter warnings as :class:`torchreps.NumericalWarning`.
 
@@ -32,6 +37,8 @@ def exact_solves(
         cholesky_max_tries: Number of jitter escalations before giving up.
         context: What was being computed, for the warning message (e.g. ``"fit"``).
         stacklevel: Stack level for the re-emitted warning.
+        report: Re-emit the numerical warnings (``False`` drops them, e.g. for line-search
+            trial points whose conditioning says nothing about the final model).
     """
     with (
         warnings.catch_warnings(record=True) as caught,
@@ -45,7 +52,7 @@ def exact_solves(
         if issubclass(w.category, (_LinopNumericalWarning, GPInputWarning)):
             continue
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
-    if numerical:
+    if numerical and report:
         messages = sorted({str(w.message) for w in numerical})
         warnings.warn(
             f"ill-conditioned kernel matrix during {context}: {len(numerical)} numerical "

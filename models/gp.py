@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
 from collections.abc import Sequence
@@ -343,11 +344,13 @@ class GPForwardModel(ForwardModel):
 
         iterations, converged, failure = 0, False, None
         try:
+            # Trial points of the line search may be badly conditioned; only the conditioning
+            # at the final θ is reported (below).
             with exact_solves(
                 max_cholesky_size=self.max_cholesky_size,
                 cholesky_max_tries=self.cholesky_max_tries,
                 context="GP hyperparameter fit",
-                stacklevel=5,
+                report=False,
             ):
                 if self.optimizer == "lbfgs":
                     opt = torch.optim.LBFGS(
@@ -397,9 +400,20 @@ class GPForwardModel(ForwardModel):
                 ConvergenceWarning,
                 stacklevel=3,
             )
+        final = math.nan
+        with (
+            torch.no_grad(),
+            contextlib.suppress(NotPSDError, NanError),
+            exact_solves(
+                max_cholesky_size=self.max_cholesky_size,
+                cholesky_max_tries=self.cholesky_max_tries,
+                context="GP hyperparameter fit (at the fitted hyperparameters)",
+                stacklevel=5,
+            ),
+        ):
+            final = float(loss_fn())
         gp.eval()
         gp.prediction_strategy = None
-        final = best["loss"] if not final_ok else (history[-1] if history else math.nan)
         return FitResult(
             neg_mll=float(final),
             iterations=iterations,
