@@ -1,0 +1,115 @@
+"""Damped Newton minimisation of small convex duals with exact autograd derivatives.
+
+The REPS family of duals has few unknowns (1 + F, or K(2 + F) for the sequential dual) but
+many samples, so one exact Hessian per iteration is cheap next to the many gradient evaluations a
+quasi-Newton method would need. Gradient and Hessian come from ``torch.func`` (forward-over-reverse,
+vectorised over the 1 + F tangents, so the Hessian costs one batched pass over the samples).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch.func import grad_and_value, jacfwd
+
+__all__ = ["NewtonOutcome", "minimize_newton"]
+
+
+@dataclass(frozen=True)
+class NewtonOutcome:
+    x: torch.Tensor
+    value: torch.Tensor
+    grad: torch.Tensor
+    iterations: int
+    done: bool
+
+
+def _value_grad_hessian(
+    fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def grad_with_aux(z: torch.Tensor):
+        g, v = grad_and_value(fn)(z)
+        return g, (g, v)
+
+    hess, (grad, value) = jacfwd(grad_with_aux, has_aux=True)(x)
+    return value, grad, hess
+
+
+def _newton_direction(hess: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+    """Solve H d = −g for a symmetric positive semi-definite H.
+
+    Eigenvalues below 1e-12 of the largest are raised to that floor (a Levenberg-type
+    regularisation that only acts on directions in which the dual is flat, e.g. collinear
+    features), so the direction is always defined and a descent direction.
+    """
+    hess = 0.5 * (hess + hess.T)
+    evals, evecs = torch.linalg.eigh(hess)
+    floor = (evals.abs().max() * 1e-12).clamp_min(1e-150)  # keeps d finite
+    evals = evals.clamp_min(floor)
+    return -(evecs @ ((evecs.T @ grad) / evals))
+
+
+def minimize_newton(
+    fn: Callable[[torch.Tensor], torch.Tensor],
+    x0: torch.Tensor,
+    positive: torch.Tensor,
+    is_done: Callable[[torch.Tensor, torch.Tensor], bool],
+    max_iter: int = 100,
+    boundary_fraction: float = 0.9,
+    armijo: float = 1e-4,
+    hessian: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> NewtonOutcome:
+    """Minimise a convex ``fn`` with damped Newton steps and a backtracking line search.
+
+    Args:
+        fn: scalar objective of a float64 vector `P`.
+        x0: starting point `P` (strictly inside the positive orthant for ``positive`` entries).
+        positive: boolean mask `P` of entries that must stay > 0; a step may shrink such an entry
+            by at most ``boundary_fraction`` of its current value (fraction-to-boundary rule).
+        is_done: ``is_done(x, grad)`` decides convergence from the current point and gradient
+            (for the REPS duals the gradient *is* the constraint violation).
+        max_iter: iteration limit.
+        boundary_fraction: fraction-to-boundary factor in (0, 1).
+        armijo: sufficient-decrease constant of the line search.
+        hessian: optional closed-form Hessian ``hessian(x) -> P x P`` for duals whose structure
+            gives one that is cheaper than forward-over-reverse autograd (it must agree with
+            ``torch.func.hessian(fn)``; the tests check this). The gradient is always autograd's.
+
+    Returns:
+        The last iterate, its value and gradient, the iteration count and whether ``is_done``
+        accepted it.
+    """
+    def value_grad(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        grad, value = grad_and_value(fn)(z)
+        return value, grad
+
+    x = x0.clone()
+    value, grad = value_grad(x)
+    for it in range(max_iter):
+        if is_done(x, grad):
+            return NewtonOutcome(x, value, grad, it, True)
+        hess = _value_grad_hessian(fn, x)[2] if hessian is None else hessian(x)
+        d = _newton_direction(hess, grad)
+        alpha = 1.0
+        shrinking = positive & (d < 0)
+        if shrinking.any():
+            alpha = min(1.0, boundary_fraction * float((-x[shrinking] / d[shrinking]).min()))
+        slope = float(grad @ d)
+        if slope >= 0:  # the floored Hessian can only produce this at machine precision
+            return NewtonOutcome(x, value, grad, it, is_done(x, grad))
+        accepted = False
+        for _ in range(60):
+            candidate = x + alpha * d
+            cand_value = fn(candidate)
+            if torch.isfinite(cand_value) and cand_value <= value + armijo * alpha * slope:
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            # No decrease representable in float64: we are at the optimum to machine precision.
+            return NewtonOutcome(x, value, grad, it, is_done(x, grad))
+        x = candidate
+        value, grad = value_grad(x)
+    return NewtonOutcome(x, value, grad, max_iter, is_done(x, grad))

@@ -1,0 +1,109 @@
+"""The ask/tell learner base class and the plain optimisation loop on top of it."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+__all__ = ["Learner", "SampleBuffer"]
+
+
+class SampleBuffer:
+    """The sample set q(s, ω) of Eq. 3: the data of the last ``history`` iterations.
+
+    Samples are reused without importance weights (SPEC §3). Each :meth:`add` appends one
+    iteration's batch; :meth:`data` returns all kept batches concatenated.
+
+    Args:
+        history: number of iterations H to keep (≥ 1).
+    """
+
+    def __init__(self, history: int = 1) -> None:
+        if int(history) < 1:
+            raise ValueError(f"history must be >= 1, got {history}")
+        self.history = int(history)
+        self._batches: list[tuple[torch.Tensor, ...]] = []
+
+    def add(self, *tensors: torch.Tensor) -> None:
+        self._batches.append(tuple(t.detach() for t in tensors))
+        del self._batches[: -self.history]
+
+    def data(self) -> tuple[torch.Tensor, ...]:
+        return tuple(torch.cat(parts) for parts in zip(*self._batches, strict=True))
+
+    def __len__(self) -> int:
+        return sum(batch[0].shape[0] for batch in self._batches)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"history": self.history, "batches": [list(b) for b in self._batches]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.history = int(state["history"])
+        self._batches = [tuple(b) for b in state["batches"]]
+
+
+class Learner(ABC):
+    """A policy-search algorithm in ask/tell form (the interface pycma users know).
+
+    ``ask`` proposes parameters for given contexts from the current search distribution; ``tell``
+    takes the outcome of those episodes and updates the distribution, returning a dict of scalar
+    diagnostics (at least ``kl``, ``eta``, ``entropy`` and ``mean_return``).
+    """
+
+    context_dim: int
+    param_dim: int
+
+    @abstractmethod
+    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Sample parameters ω ~ π(ω | s) for `n x context_dim` contexts; returns `n x param_dim`."""
+
+    @abstractmethod
+    def tell(
+        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
+    ) -> dict[str, float]:
+        """Update from one batch of episodes; returns diagnostics."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume (policy, sample buffer, counters)."""
+        raise TypeError(f"{type(self).__name__} does not support checkpointing")
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        raise TypeError(f"{type(self).__name__} does not support checkpointing")
+
+    def optimize(
+        self,
+        task: Any,
+        iterations: int,
+        samples_per_iteration: int,
+        generator: torch.Generator | None = None,
+        callback: Callable[[int, dict[str, float]], None] | None = None,
+    ) -> list[dict[str, float]]:
+        """Run ``iterations`` rounds of sample contexts → ask → evaluate → tell on ``task``.
+
+        Args:
+            task: a :class:`torchreps.envs.ContextualTask`.
+            iterations: number of policy updates.
+            samples_per_iteration: episodes per update.
+            generator: random generator for contexts and exploration.
+            callback: called as ``callback(iteration, info)`` after each update (logging).
+
+        Returns:
+            The list of per-iteration ``info`` dicts.
+        """
+        if int(iterations) < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations}")
+        if int(samples_per_iteration) < 1:
+            raise ValueError(f"samples_per_iteration must be >= 1, got {samples_per_iteration}")
+        history = []
+        for it in range(int(iterations)):
+            contexts = task.sample_contexts(int(samples_per_iteration), generator=generator)
+            params = self.ask(contexts, generator=generator)
+            returns = task.evaluate(contexts, params)
+            info = self.tell(contexts, params, returns)
+            history.append(info)
+            if callback is not None:
+                callback(it, info)
+        return history
