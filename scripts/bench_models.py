@@ -1,0 +1,198 @@
+"""Benchmark of the GP forward models: hyperparameter fit time and batched trajectory sampling.
+
+Reads top to bottom: arguments, a synthetic system (6 inputs → 4 outputs), the fit timings for
+each N, then M × L trajectories of T steps sampled in one batched call per step against a naive
+loop over single trajectories on the same model, in the same run. The last line printed is one
+JSON object with every figure: ``{"bench": "models", ...}``.
+
+    python scripts/bench_models.py                 # defaults of the issue
+    python scripts/bench_models.py --device cuda   # on a GPU
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import torch
+import tyro
+from torchreps.models import GPForwardModel, sample_trajectories
+
+from torchreps.warnings import ConvergenceWarning, NumericalWarning
+
+
+@dataclass
+class Args:
+    fit_sizes: tuple[int, ...] = (200, 1000, 3000)
+    """numbers of training points N for the fit timings"""
+    fit_max_iter: int = 100
+    """L-BFGS iterations per fit (a full fit may stop earlier at its tolerance)"""
+    full_fit_limit: int = 1000
+    """largest N fitted to completion; larger N run `large_fit_iter` iterations and the full
+    fit time is extrapolated from the time per evaluation (said so in the output)"""
+    large_fit_iter: int = 2
+    """L-BFGS iterations actually run for N above `full_fit_limit`"""
+    pairs: int = 500
+    """M artificial (s, ω) pairs"""
+    samples_per_pair: int = 20
+    """L trajectories per pair"""
+    horizon: int = 50
+    """T prediction steps per trajectory"""
+    sampler_train_points: int = 200
+    """N of the one-step model used for trajectory sampling"""
+    naive_trajectories: int = 20
+    """trajectories timed in the naive per-trajectory loop (extrapolated to M·L)"""
+    threads: int = 1
+    """torch intra-op threads (1 avoids contention on shared cores)"""
+    device: str = "cpu"
+    seed: int = 0
+
+
+def system(X: torch.Tensor) -> torch.Tensor:
+    """A damped puck pushed by a static input: [p (2), v (2)], u (2) → next [p, v]."""
+    dt = 0.05
+    p, v, u = X[:, :2], X[:, 2:4], X[:, 4:6]
+    v_next = v * math.exp(-0.8 * dt) + dt * torch.tanh(u)
+    return torch.cat([p + dt * v, v_next], -1)
+
+
+def make_data(n: int, g: torch.Generator, device: str) -> tuple[torch.Tensor, torch.Tensor]:
+    X = torch.rand(n, 6, generator=g, dtype=torch.float64) * 2 - 1
+    Y = system(X) + 1e-3 * torch.randn(n, 4, generator=g, dtype=torch.float64)
+    return X.to(device), Y.to(device)
+
+
+def sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def main(args: Args) -> None:
+    torch.set_num_threads(args.threads)
+    g = torch.Generator().manual_seed(args.seed)
+    warnings.simplefilter("ignore", ConvergenceWarning)
+    print(f"# torch {torch.__version__}, device {args.device}, threads {args.threads}, float64")
+    print(f"# fits: 6 inputs, 4 outputs, L-BFGS up to {args.fit_max_iter} iterations\n")
+    print(f"{'N':>6} {'fit [s]':>10} {'iters':>6} {'evals':>6} {'s/eval':>8}  note")
+    fits = {}
+    per_eval_at_limit = None
+    for n in args.fit_sizes:
+        X, Y = make_data(n, g, args.device)
+        full = n <= args.full_fit_limit
+        model = GPForwardModel(
+            predict_differences=True,
+            max_iter=args.fit_max_iter if full else args.large_fit_iter,
+            device=args.device,
+        )
+        sync(args.device)
+        start = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", NumericalWarning)
+            result = model.fit(X, Y)
+        sync(args.device)
+        seconds = time.perf_counter() - start
+        per_eval = seconds / max(result.evaluations, 1)
+        jitter = any(issubclass(w.category, NumericalWarning) for w in caught)
+        if full:
+            per_eval_at_limit = result.evaluations
+            note = "converged" if result.converged else "max_iter"
+            fits[n] = {
+                "fit_s": seconds,
+                "iterations": result.iterations,
+                "evaluations": result.evaluations,
+                "s_per_eval": per_eval,
+                "extrapolated": False,
+            }
+        else:
+            evals = per_eval_at_limit or args.fit_max_iter
+            estimate = per_eval * evals
+            note = (
+                f"EXTRAPOLATED: ran {result.evaluations} evals ({seconds:.1f} s), "
+                f"x {evals} evals of the largest full fit"
+            )
+            fits[n] = {
+                "fit_s": estimate,
+                "iterations": result.iterations,
+                "evaluations": result.evaluations,
+                "s_per_eval": per_eval,
+                "measured_s": seconds,
+                "extrapolated": True,
+            }
+            seconds = estimate
+        if jitter:
+            note += " (jitter added)"
+        print(
+            f"{n:>6} {seconds:>10.2f} {result.iterations:>6} {result.evaluations:>6} "
+            f"{per_eval:>8.3f}  {note}"
+        )
+
+    # ---------------------------------------------------------------- trajectory sampling
+    M, L, T = args.pairs, args.samples_per_pair, args.horizon
+    X, Y = make_data(args.sampler_train_points, g, args.device)
+    model = GPForwardModel(
+        predict_differences=True,
+        state_columns=[0, 1, 2, 3],
+        max_iter=args.fit_max_iter,
+        device=args.device,
+    )
+    model.fit(X, Y)
+    x0 = (torch.rand(M, 4, generator=g, dtype=torch.float64) * 0.5).to(args.device)
+    u = (torch.rand(M, 2, generator=g, dtype=torch.float64) * 2 - 1).to(args.device)
+    gen = torch.Generator(device=args.device).manual_seed(args.seed)
+
+    sync(args.device)
+    start = time.perf_counter()
+    out = sample_trajectories(model, x0, T, num_samples=L, inputs=u, generator=gen)
+    sync(args.device)
+    batched_s = time.perf_counter() - start
+    assert out.states.shape == (M, L, T + 1, 4)
+
+    k = min(args.naive_trajectories, M * L)
+    sync(args.device)
+    start = time.perf_counter()
+    for j in range(k):  # the naive baseline: one trajectory, one step, one predict call at a time
+        m = j % M
+        x = x0[m : m + 1]
+        for _ in range(T):
+            x = model.sample(torch.cat([x, u[m : m + 1]], -1), generator=gen)
+    sync(args.device)
+    naive_subset_s = time.perf_counter() - start
+    naive_s = naive_subset_s * (M * L) / k
+
+    print(f"\n# sampling {M} x {L} trajectories of {T} steps, model N={args.sampler_train_points}")
+    print(f"{'method':<34} {'time [s]':>10} {'predict calls':>14}")
+    print(f"{'batched (sample_trajectories)':<34} {batched_s:>10.2f} {T:>14}")
+    print(
+        f"{'naive per-trajectory loop':<34} {naive_s:>10.2f} {M * L * T:>14}   "
+        f"EXTRAPOLATED from {k} trajectories ({naive_subset_s:.2f} s) x {M * L // k}"
+    )
+    print(f"speed-up: {naive_s / batched_s:.0f}x\n")
+    record = {
+        "bench": "models",
+        "device": args.device,
+        "threads": args.threads,
+        "dtype": "float64",
+        "fit": {
+            str(n): {k: round(v, 4) if isinstance(v, float) else v for k, v in f.items()}
+            for n, f in fits.items()
+        },
+        "sampling": {
+            "pairs": M,
+            "samples_per_pair": L,
+            "horizon": T,
+            "model_train_points": args.sampler_train_points,
+            "batched_s": round(batched_s, 4),
+            "naive_s_extrapolated": round(naive_s, 4),
+            "naive_subset_trajectories": k,
+            "naive_subset_s": round(naive_subset_s, 4),
+            "speedup": round(naive_s / batched_s, 1),
+        },
+    }
+    print(json.dumps(record))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
