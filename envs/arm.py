@@ -23,6 +23,9 @@ import pathlib
 
 import mujoco
 import torch
+from torch import Tensor
+
+from ._pk_compat import build_serial_chain
 
 __all__ = [
     "HOME",
@@ -32,6 +35,7 @@ __all__ = [
     "POSITION_LIMITS",
     "TOOL_SITE",
     "VELOCITY_LIMITS",
+    "Kinematics",
     "arm_spec",
 ]
 
@@ -74,3 +78,73 @@ def arm_spec() -> mujoco.MjSpec:
         The spec of the arm alone (nq = nv = 7, nu = 14).
     """
     return mujoco.MjSpec.from_file(str(MODEL_PATH))
+
+
+class Kinematics:
+    """Forward kinematics and Jacobians of the tool site, via pytorch-kinematics.
+
+    Built from :data:`MODEL_PATH` itself (the file MuJoCo simulates), so it always agrees with
+    ``mj_kinematics`` / ``mj_jacSite``. Poses are in the arm's base frame (= world frame of the
+    model file, base at the origin, z up).
+
+    Args:
+        dtype: floating dtype of the chain and the outputs (default float64).
+        device: device of the chain and the outputs (default CPU).
+        site: name of the end frame (a site or body of the arm; default ``"tool"``).
+    """
+
+    def __init__(
+        self,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+        site: str = TOOL_SITE,
+    ):
+        if not dtype.is_floating_point:
+            raise ValueError(f"dtype: expected a floating dtype, got {dtype}")
+        self.dtype = dtype
+        self.device = torch.device("cpu" if device is None else device)
+        self.site = site
+        #: The ``pytorch_kinematics.SerialChain`` from the world body to ``site``.
+        self.chain = build_serial_chain(MODEL_PATH, site, dtype=dtype, device=self.device)
+        names = tuple(self.chain.get_joint_parameter_names())
+        if names != JOINT_NAMES:  # internal invariant of the model file
+            raise RuntimeError(f"unexpected joint order {names} in {MODEL_PATH}")
+
+    def _flat(self, q: Tensor, name: str = "q") -> tuple[Tensor, tuple[int, ...]]:
+        q = torch.as_tensor(q, dtype=self.dtype, device=self.device)
+        if q.ndim == 0 or q.shape[-1] != N_DOFS:
+            raise ValueError(f"{name}: expected shape (*, {N_DOFS}), got {tuple(q.shape)}")
+        return q.reshape(-1, N_DOFS), q.shape[:-1]
+
+    def forward(self, q: Tensor) -> Tensor:
+        """Homogeneous transform of the tool site in the base frame.
+
+        Args:
+            q: joint angles `* x 7` (e.g. `B x T x 7` trajectories).
+
+        Returns:
+            `* x 4 x 4` transforms ``[[R, p], [0, 1]]``; differentiable w.r.t. ``q``.
+        """
+        flat, batch = self._flat(q)
+        mat = self.chain.forward_kinematics(flat).get_matrix()
+        return mat.reshape(*batch, 4, 4)
+
+    __call__ = forward
+
+    def position(self, q: Tensor) -> Tensor:
+        """Tool site position in the base frame, `* x 3`."""
+        return self.forward(q)[..., :3, 3]
+
+    def jacobian(self, q: Tensor) -> Tensor:
+        """Geometric Jacobian of the tool site in the base frame.
+
+        Args:
+            q: joint angles `* x 7`.
+
+        Returns:
+            `* x 6 x 7`: rows 0..2 map joint velocities to the linear velocity of the site origin
+            (MuJoCo's ``jacp`` of ``mj_jacSite``), rows 3..5 to the angular velocity (``jacr``).
+        """
+        flat, batch = self._flat(q)
+        jac = self.chain.jacobian(flat)
+        return jac.reshape(*batch, 6, N_DOFS)

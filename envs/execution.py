@@ -1,9 +1,10 @@
 """Batched execution of desired joint trajectories on a MuJoCo model with ``mujoco.rollout``.
 
 The model is the arm of :mod:`.arm` plus whatever a task attached (tools, pucks, balls, extra
-actuators). The arm's 14 controls ``[q_des (7), qd_des (7)]`` must be the first 14 actuators
-(as they are in ``arm_spec()``); the arm joints are found through those actuators, so joint
-name prefixes and non-arm joints anywhere in ``qpos`` are fine.
+actuators). The arm's 14 servos are the actuators named ``{arm_prefix}pos1 .. pos7`` and
+``{arm_prefix}vel1 .. vel7`` (the first 14 actuators of ``arm_spec()``; ``arm_prefix`` is the
+prefix given to ``MjSpec.attach``, if any); the arm joints are found through them, so non-arm
+joints anywhere in ``qpos`` and extra actuators anywhere in ``ctrl`` are fine.
 
 Timing convention. A desired trajectory ``(q_des, qd_des)`` of shape `B x T x 7` is sampled at
 ``t_k = t_0 + k dt`` with ``dt = substeps * model.opt.timestep``. Physics step ``i`` (from time
@@ -45,7 +46,7 @@ from torchreps.warnings import NumericalWarning
 
 __all__ = ["ARM_NU", "Execution", "Executor"]
 
-#: Number of arm controls at the start of ``ctrl``: ``[q_des (7), qd_des (7)]``.
+#: Number of arm controls ``[q_des (7), qd_des (7)]``.
 ARM_NU = 14
 _N_ARM = 7
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -105,13 +106,20 @@ class Executor:
     """Executes batches of desired arm trajectories on one model with a persistent thread pool.
 
     Args:
-        model: compiled model whose first 14 actuators are the arm's position (0..6) and
-            velocity (7..13) servos, e.g. ``arm_spec()`` plus a task's scene.
+        model: compiled model containing the arm's 14 servos, e.g. ``arm_spec()`` plus a
+            task's scene.
         n_threads: worker threads of ``mujoco.rollout`` (≤ 1: run on the calling thread).
             One :class:`mujoco.MjData` per thread is created once and reused.
         substeps: physics steps per trajectory sample (``dt = substeps * timestep``).
         check_limits: check position / velocity limits before simulating.
         limit_tol: tolerance of the limit checks (rad, rad/s).
+        arm_prefix: name prefix of the arm's actuators (``MjSpec.attach(..., prefix=...)``).
+
+    Attributes:
+        arm_ctrl_idx: the 14 ``ctrl`` indices of ``[q_des, qd_des]``.
+        extra_ctrl_idx: the other ``ctrl`` indices, in model order (``extra_ctrl`` columns).
+        arm_qpos_adr, arm_qvel_adr: ``qpos`` / ``qvel`` addresses of the 7 arm joints.
+        position_limits: `7 x 2` joint ranges (rad). velocity_limits: `7` (rad/s).
     """
 
     def __init__(
@@ -121,6 +129,7 @@ class Executor:
         substeps: int = 1,
         check_limits: bool = True,
         limit_tol: float = 1e-9,
+        arm_prefix: str = "",
     ):
         if not isinstance(model, mujoco.MjModel):
             raise TypeError(f"model: expected a mujoco.MjModel, got {type(model).__name__}")
@@ -135,16 +144,15 @@ class Executor:
         self.check_limits = check_limits
         self.limit_tol = float(limit_tol)
         self.dt = substeps * float(model.opt.timestep)
-        self._arm_joints = _arm_joints(model)
-        j = self._arm_joints
-        #: qpos / qvel addresses of the 7 arm joints.
+        self.arm_ctrl_idx = _arm_actuators(model, arm_prefix)
+        self.extra_ctrl_idx = np.setdiff1d(np.arange(model.nu), self.arm_ctrl_idx)
+        j = _arm_joints(model, self.arm_ctrl_idx)
         self.arm_qpos_adr = np.asarray(model.jnt_qposadr[j], dtype=np.int64)
         self.arm_qvel_adr = np.asarray(model.jnt_dofadr[j], dtype=np.int64)
         #: Joint position limits of the arm, `7 x 2` (rad), from the model's ``jnt_range``.
         self.position_limits = torch.as_tensor(model.jnt_range[j].copy(), dtype=torch.float64)
-        #: Velocity limits, `7` (rad/s), from the velocity actuators' ``ctrlrange``.
         self.velocity_limits = torch.as_tensor(
-            model.actuator_ctrlrange[_N_ARM:ARM_NU, 1].copy(), dtype=torch.float64
+            model.actuator_ctrlrange[self.arm_ctrl_idx[_N_ARM:], 1].copy(), dtype=torch.float64
         )
         self.nstate = mujoco.mj_stateSize(model, _FULL)
         self.n_threads = n_threads
@@ -253,15 +261,15 @@ class Executor:
             arm = torch.cat([arm, target[:, -1:]], dim=1)
         nstep = arm.shape[1]
         ctrl = np.zeros((b, nstep, self.model.nu))
-        ctrl[..., :ARM_NU] = arm.numpy()
+        ctrl[..., self.arm_ctrl_idx] = arm.numpy()
         if extra_ctrl is not None:
             extra = _as_f64(extra_ctrl, "extra_ctrl").numpy()
-            if extra.shape[-1] != self.model.nu - ARM_NU:
+            n_extra = self.extra_ctrl_idx.size
+            if extra.shape[-1:] != (n_extra,):
                 raise ValueError(
-                    f"extra_ctrl: expected last dimension {self.model.nu - ARM_NU}, "
-                    f"got {extra.shape}"
+                    f"extra_ctrl: expected last dimension {n_extra}, got shape {extra.shape}"
                 )
-            ctrl[..., ARM_NU:] = extra
+            ctrl[..., self.extra_ctrl_idx] = extra
         return ctrl
 
     # ------------------------------------------------------------------ run
@@ -287,8 +295,8 @@ class Executor:
                 ``(q_des[:, 0], qd_des[:, 0])`` and the ``qpos``/``qvel`` overrides.
             qpos, qvel: joint-name overrides of the default initial state (ignored when
                 ``initial_state`` is given).
-            extra_ctrl: controls of the non-arm actuators, broadcastable to
-                `B x nstep x (nu − 14)` (default 0).
+            extra_ctrl: controls of the non-arm actuators (``extra_ctrl_idx``), broadcastable
+                to `B x nstep x (nu − 14)`, ``nstep = (T − 1) substeps + 1`` (default 0).
 
         Returns:
             The :class:`Execution` (tensors float64 on ``q_des``'s device).
@@ -373,18 +381,26 @@ class Executor:
         )
 
 
-def _arm_joints(model: mujoco.MjModel) -> np.ndarray:
-    """Joint ids driven by actuators 0..6 (position) and 7..13 (velocity); checks the layout."""
-    if model.nu < ARM_NU:
-        raise ValueError(f"model: expected at least {ARM_NU} actuators, got nu={model.nu}")
-    trn = model.actuator_trntype[:ARM_NU]
-    if np.any(trn != int(mujoco.mjtTrn.mjTRN_JOINT)):
-        raise ValueError("model: the first 14 actuators must act on joints")
-    joints = model.actuator_trnid[:ARM_NU, 0]
-    if np.any(joints[:_N_ARM] != joints[_N_ARM:]) or len(set(joints[:_N_ARM])) != _N_ARM:
+def _arm_actuators(model: mujoco.MjModel, prefix: str) -> np.ndarray:
+    """``ctrl`` indices of ``{prefix}pos1..7`` followed by ``{prefix}vel1..7``."""
+    names = [f"{prefix}pos{i}" for i in range(1, 8)] + [f"{prefix}vel{i}" for i in range(1, 8)]
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in names]
+    missing = [n for n, i in zip(names, ids, strict=True) if i < 0]
+    if missing:
         raise ValueError(
-            "model: actuators 0..6 and 7..13 must drive the same 7 distinct joints, in order"
+            f"model: no arm actuators {missing} (wrong arm_prefix={prefix!r}?); build the "
+            "model from torchreps.envs.arm.arm_spec()"
         )
+    return np.asarray(ids, dtype=np.int64)
+
+
+def _arm_joints(model: mujoco.MjModel, ctrl_idx: np.ndarray) -> np.ndarray:
+    """Joint ids driven by the arm's position and velocity servos; checks the layout."""
+    if np.any(model.actuator_trntype[ctrl_idx] != int(mujoco.mjtTrn.mjTRN_JOINT)):
+        raise ValueError("model: the arm actuators must act on joints")
+    joints = model.actuator_trnid[ctrl_idx, 0]
+    if np.any(joints[:_N_ARM] != joints[_N_ARM:]) or len(set(joints[:_N_ARM])) != _N_ARM:
+        raise ValueError("model: pos_i and vel_i must drive the same joint, 7 distinct joints")
     if np.any(model.jnt_type[joints[:_N_ARM]] != int(mujoco.mjtJoint.mjJNT_HINGE)):
         raise ValueError("model: the arm joints must be hinges")
     return np.asarray(joints[:_N_ARM])
