@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import contextlib
-import math
-import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import gpytorch
 import torch
-from linear_operator.utils.errors import NanError, NotPSDError
 from torch import Tensor
-from tqdm.auto import tqdm
 
-from torchreps.warnings import ConvergenceWarning
-
+from ._batch_gp import BatchExactGP
 from ._checks import as_tensor, check_finite, check_matrix
+from ._mll import FitResult, fit_hyperparameters
 from ._numerics import exact_solves
 from ._standardize import Standardizer
 from .base import ForwardModel
@@ -26,86 +19,6 @@ from .base import ForwardModel
 __all__ = ["FitResult", "GPForwardModel"]
 
 _FORMAT = "torchreps.models.GPForwardModel/1"
-
-
-@dataclass
-class FitResult:
-    """Outcome of one hyperparameter fit.
-
-    Attributes:
-        neg_mll: Final negative log marginal likelihood (plus negative log prior), summed over
-            outputs and divided by N, as GPyTorch's ``ExactMarginalLogLikelihood`` scales it.
-        iterations: Optimiser iterations performed.
-        evaluations: Loss evaluations performed.
-        converged: Whether the optimiser met its tolerance before ``max_iter``.
-        warm_start: Whether the fit started from the previous hyperparameters.
-        history: Loss after every evaluation.
-    """
-
-    neg_mll: float
-    iterations: int
-    evaluations: int
-    converged: bool
-    warm_start: bool
-    history: list[float] = field(default_factory=list)
-
-
-def _log_positive() -> gpytorch.constraints.Positive:
-    return gpytorch.constraints.Positive(transform=torch.exp, inv_transform=torch.log)
-
-
-class _BatchExactGP(gpytorch.models.ExactGP):
-    """Exact GP with ``batch_shape = [D]``: D independent outputs sharing one Cholesky call.
-
-    Prior per output a: f_a ~ GP(c_a, σ²_f,a exp(−½ Σ_j (x_j − x'_j)² / ℓ²_a,j)) (ARD SE), and
-    y_a = f_a(x) + ε_a with ε_a ~ N(0, σ²_n,a), all in standardised units.
-    """
-
-    def __init__(
-        self,
-        train_x: Tensor,
-        train_y: Tensor,
-        *,
-        noise_lower_bound: float,
-        use_priors: bool,
-    ) -> None:
-        num_outputs, _, num_inputs = train_x.shape
-        batch = torch.Size([num_outputs])
-        # Log-parametrised positive hyperparameters: long lengthscales (irrelevant inputs) stay
-        # well scaled for L-BFGS, unlike softplus, whose gradient flattens out as ℓ grows.
-        likelihood = gpytorch.likelihoods.GaussianLikelihood(
-            batch_shape=batch,
-            noise_constraint=gpytorch.constraints.GreaterThan(
-                noise_lower_bound, transform=torch.exp, inv_transform=torch.log
-            ),
-        )
-        super().__init__(train_x, train_y, likelihood)
-        # Median lengthscale √d·e^½ with a broad log-normal prior (log-sd √3) keeps ℓ away from
-        # 0 and ∞ in standardised units while barely constraining well-identified data.
-        lengthscale_prior = (
-            gpytorch.priors.LogNormalPrior(0.5 * math.log(num_inputs) + 0.5, math.sqrt(3.0))
-            if use_priors
-            else None
-        )
-        outputscale_prior = gpytorch.priors.LogNormalPrior(0.0, 1.5) if use_priors else None
-        self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
-        self.covar_module = gpytorch.kernels.ScaleKernel(
-            gpytorch.kernels.RBFKernel(
-                ard_num_dims=num_inputs,
-                batch_shape=batch,
-                lengthscale_prior=lengthscale_prior,
-                lengthscale_constraint=_log_positive(),
-            ),
-            batch_shape=batch,
-            outputscale_prior=outputscale_prior,
-            outputscale_constraint=_log_positive(),
-        )
-        self.covar_module.base_kernel.lengthscale = math.sqrt(num_inputs) * math.exp(0.5)
-        self.covar_module.outputscale = 1.0
-        self.likelihood.noise = max(1e-2, 10.0 * noise_lower_bound)
-
-    def forward(self, x: Tensor) -> gpytorch.distributions.MultivariateNormal:
-        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
 
 
 class GPForwardModel(ForwardModel):
@@ -194,7 +107,7 @@ class GPForwardModel(ForwardModel):
         # Training data in original units; X: shape [N, d_in], Y: shape [N, d_out] or [N].
         self.register_buffer("train_X", None)
         self.register_buffer("train_Y", None)
-        self.gp: _BatchExactGP | None = None
+        self.gp: BatchExactGP | None = None
         self.input_standardizer: Standardizer | None = None
         self.output_standardizer: Standardizer | None = None
         self.last_fit: FitResult | None = None
@@ -293,7 +206,7 @@ class GPForwardModel(ForwardModel):
         if reuse:
             self.gp.set_train_data(train_x, train_y, strict=False)
         else:
-            self.gp = _BatchExactGP(
+            self.gp = BatchExactGP(
                 train_x,
                 train_y,
                 noise_lower_bound=self.noise_lower_bound,
@@ -302,7 +215,17 @@ class GPForwardModel(ForwardModel):
         self.gp.prediction_strategy = None
         result = None
         if optimize and self.max_iter > 0:
-            result = self._optimize(self.progress if progress is None else progress, reuse)
+            result = fit_hyperparameters(
+                self.gp,
+                optimizer=self.optimizer,
+                max_iter=self.max_iter,
+                lr=self.lr,
+                tolerance=self.tolerance,
+                progress=self.progress if progress is None else progress,
+                warm=reuse,
+                max_cholesky_size=self.max_cholesky_size,
+                cholesky_max_tries=self.cholesky_max_tries,
+            )
             self.last_fit = result
         self.eval()
         return result
@@ -315,113 +238,6 @@ class GPForwardModel(ForwardModel):
                 f"take differences against, got {columns}"
             )
         return columns
-
-    def _optimize(self, progress: bool, warm: bool) -> FitResult:
-        """Minimises −log p(y | X, θ) − log p(θ) (divided by N, summed over outputs)."""
-        gp = self.gp
-        gp.train()
-        mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
-        params = [p for p in gp.parameters() if p.requires_grad]
-        history: list[float] = []
-        best = {"loss": math.inf, "state": None}
-        bar = tqdm(total=self.max_iter, desc="GP fit", disable=not progress, leave=False)
-
-        def loss_fn() -> Tensor:
-            output = gp(*gp.train_inputs)
-            return -mll(output, gp.train_targets).sum()
-
-        def closure() -> Tensor:
-            opt.zero_grad()
-            loss = loss_fn()
-            loss.backward()
-            value = float(loss.detach())
-            history.append(value)
-            if math.isfinite(value) and value < best["loss"]:
-                best["loss"] = value
-                best["state"] = {k: v.detach().clone() for k, v in gp.state_dict().items()}
-            bar.set_postfix(loss=f"{value:.4f}")
-            return loss
-
-        iterations, converged, failure = 0, False, None
-        try:
-            # Trial points of the line search may be badly conditioned; only the conditioning
-            # at the final θ is reported (below).
-            with exact_solves(
-                max_cholesky_size=self.max_cholesky_size,
-                cholesky_max_tries=self.cholesky_max_tries,
-                context="GP hyperparameter fit",
-                report=False,
-            ):
-                if self.optimizer == "lbfgs":
-                    opt = torch.optim.LBFGS(
-                        params,
-                        lr=1.0,
-                        max_iter=self.max_iter,
-                        max_eval=int(self.max_iter * 1.5) + 1,
-                        tolerance_grad=self.tolerance,
-                        tolerance_change=1e-9,
-                        history_size=20,
-                        line_search_fn="strong_wolfe",
-                    )
-                    opt.step(closure)
-                    iterations = int(opt.state[params[0]].get("n_iter", 0))
-                    bar.update(iterations)
-                    converged = iterations < self.max_iter
-                else:
-                    opt = torch.optim.Adam(params, lr=self.lr)
-                    previous = math.inf
-                    for iterations in range(1, self.max_iter + 1):  # noqa: B007
-                        opt.step(closure)
-                        value = history[-1]
-                        bar.update(1)
-                        if abs(previous - value) <= self.tolerance * max(1.0, abs(value)):
-                            converged = True
-                            break
-                        previous = value
-        except (NotPSDError, NanError) as err:
-            failure = f"{type(err).__name__}: {err}"
-        finally:
-            bar.close()
-        final_ok = all(bool(torch.isfinite(p).all()) for p in params)
-        if failure is not None or not final_ok:
-            if best["state"] is not None:
-                gp.load_state_dict(best["state"])
-            converged = False
-            warnings.warn(
-                f"GP hyperparameter fit failed ({failure or 'non-finite parameters'}); "
-                "restored the best hyperparameters seen",
-                ConvergenceWarning,
-                stacklevel=3,
-            )
-        elif not converged:
-            warnings.warn(
-                f"GP hyperparameter fit stopped at max_iter={self.max_iter} before reaching "
-                f"tolerance={self.tolerance}; increase max_iter if predictions look off",
-                ConvergenceWarning,
-                stacklevel=3,
-            )
-        final = math.nan
-        with (
-            torch.no_grad(),
-            contextlib.suppress(NotPSDError, NanError),
-            exact_solves(
-                max_cholesky_size=self.max_cholesky_size,
-                cholesky_max_tries=self.cholesky_max_tries,
-                context="GP hyperparameter fit (at the fitted hyperparameters)",
-                stacklevel=5,
-            ),
-        ):
-            final = float(loss_fn())
-        gp.eval()
-        gp.prediction_strategy = None
-        return FitResult(
-            neg_mll=float(final),
-            iterations=iterations,
-            evaluations=len(history),
-            converged=converged,
-            warm_start=warm,
-            history=history,
-        )
 
     # ------------------------------------------------------------------ prediction
     @torch.no_grad()

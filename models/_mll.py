@@ -1,0 +1,178 @@
+"""Type-II maximum likelihood for the batch GP: L-BFGS or Adam on −log p(y | X, θ) (private)."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import gpytorch
+import torch
+from linear_operator.utils.errors import NanError, NotPSDError
+from torch import Tensor
+from tqdm.auto import tqdm
+
+from torchreps.warnings import ConvergenceWarning
+
+from ._numerics import exact_solves
+
+
+@dataclass
+class FitResult:
+    """Outcome of one hyperparameter fit.
+
+    Attributes:
+        neg_mll: Final negative log marginal likelihood (plus negative log prior), summed over
+            outputs and divided by N, as GPyTorch's ``ExactMarginalLogLikelihood`` scales it.
+        iterations: Optimiser iterations performed.
+        evaluations: Loss evaluations performed.
+        converged: Whether the optimiser met its tolerance before ``max_iter``.
+        warm_start: Whether the fit started from the previous hyperparameters.
+        history: Loss after every evaluation.
+    """
+
+    neg_mll: float
+    iterations: int
+    evaluations: int
+    converged: bool
+    warm_start: bool
+    history: list[float] = field(default_factory=list)
+
+
+def fit_hyperparameters(
+    gp: gpytorch.models.ExactGP,
+    *,
+    optimizer: str,
+    max_iter: int,
+    lr: float,
+    tolerance: float,
+    progress: bool,
+    warm: bool,
+    max_cholesky_size: int,
+    cholesky_max_tries: int,
+) -> FitResult:
+    """Minimises −log p(y | X, θ) − log p(θ), divided by N and summed over the output batch.
+
+    The objective is GPyTorch's ``ExactMarginalLogLikelihood`` (R&W 2006, Eq. 2.30, plus the
+    hyperparameter log priors). A failed factorisation or non-finite θ restores the best θ seen
+    and warns with :class:`torchreps.ConvergenceWarning`, as does stopping at ``max_iter``.
+    Numerical (jitter) warnings are reported only for the final θ, not for line-search trials.
+
+    Args:
+        gp: The exact GP, conditioned on its training data; left in eval mode.
+        optimizer: ``"lbfgs"`` or ``"adam"``.
+        max_iter: Iteration budget.
+        lr: Adam step size.
+        tolerance: L-BFGS gradient tolerance; Adam's relative loss change.
+        progress: Show a tqdm bar.
+        warm: Recorded in the result (the fit started from earlier hyperparameters).
+        max_cholesky_size: Largest N solved by Cholesky.
+        cholesky_max_tries: Jitter escalations per factorisation.
+
+    Returns:
+        The :class:`FitResult`.
+    """
+    gp.train()
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
+    params = [p for p in gp.parameters() if p.requires_grad]
+    history: list[float] = []
+    best = {"loss": math.inf, "state": None}
+    bar = tqdm(total=max_iter, desc="GP fit", disable=not progress, leave=False)
+
+    def loss_fn() -> Tensor:
+        output = gp(*gp.train_inputs)
+        return -mll(output, gp.train_targets).sum()
+
+    def closure() -> Tensor:
+        opt.zero_grad()
+        loss = loss_fn()
+        loss.backward()
+        value = float(loss.detach())
+        history.append(value)
+        if math.isfinite(value) and value < best["loss"]:
+            best["loss"] = value
+            best["state"] = {k: v.detach().clone() for k, v in gp.state_dict().items()}
+        bar.set_postfix(loss=f"{value:.4f}")
+        return loss
+
+    iterations, converged, failure = 0, False, None
+    try:
+        # Trial points of the line search may be badly conditioned; only the conditioning
+        # at the final θ is reported (below).
+        with exact_solves(
+            max_cholesky_size=max_cholesky_size,
+            cholesky_max_tries=cholesky_max_tries,
+            context="GP hyperparameter fit",
+            report=False,
+        ):
+            if optimizer == "lbfgs":
+                opt = torch.optim.LBFGS(
+                    params,
+                    lr=1.0,
+                    max_iter=max_iter,
+                    max_eval=int(max_iter * 1.5) + 1,
+                    tolerance_grad=tolerance,
+                    tolerance_change=1e-9,
+                    history_size=20,
+                    line_search_fn="strong_wolfe",
+                )
+                opt.step(closure)
+                iterations = int(opt.state[params[0]].get("n_iter", 0))
+                bar.update(iterations)
+                converged = iterations < max_iter
+            else:
+                opt = torch.optim.Adam(params, lr=lr)
+                previous = math.inf
+                for iterations in range(1, max_iter + 1):  # noqa: B007
+                    opt.step(closure)
+                    value = history[-1]
+                    bar.update(1)
+                    if abs(previous - value) <= tolerance * max(1.0, abs(value)):
+                        converged = True
+                        break
+                    previous = value
+    except (NotPSDError, NanError) as err:
+        failure = f"{type(err).__name__}: {err}"
+    finally:
+        bar.close()
+    final_ok = all(bool(torch.isfinite(p).all()) for p in params)
+    if failure is not None or not final_ok:
+        if best["state"] is not None:
+            gp.load_state_dict(best["state"])
+        converged = False
+        warnings.warn(
+            f"GP hyperparameter fit failed ({failure or 'non-finite parameters'}); "
+            "restored the best hyperparameters seen",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    elif not converged:
+        warnings.warn(
+            f"GP hyperparameter fit stopped at max_iter={max_iter} before reaching "
+            f"tolerance={tolerance}; increase max_iter if predictions look off",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    final = math.nan
+    with (
+        torch.no_grad(),
+        contextlib.suppress(NotPSDError, NanError),
+        exact_solves(
+            max_cholesky_size=max_cholesky_size,
+            cholesky_max_tries=cholesky_max_tries,
+            context="GP hyperparameter fit (at the fitted hyperparameters)",
+            stacklevel=5,
+        ),
+    ):
+        final = float(loss_fn())
+    gp.eval()
+    gp.prediction_strategy = None
+    return FitResult(
+        neg_mll=float(final),
+        iterations=iterations,
+        evaluations=len(history),
+        converged=converged,
+        warm_start=warm,
+        history=history,
+    )
