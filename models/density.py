@@ -32,6 +32,23 @@ class ContextDensity(nn.Module, abc.ABC):
         super().__init__()
         self.register_buffer("_anchor", torch.zeros((), device=device, dtype=dtype))
 
+    #: Names of the buffers set by ``fit`` (``None`` before).
+    _fitted_buffers: tuple[str, ...] = ()
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Let an unfitted density accept a fitted one's state_dict: allocate its buffers first.
+        for name in self._fitted_buffers:
+            if getattr(self, name) is None and prefix + name in state_dict:
+                value = state_dict[prefix + name]
+                setattr(
+                    self,
+                    name,
+                    value.new_empty(
+                        value.shape, dtype=self._anchor.dtype, device=self._anchor.device
+                    ),
+                )
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     @property
     def dim(self) -> int:
         """Context dimension d_s (after ``fit``)."""
@@ -107,6 +124,7 @@ class GaussianContextDensity(ContextDensity):
         if not min_variance > 0:
             raise ValueError(f"min_variance must be > 0, got {min_variance}")
         self.min_variance = float(min_variance)
+        self._fitted_buffers = ("loc", "scale_tril")
         self.register_buffer("loc", None)  # m; shape [d_s]
         self.register_buffer("scale_tril", None)  # L with L Lᵀ = Σ; shape [d_s, d_s]
 
@@ -191,6 +209,7 @@ class UniformBoxContextDensity(ContextDensity):
             raise ValueError(f"min_width must be > 0, got {min_width}")
         self.margin = float(margin)
         self.min_width = float(min_width)
+        self._fitted_buffers = ("low", "high")
         self.register_buffer("low", None)  # a; shape [d_s]
         self.register_buffer("high", None)  # b; shape [d_s]
 

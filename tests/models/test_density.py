@@ -90,8 +90,6 @@ def test_errors_and_moves(cls, contexts):
         density.log_prob(torch.zeros(2, 2))
     moved = density.to(torch.float32)
     assert moved.sample(4, generator=torch.Generator().manual_seed(0)).dtype == torch.float32
-    state = moved.state_dict()
     restored = cls(dtype=torch.float32)
-    for name, value in state.items():
-        setattr(restored, name, value.clone())
+    restored.load_state_dict(moved.state_dict())
     assert_close(restored.log_prob(contexts[:3].float()), moved.log_prob(contexts[:3].float()))
