@@ -1,0 +1,193 @@
+"""Linear-Gaussian upper-level policy π(ω | s) = N(ω | a + A s, Σ) (Eq. 6 of the seed paper)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+from torch import nn
+
+from ..warnings import NumericalWarning
+
+__all__ = ["LinearGaussianPolicy"]
+
+
+def _floored_cholesky(
+    cov: torch.Tensor, min_eigenvalue: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetrise ``cov``, raise its eigenvalues to ``min_eigenvalue`` and return (Σ, L).
+
+    Working from the eigendecomposition makes the Cholesky factor exist by construction.
+    """
+    cov = 0.5 * (cov + cov.mT)
+    evals, evecs = torch.linalg.eigh(cov)
+    evals = evals.clamp_min(min_eigenvalue)
+    cov = (evecs * evals) @ evecs.mT
+    cov = 0.5 * (cov + cov.mT)
+    return cov, torch.linalg.cholesky(cov)
+
+
+class LinearGaussianPolicy(nn.Module):
+    """π(ω | s) = N(ω | a + A s, Σ); with ``context_dim = 0`` a plain Gaussian search distribution.
+
+    Args:
+        context_dim: d_s (≥ 0).
+        param_dim: d_ω (≥ 1).
+        mean: initial a, `d_ω` (zeros if ``None``).
+        cov: initial Σ, `d_ω x d_ω` (``init_std² I`` if ``None``).
+        init_std: initial standard deviation when ``cov`` is ``None``.
+        ridge: λ of the ridge penalty λ‖A‖² in :meth:`fit` (not applied to a).
+        min_eigenvalue: floor on the eigenvalues of Σ after every fit.
+        dtype, device: of the buffers.
+
+    Buffers (follow ``.to()`` and ``state_dict()``):
+        a: `d_ω`; A: `d_ω x d_s`; cov: `d_ω x d_ω`; scale_tril: Cholesky factor of cov.
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        param_dim: int,
+        mean: torch.Tensor | None = None,
+        cov: torch.Tensor | None = None,
+        init_std: float = 1.0,
+        ridge: float = 1e-6,
+        min_eigenvalue: float = 1e-10,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        if int(context_dim) < 0:
+            raise ValueError(f"context_dim must be >= 0, got {context_dim}")
+        if int(param_dim) < 1:
+            raise ValueError(f"param_dim must be >= 1, got {param_dim}")
+        if not float(init_std) > 0:
+            raise ValueError(f"init_std must be > 0, got {init_std}")
+        if float(ridge) < 0 or float(min_eigenvalue) <= 0:
+            raise ValueError("ridge must be >= 0 and min_eigenvalue > 0")
+        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        self.ridge, self.min_eigenvalue = float(ridge), float(min_eigenvalue)
+        kw = {"dtype": dtype, "device": device}
+        a = torch.zeros(param_dim, **kw) if mean is None else torch.as_tensor(mean).to(**kw)
+        if a.shape != (param_dim,):
+            raise ValueError(f"mean must have shape ({param_dim},), got {tuple(a.shape)}")
+        if cov is None:
+            cov = float(init_std) ** 2 * torch.eye(param_dim, **kw)
+        cov = torch.as_tensor(cov).to(**kw)
+        if cov.shape != (param_dim, param_dim):
+            raise ValueError(f"cov must have shape ({param_dim}, {param_dim}), got {cov.shape}")
+        cov, chol = _floored_cholesky(cov, self.min_eigenvalue)
+        self.register_buffer("a", a.clone())
+        self.register_buffer("A", torch.zeros(param_dim, context_dim, **kw))
+        self.register_buffer("cov", cov)
+        self.register_buffer("scale_tril", chol)
+
+    # -- evaluation -------------------------------------------------------------------------
+    def _contexts(self, contexts: torch.Tensor | int) -> torch.Tensor:
+        if isinstance(contexts, int):
+            if self.context_dim != 0:
+                raise ValueError("an integer batch size is only valid for context_dim = 0")
+            return self.a.new_zeros(contexts, 0)
+        if not isinstance(contexts, torch.Tensor) or contexts.shape[-1:] != (self.context_dim,):
+            shape = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
+            raise ValueError(f"contexts must have shape (..., {self.context_dim}), got {shape}")
+        return contexts.to(self.a)
+
+    def mean(self, contexts: torch.Tensor | int) -> torch.Tensor:
+        """a + A s for contexts `* x d_s` (or a batch size for context-free policies); `* x d_ω`."""
+        s = self._contexts(contexts)
+        return self.a + s @ self.A.mT
+
+    def sample(
+        self, contexts: torch.Tensor | int, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """ω ~ N(a + A s, Σ), `* x d_ω`."""
+        mu = self.mean(contexts)
+        z = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device="cpu").to(mu.device)
+        return mu + z @ self.scale_tril.mT
+
+    def log_prob(self, contexts: torch.Tensor | int, params: torch.Tensor) -> torch.Tensor:
+        """log N(ω | a + A s, Σ), `*`."""
+        mu = self.mean(contexts if not isinstance(contexts, int) else params.shape[0])
+        params = params.to(mu)
+        if params.shape[-1] != self.param_dim:
+            raise ValueError(f"params must have shape (..., {self.param_dim}), got {params.shape}")
+        diff = (params - mu).unsqueeze(-1)
+        white = torch.linalg.solve_triangular(self.scale_tril, diff, upper=False).squeeze(-1)
+        half_logdet = self.scale_tril.diagonal().log().sum()
+        log_norm = half_logdet + 0.5 * self.param_dim * math.log(2 * math.pi)
+        return -0.5 * (white**2).sum(-1) - log_norm
+
+    def entropy(self) -> torch.Tensor:
+        """Differential entropy ½ log det(2πe Σ) (the same for every context)."""
+        half_logdet = self.scale_tril.diagonal().log().sum()
+        return half_logdet + 0.5 * self.param_dim * (1.0 + math.log(2 * math.pi))
+
+    def kl(self, other: LinearGaussianPolicy, contexts: torch.Tensor | int) -> torch.Tensor:
+        """Mean over contexts of KL(π_self(·|s) ‖ π_other(·|s)) (closed form for Gaussians)."""
+        if other.param_dim != self.param_dim or other.context_dim != self.context_dim:
+            raise ValueError("other policy must have the same context_dim and param_dim")
+        diff = (other.mean(contexts) - self.mean(contexts)).unsqueeze(-1)
+        white = torch.linalg.solve_triangular(other.scale_tril, diff, upper=False).squeeze(-1)
+        trace = torch.cholesky_solve(self.cov, other.scale_tril).diagonal().sum()
+        logdet_other = other.scale_tril.diagonal().log().sum()
+        logdet = 2.0 * (logdet_other - self.scale_tril.diagonal().log().sum())
+        kl = 0.5 * (trace + (white**2).sum(-1) - self.param_dim + logdet)
+        return kl.mean()
+
+    # -- weighted maximum likelihood ----------------------------------------------------------
+    def fit(
+        self, contexts: torch.Tensor | int, params: torch.Tensor, weights: torch.Tensor
+    ) -> LinearGaussianPolicy:
+        """Weighted ML update in place (SPEC §2).
+
+        [a, A] = argmin Σ_i w_i ‖ω_i − a − A s_i‖² + λ‖A‖² (ridge on A only), then
+        Σ = Σ_i w̃_i r_i r_iᵀ / (1 − Σ_i w̃_i²) with the residuals r_i = ω_i − a − A s_i of the *new*
+        mean and w̃ the normalised weights (the unbiased weighted covariance); eigenvalues are
+        floored at ``min_eigenvalue``.
+
+        Args:
+            contexts: `n x d_s` (or n for context-free policies).
+            params: `n x d_ω`.
+            weights: `n` non-negative weights (e.g. REPS weights p_i).
+
+        Returns:
+            ``self``.
+        """
+        n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else -1
+        if n < 1 or params.shape[1] != self.param_dim:
+            raise ValueError(f"params must have shape (n, {self.param_dim}) with n >= 1")
+        s = self._contexts(n if isinstance(contexts, int) else contexts)
+        if s.shape[0] != n or s.ndim != 2:
+            raise ValueError(f"contexts must have shape ({n}, {self.context_dim})")
+        if not isinstance(weights, torch.Tensor) or weights.shape != (n,):
+            raise ValueError(f"weights must have shape ({n},)")
+        w = weights.to(self.a)
+        omega = params.to(self.a)
+        if not all(torch.isfinite(t).all() for t in (w, omega, s)):
+            raise ValueError("contexts, params and weights must be finite")
+        if (w < 0).any() or w.sum() <= 0:
+            raise ValueError("weights must be non-negative with a positive sum")
+        w = w / w.sum()
+        X = torch.cat([s.new_ones(n, 1), s], 1)  # `n x (1 + d_s)`
+        reg = torch.full((1 + self.context_dim,), self.ridge, dtype=w.dtype, device=w.device)
+        reg[0] = 0.0
+        gram = (X.T * w) @ X + torch.diag(reg)
+        beta = torch.linalg.pinv(gram, hermitian=True) @ ((X.T * w) @ omega)  # `(1+d_s) x d_ω`
+        a, A = beta[0], beta[1:].T
+        resid = omega - X @ beta
+        denom = 1.0 - (w**2).sum()
+        if denom <= 1e-12:
+            warnings.warn(
+                "all weight on one sample: the unbiased covariance is undefined; using the floor",
+                NumericalWarning,
+                stacklevel=2,
+            )
+            denom = 1.0
+        cov, chol = _floored_cholesky((resid.T * w) @ resid / denom, self.min_eigenvalue)
+        self.a.copy_(a)
+        self.A.copy_(A)
+        self.cov.copy_(cov)
+        self.scale_tril.copy_(chol)
+        return self
