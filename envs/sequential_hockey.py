@@ -16,7 +16,7 @@ Parameters per shot (14): the hitting DMP's final joint positions (7, rad) and v
 (7, rad/s); its time scale is fixed to the demonstration's.
 
 Physics chosen for the intended structure (SPEC §7): the control puck slides easily
-(μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes quickly (μ_T = 0.2, 0.4 kg);
+(μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes faster (μ_T = 0.1, 0.4 kg);
 restitution 0.8. A head-on impact gives the target ``v_T = m_c (1 + e) / (m_c + m_T) v_c =
 0.36 v_c`` and it stops after ``v_T² / (2 μ_T g)``; the stick's speed is bounded by the arm's joint
 velocity limits, so every shot moves the target a bounded distance and zone 3 is out of reach
@@ -34,7 +34,7 @@ from torchreps.primitives import ParamLayout
 from . import _hockey_common as hc
 from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
 from .base import ContextualTask, SequentialTask
-from .hockey import HockeyShooter
+from .hockey import CTRL_START, HockeyShooter, hit_demonstration
 
 __all__ = ["ZONES", "EpisodicSequentialHockey", "SequentialHockey", "zone_reward"]
 
@@ -82,11 +82,11 @@ class SequentialHockey(SequentialTask):
         movement_duration: float = 0.5,
         n_basis: int = 20,
         ctrl_friction: float = 0.02,
-        target_friction: float = 0.2,
+        target_friction: float = 0.1,
         ctrl_mass: float = 0.1,
         target_mass: float = 0.4,
         restitution: float = 0.8,
-        demo_speed: float = 1.4,
+        demo_speed: float = 1.8,
         invalid_penalty: float = 1.0,
         n_threads: int | None = None,
     ) -> None:
@@ -199,6 +199,14 @@ class SequentialHockey(SequentialTask):
         return zone_reward(self._target)
 
     # ------------------------------------------------------------------ helpers
+
+    def aimed_params(self, target_xy: tuple[float, float], speed: float) -> torch.Tensor:
+        """A hand-made shot (14) at a target position: the contact pose and velocity of
+        :func:`~.hockey.hit_demonstration` aimed at ``target_xy`` with mallet ``speed`` (m/s),
+        executed with this task's fixed rest pose, shape weights and time scale."""
+        aim = np.asarray(target_xy, dtype=np.float64) - np.asarray(CTRL_START)
+        demo = hit_demonstration(self.model, CTRL_START, aim, speed, dt=self.shooter.dt)
+        return torch.cat([torch.from_numpy(demo.q_hit), torch.from_numpy(demo.qd_hit)])
 
     def run_episodes(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
         """Run whole episodes with one parameter vector per shot.

@@ -1,0 +1,445 @@
+"""Robot tetherball (SPEC §7; Daniel, Neumann, Peters, AISTATS 2012, Sec. 4.3).
+
+Geometry (metres, robot base frame, z up, the floor is z = 0):
+
+* a pole of radius 2.5 cm stands at ``POLE_XY = (1.0, 0.0)`` and is 1.6 m high; the string is
+  fixed at the top of its axis, ``(1.0, 0.0, 1.6)``;
+* the string (length 1.0 m) is modelled as a massless taut rod on a ball joint at that point,
+  so the ball (radius 8 cm, 0.3 kg) moves on a sphere around it; the string's wrapping around
+  the thin pole is not modelled (it would shorten the string by 2π · 2.5 cm per turn);
+* at the start the ball hangs at rest leaning against the pole on the robot's side (azimuth
+  π around the pole, string tilted by asin(0.105) = 6°);
+* a round paddle (radius 10 cm, face normal along the flange's y axis) on a 15 cm handle is
+  mounted on the arm's flange; paddle–ball and pole–ball impacts are frictionless with
+  restitution 0.7 and 0.5.
+
+Movement (29 parameters, :attr:`Tetherball.layout`): a swing-in DMP from the rest pose to
+(g₁, ġ₁) (7 + 7), a waiting time w ∈ [0, 1] s during which the swing-in DMP brakes and holds,
+and a hitting DMP from the state reached at ``T₁ + w`` to (g₂, ġ₂) (7 + 7). Both DMPs have
+fixed durations and shape weights imitated from the demonstration.
+
+Return: with φ(t) the ball's unwrapped azimuth around the pole, the ball *passes the opposite
+side* when ``|φ(t) − φ(0)| ≥ π`` first; the return is then the ball's speed at that moment (m/s,
+``speed_scale`` times it). Otherwise a shaped penalty ``−(1 − max_t |φ(t) − φ(0)| / π)`` ∈
+[−1, 0]. Parameters outside the joint limits are not simulated and get
+``−invalid_penalty · (1 + excess)``. ``Δφ > 0`` (counter-clockwise seen from above: the ball
+first swings to the robot's right, −y) is ``winding = +1``; the mirror image ``−1`` is the
+other solution. The scene and the rest pose are mirror-symmetric about the x–z plane, so
+:func:`mirror_params` maps a solution of one winding onto one of the other.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import torch
+
+from torchreps.primitives import DMP, ParamLayout
+
+from . import _hockey_common as hc
+from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS, arm_spec
+from .base import ContextualTask
+from .execution import Executor
+
+__all__ = ["POLE_XY", "Tetherball", "mirror_params"]
+
+#: Pole position on the floor (m).
+POLE_XY = (1.0, 0.0)
+POLE_HEIGHT = 1.6
+POLE_RADIUS = 0.025
+STRING_LENGTH = 1.0
+BALL_RADIUS = 0.08
+BALL_MASS = 0.3
+PADDLE_RADIUS = 0.1
+PADDLE_HALF_THICKNESS = 0.01
+HANDLE_LENGTH = 0.15
+#: Joints about the arm's vertical-in-zero-pose axes (z); negated by the x–z mirror.
+_MIRROR_SIGN = torch.tensor([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0], dtype=torch.float64)
+
+
+def mirror_params(params: torch.Tensor) -> torch.Tensor:
+    """Mirror ω (`* x 29`) about the x–z plane: joints 1, 3, 5, 7 (z axes) change sign."""
+    sign = torch.cat(
+        [_MIRROR_SIGN, _MIRROR_SIGN, torch.ones(1, dtype=torch.float64), _MIRROR_SIGN, _MIRROR_SIGN]
+    )
+    return params * sign.to(params)
+
+
+def build_tetherball_model(
+    paddle_restitution: float = 0.7, pole_restitution: float = 0.5, timestep: float = 0.002
+) -> mujoco.MjModel:
+    """Compile arm + paddle + pole + tethered ball (ball joint ``tether`` after the arm's 7)."""
+    spec = arm_spec()
+    spec.option.timestep = timestep
+    tool = spec.site("tool")
+    paddle = tool.parent.add_body(name="paddle", pos=list(tool.pos), gravcomp=1.0)
+    paddle.add_geom(
+        name="handle",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[0, 0, 0, 0, 0, HANDLE_LENGTH],
+        size=[0.012, 0, 0],
+        mass=0.1,
+        rgba=[0.2, 0.2, 0.2, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    centre = [0.0, 0.0, HANDLE_LENGTH + PADDLE_RADIUS]
+    # Cylinder axis (its z) along the flange's y axis: the paddle's face normal. In the
+    # mirror-symmetric poses (joints 1, 3, 5, 7 at zero) the flange's y axis is the world's ±y.
+    face = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
+    paddle.add_geom(
+        name="paddle",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=centre,
+        quat=face,
+        size=[PADDLE_RADIUS, PADDLE_HALF_THICKNESS, 0],
+        mass=0.2,
+        rgba=[0.1, 0.5, 0.1, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    paddle.add_site(name="paddle_center", pos=centre, quat=face, size=[0.01, 0, 0])
+
+    wb = spec.worldbody
+    wb.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[3, 3, 0.1],
+        rgba=[0.8, 0.8, 0.8, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    wb.add_geom(
+        name="pole",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[*POLE_XY, 0.5 * POLE_HEIGHT],
+        size=[POLE_RADIUS, 0.5 * POLE_HEIGHT, 0],
+        rgba=[0.6, 0.6, 0.6, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    tether = wb.add_body(name="tether", pos=[*POLE_XY, POLE_HEIGHT])
+    tether.add_joint(name="tether", type=mujoco.mjtJoint.mjJNT_BALL, damping=1e-3)
+    tether.add_geom(
+        name="string",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[0, 0, 0, 0, 0, -(STRING_LENGTH - BALL_RADIUS)],
+        size=[0.004, 0, 0],
+        mass=1e-4,
+        rgba=[0.9, 0.9, 0.8, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    tether.add_geom(
+        name="ball",
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        pos=[0, 0, -STRING_LENGTH],
+        size=[BALL_RADIUS, 0, 0],
+        mass=BALL_MASS,
+        rgba=[0.95, 0.8, 0.1, 1],
+        contype=0,
+        conaffinity=0,
+    )
+    tether.add_site(name="ball", pos=[0, 0, -STRING_LENGTH], size=[0.01, 0, 0])
+    hc.add_contact_pair(
+        spec, "paddle", "ball", solref=hc.restitution_solref(paddle_restitution, 0.016, timestep)
+    )
+    hc.add_contact_pair(
+        spec, "pole", "ball", solref=hc.restitution_solref(pole_restitution, 0.016, timestep)
+    )
+    spec.add_sensor(
+        name="ball_pos",
+        type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        objname="ball",
+    )
+    spec.add_sensor(
+        name="ball_vel",
+        type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        objname="ball",
+    )
+    return spec.compile()
+
+
+def _ball_rest() -> np.ndarray:
+    """Ball centre at rest, leaning against the pole on the robot's side (m)."""
+    tilt = math.asin((POLE_RADIUS + BALL_RADIUS) / STRING_LENGTH)
+    return np.array(
+        [
+            POLE_XY[0] - STRING_LENGTH * math.sin(tilt),
+            POLE_XY[1],
+            POLE_HEIGHT - STRING_LENGTH * math.cos(tilt),
+        ]
+    )
+
+
+def _tether_quat() -> np.ndarray:
+    """Ball-joint orientation of the resting ball (rotation about y by the string's tilt)."""
+    tilt = math.asin((POLE_RADIUS + BALL_RADIUS) / STRING_LENGTH)
+    return np.array([math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0])
+
+
+class Tetherball(ContextualTask):
+    """Robot tetherball: no context, 29 parameters, two solutions (module docstring).
+
+    Args:
+        duration: simulated time per episode (s).
+        swing_duration: duration of the swing-in DMP (s).
+        hit_speed: paddle speed (m/s) of the demonstrated hit.
+        backswing: distance (m) the demonstrated hit accelerates over.
+        max_wait: upper bound of the waiting time (s).
+        n_basis: basis functions per joint of each DMP.
+        speed_scale: return per m/s of ball speed on the opposite side.
+        invalid_penalty: returns outside the joint limits are ``−invalid_penalty · (1 + excess)``.
+        n_threads: rollout threads.
+    """
+
+    context_dim = 0
+    param_dim = 29
+    #: ω: swing-in goal and goal velocity, waiting time (s), hitting goal and goal velocity.
+    layout = ParamLayout(
+        [
+            ("goal_1", N_DOFS),
+            ("goal_vel_1", N_DOFS),
+            ("wait", 1),
+            ("goal_2", N_DOFS),
+            ("goal_vel_2", N_DOFS),
+        ]
+    )
+    #: Symmetric rest pose of the arm (paddle in front of the robot, face down, clear of the ball).
+    q_rest = torch.tensor([0.0, -0.2, 0.0, 1.5, 0.0, 0.5, 0.0], dtype=torch.float64)
+
+    def __init__(
+        self,
+        duration: float = 3.0,
+        swing_duration: float = 0.8,
+        hit_speed: float = 2.0,
+        backswing: float = 0.35,
+        max_wait: float = 1.0,
+        n_basis: int = 20,
+        speed_scale: float = 1.0,
+        invalid_penalty: float = 2.0,
+        n_threads: int | None = None,
+    ) -> None:
+        for name, value in (
+            ("duration", duration),
+            ("swing_duration", swing_duration),
+            ("hit_speed", hit_speed),
+            ("backswing", backswing),
+            ("speed_scale", speed_scale),
+            ("invalid_penalty", invalid_penalty),
+        ):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
+        if not max_wait >= 0:
+            raise ValueError(f"max_wait must be >= 0, got {max_wait}")
+        self.model = build_tetherball_model()
+        self.dt = float(self.model.opt.timestep)
+        self.duration = float(duration)
+        self.max_wait = float(max_wait)
+        self.speed_scale = float(speed_scale)
+        self.invalid_penalty = float(invalid_penalty)
+        self.n_steps = round(duration / self.dt)
+        self.executor = Executor(self.model, n_threads=2 if n_threads is None else n_threads)
+        self._tether = int(self.model.jnt_qposadr[self.model.joint("tether").id])
+
+        # Demonstration: the "left" hit (ball pushed to +y, winding −1). Contact pose: paddle
+        # face (normal +y) touching the resting ball; contact velocity hit_speed along +y.
+        ball = _ball_rest()
+        contact = ball - np.array([0.0, BALL_RADIUS + PADDLE_HALF_THICKNESS, 0.0])
+        # Turning the base joint alone keeps the flange's y axis horizontal and tangential to
+        # the circle about the base, so the contact pose is reached with joints 3, 5, 7 at zero.
+        q1 = math.atan2(contact[1], contact[0])
+        seed = self.q_rest.numpy().copy()
+        seed[0] = q1
+        normal = np.array([-math.sin(q1), math.cos(q1), 0.0])
+        q_hit = hc.solve_ik(self.model, "paddle_center", contact, normal, seed)
+        data = mujoco.MjData(self.model)
+        data.qpos[:N_DOFS] = q_hit
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_comPos(self.model, data)
+        jacp = np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, data, jacp, None, self.model.site("paddle_center").id)
+        w = np.diag(VELOCITY_LIMITS.numpy())
+        target_vel = np.array([0.0, hit_speed, 0.0])
+        qd_hit = w @ np.linalg.lstsq(jacp[:, :N_DOFS] @ w, target_vel, rcond=None)[0]
+        hit_time = 2.0 * backswing / hit_speed
+        q_windup = q_hit - 0.5 * hit_time * qd_hit
+        self.demo = {
+            "q_hit": q_hit,
+            "qd_hit": qd_hit,
+            "q_windup": q_windup,
+            "hit_time": hit_time,
+            "wait": 0.3,
+        }
+        rest = self.q_rest.numpy()
+        zeros = np.zeros(N_DOFS)
+        swing_demo = hc.minimum_jerk_hit(rest, q_windup, zeros, swing_duration, self.dt)
+        hit_demo = hc.minimum_jerk_hit(q_windup, q_hit, qd_hit, hit_time, self.dt)
+        # DMP 1 covers the swing-in and the longest wait; DMP 2 the hit and its braking.
+        self.dmp_1 = DMP(
+            N_DOFS, n_basis, swing_duration, self.dt, horizon=swing_duration + max_wait
+        )
+        self.dmp_2 = DMP(N_DOFS, n_basis, hit_time, self.dt, horizon=hit_time + 0.5)
+        self.dmp_1.weights.copy_(self.dmp_1.imitate(torch.from_numpy(swing_demo)))
+        self.dmp_2.weights.copy_(self.dmp_2.imitate(torch.from_numpy(hit_demo)))
+        # Demonstrated amplitudes g − y(0) per joint, for the spatial scaling of the forcing term.
+        self._amp_1 = torch.from_numpy(q_windup - rest)
+        self._amp_2 = torch.from_numpy(q_hit - q_windup)
+        self.swing_duration = float(swing_duration)
+
+    # ------------------------------------------------------------------ protocol
+
+    @property
+    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Goals within the joint ranges, goal velocities within the limits, 0 ≤ w ≤ max_wait."""
+        wait_lo = torch.zeros(1, dtype=torch.float64)
+        wait_hi = torch.full((1,), self.max_wait, dtype=torch.float64)
+        lo = torch.cat(
+            [-POSITION_LIMITS, -VELOCITY_LIMITS, wait_lo, -POSITION_LIMITS, -VELOCITY_LIMITS]
+        )
+        hi = torch.cat(
+            [POSITION_LIMITS, VELOCITY_LIMITS, wait_hi, POSITION_LIMITS, VELOCITY_LIMITS]
+        )
+        return lo, hi
+
+    def initial_params(self) -> torch.Tensor:
+        """The demonstration's ω (a hit to the left, winding −1)."""
+        d = self.demo
+        return torch.from_numpy(
+            np.concatenate([d["q_windup"], np.zeros(N_DOFS), [d["wait"]], d["q_hit"], d["qd_hit"]])
+        )
+
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The task has no context: an `n x 0` tensor."""
+        if not isinstance(n, int) or isinstance(n, bool) or n < 0:
+            raise ValueError(f"n must be a non-negative int, got {n!r}")
+        return torch.zeros(n, 0, dtype=torch.float64)
+
+    def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """Returns `n` of one batched rollout (module docstring)."""
+        return self.rollout(contexts, params)["return"]
+
+    # ------------------------------------------------------------------ episodes
+
+    @staticmethod
+    def _scaled_weights(
+        weights: torch.Tensor, amplitude: torch.Tensor, demo_amplitude: torch.Tensor
+    ) -> torch.Tensor:
+        """Spatially scaled shape weights `n x 7 x n_basis`: the demonstration's forcing term
+        times ``(g − y₀) / (g − y₀)_demo`` per joint (Ijspeert et al. 2013, Sec. 2.1.3), clipped
+        to ±5 and zero for joints the demonstration hardly moves (< 0.01 rad)."""
+        moved = demo_amplitude.abs() > 1e-2
+        scale = torch.where(moved, amplitude / torch.where(moved, demo_amplitude, 1.0), 0.0)
+        return weights * scale.clamp(-5.0, 5.0)[..., None]
+
+    def desired_trajectory(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Joint positions and velocities `n x (n_steps + 1) x 7` of swing-in, wait and hit.
+
+        The forcing terms are scaled with the movement amplitude, so the parameterisation is
+        equivariant under the x–z mirror: ``mirror_params(ω)`` executes the mirror image of
+        ω's movement (the rest pose is symmetric), and both windings are equally representable.
+        """
+        p = self.layout.split(params)
+        n = params.shape[0]
+        rest = self.q_rest.expand(n, N_DOFS)
+        w1 = self._scaled_weights(self.dmp_1.weights, p["goal_1"] - rest, self._amp_1)
+        q1, qd1, _ = self.dmp_1.trajectory(
+            rest, torch.zeros(n, N_DOFS, dtype=torch.float64), p["goal_1"], p["goal_vel_1"], 1.0, w1
+        )
+        wait = p["wait"][:, 0].clamp(0.0, self.max_wait)
+        k2 = torch.round((self.swing_duration + wait) / self.dt).long()  # hit starts, `n`
+        k2 = k2.clamp(max=q1.shape[1] - 1)
+        rows = torch.arange(n)
+        start_2 = q1[rows, k2]
+        w2 = self._scaled_weights(self.dmp_2.weights, p["goal_2"] - start_2, self._amp_2)
+        q2, qd2, _ = self.dmp_2.trajectory(
+            start_2, qd1[rows, k2], p["goal_2"], p["goal_vel_2"], 1.0, w2
+        )
+        k = torch.arange(self.n_steps + 1)
+        i1 = k.clamp(max=q1.shape[1] - 1).expand(n, -1)
+        i2 = (k[None] - k2[:, None]).clamp(0, q2.shape[1] - 1)
+        hold1 = (k[None] >= q1.shape[1])[..., None]
+        hold2 = ((k[None] - k2[:, None]) >= q2.shape[1])[..., None]
+        before = (k[None] < k2[:, None])[..., None]
+
+        def take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+            return torch.gather(x, 1, idx[..., None].expand(-1, -1, N_DOFS))
+
+        q = torch.where(before, take(q1, i1), take(q2, i2))
+        qd = torch.where(
+            before,
+            torch.where(hold1, 0.0, take(qd1, i1)),
+            torch.where(hold2, 0.0, take(qd2, i2)),
+        )
+        return q, qd
+
+    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Run the episodes and return returns and per-episode information.
+
+        Returns:
+            dict with ``return`` `n`; ``valid`` `n` (within the joint limits, simulated,
+            stable); ``limit_excess`` `n`; ``ball_path`` `n x T x 3` and ``ball_speed``
+            `n x T` (m, m/s at every physics step; NaN where not simulated); ``azimuth`` `n x T`
+            (unwrapped φ(t) − φ(0), rad); ``passed`` `n` (reached the opposite side);
+            ``pass_time`` `n` (s, NaN if not); ``pass_speed`` `n` (m/s, NaN if not);
+            ``winding`` `n` (+1 counter-clockwise from above, −1 clockwise, 0 none);
+            ``max_azimuth`` `n`; ``hit_time`` `n` (first paddle–ball contact... approximated by
+            the first ball motion > 5 cm/s, s).
+        """
+        if not isinstance(contexts, torch.Tensor) or not isinstance(params, torch.Tensor):
+            raise TypeError("contexts and params must be torch.Tensor")
+        if params.ndim != 2 or params.shape[1] != self.param_dim:
+            raise ValueError(
+                f"params must have shape (n, {self.param_dim}), got {tuple(params.shape)}"
+            )
+        if contexts.ndim != 2 or contexts.shape != (params.shape[0], 0):
+            raise ValueError(
+                f"contexts must have shape ({params.shape[0]}, 0), got {tuple(contexts.shape)}"
+            )
+        params = params.detach().to("cpu", torch.float64)
+        n = params.shape[0]
+        q_des, qd_des = self.desired_trajectory(params)
+        quat = torch.from_numpy(_tether_quat()).expand(n, 4)
+        state0 = self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos={"tether": quat})
+        res = self.executor.run(q_des, qd_des, initial_state=state0)
+        ball = self.executor.sensor(res, "ball_pos")
+        vel = self.executor.sensor(res, "ball_vel")
+        speed = vel.norm(dim=-1)
+        rel = ball[..., :2] - torch.tensor(POLE_XY, dtype=torch.float64)
+        phi = torch.atan2(rel[..., 1], rel[..., 0])
+        dphi = torch.remainder(phi.diff(dim=1) + math.pi, 2 * math.pi) - math.pi
+        azimuth = torch.cat([torch.zeros(n, 1, dtype=torch.float64), dphi.cumsum(1)], dim=1)
+        crossed = azimuth.abs() >= math.pi
+        passed = crossed.any(dim=1)
+        first = crossed.to(torch.int8).argmax(dim=1)
+        rows = torch.arange(n)
+        pass_speed = torch.where(passed, speed[rows, first], float("nan"))
+        pass_time = torch.where(passed, res.time[first], float("nan"))
+        winding = torch.where(passed, torch.sign(azimuth[rows, first]), 0.0)
+        max_az = azimuth.abs().nan_to_num(0.0).amax(dim=1)
+        shaped = -(1.0 - max_az / math.pi).clamp(min=0.0)
+        reward = torch.where(passed, self.speed_scale * pass_speed, shaped)
+        excess = res.position_excess + res.velocity_excess
+        penalty = -self.invalid_penalty * (1.0 + excess.clamp(max=10.0))
+        moving = speed > 0.05
+        hit_time = torch.where(
+            moving.any(1), res.time[moving.to(torch.int8).argmax(1)], float("nan")
+        )
+        return {
+            "return": torch.where(res.ok, reward, penalty),
+            "valid": res.ok,
+            "limit_excess": excess,
+            "ball_path": ball,
+            "ball_speed": speed,
+            "azimuth": azimuth,
+            "passed": passed & res.ok,
+            "pass_time": pass_time,
+            "pass_speed": pass_speed,
+            "winding": winding,
+            "max_azimuth": max_az,
+            "hit_time": hit_time,
+        }
