@@ -5,16 +5,25 @@ Build a task by name with :func:`make`; :func:`registered` lists the names.
 
 from .analytic import ContextualRosenbrock, LinearQuadratic
 from .base import ContextualTask, SequentialTask
+from .hockey import HockeyTargetShooting
 from .registry import make, register, registered
+from .sequential_hockey import SequentialHockey
+from .tetherball import Tetherball
 
 register("linear-quadratic", LinearQuadratic)
 register("rosenbrock", ContextualRosenbrock)
+register("hockey", HockeyTargetShooting)
+register("sequential-hockey", SequentialHockey)
+register("tetherball", Tetherball)
 
 __all__ = [
     "ContextualRosenbrock",
     "ContextualTask",
+    "HockeyTargetShooting",
     "LinearQuadratic",
+    "SequentialHockey",
     "SequentialTask",
+    "Tetherball",
     "make",
     "register",
     "registered",
