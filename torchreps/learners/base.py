@@ -58,7 +58,7 @@ class Learner(ABC):
 
     @abstractmethod
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Sample parameters ω ~ π(ω | s) for `n x context_dim` contexts; returns `n x param_dim`."""
+        """Sample ω ~ π(ω | s) for `n x context_dim` contexts; returns `n x param_dim`."""
 
     @abstractmethod
     def tell(

@@ -1,0 +1,99 @@
+"""Train a contextual policy-search learner on a task, logging to TensorBoard.
+
+    python scripts/train.py --task linear-quadratic --iterations 30
+    tensorboard --logdir runs
+
+Runs go to ``runs/{task}__{algo}__{seed}__{time}``; pass ``--run-dir`` of an existing run to
+resume it from its checkpoint.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import tyro
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+import torchreps
+from torchreps import envs
+from torchreps.training import train
+
+
+@dataclass
+class Args:
+    task: str = "linear-quadratic"
+    """task name (see torchreps.envs.registered())"""
+    algo: str = "creps"
+    """learner: creps (contextual REPS) or reps (episodic REPS, ignores the context)"""
+    iterations: int = 30
+    """number of policy updates"""
+    samples: int = 50
+    """episodes per update"""
+    epsilon: float = 0.5
+    """KL bound per update"""
+    features: str = "linear"
+    """value-function features for creps: constant, linear, quadratic, rbf"""
+    history: int = 1
+    """number of past iterations whose samples are reused"""
+    init_std: float = 1.0
+    """initial exploration standard deviation (in units of the task's parameters)"""
+    seed: int = 0
+    """random seed of contexts and exploration"""
+    run_dir: str | None = None
+    """run folder (default: runs/{task}__{algo}__{seed}__{time}); an existing one is resumed"""
+    device: str = "cpu"
+    """torch device of the learner"""
+
+
+def main(args: Args) -> None:
+    task = envs.make(args.task)
+    default_dir = f"runs/{args.task}__{args.algo}__{args.seed}__{int(time.time())}"
+    run_dir = Path(args.run_dir or default_dir)
+    writer = SummaryWriter(str(run_dir))
+    table = "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items())
+    writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
+
+    init_mean = task.initial_params()
+    common = {
+        "epsilon": args.epsilon,
+        "history": args.history,
+        "init_mean": init_mean,
+        "init_std": args.init_std,
+        "device": args.device,
+    }
+    if args.algo == "creps":
+        learner = torchreps.ContextualREPS(
+            task.context_dim, task.param_dim, features=args.features, **common
+        )
+    elif args.algo == "reps":
+        learner = torchreps.REPS(task.param_dim, **common)
+    else:
+        raise ValueError(f"unknown algo {args.algo!r}; valid: creps, reps")
+
+    bar = tqdm(total=args.iterations, desc=f"{args.algo} on {args.task}", unit="it")
+
+    def progress(it: int, info: dict[str, float]) -> None:
+        bar.n = it + 1
+        bar.set_postfix(ret=f"{info['mean_return']:.4g}", kl=f"{info['kl']:.3f}")
+        bar.refresh()
+
+    train(
+        learner,
+        task,
+        args.iterations,
+        args.samples,
+        seed=args.seed,
+        checkpoint_path=run_dir / "checkpoint.pt",
+        log=writer.add_scalar,
+        progress=progress,
+    )
+    bar.close()
+    writer.close()
+    print(f"run saved to {run_dir} (tensorboard --logdir {run_dir.parent})")
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

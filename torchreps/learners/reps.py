@@ -1,0 +1,185 @@
+"""Episodic and contextual REPS learners (SPEC §3; Eq. 2–6 of the seed paper).
+
+One update: append the batch to the sample set q (the last ``history`` iterations), solve the
+dual for the weights p_i (:func:`~torchreps.duals.solve_creps`), and refit the linear-Gaussian
+policy by weighted maximum likelihood on (s_i, ω_i, p_i).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from ..duals import solve_creps
+from ..features import FeatureMap, make_features
+from ..policies import LinearGaussianPolicy
+from .base import Learner, SampleBuffer
+
+__all__ = ["REPS", "ContextualREPS"]
+
+
+class ContextualREPS(Learner):
+    """Contextual REPS with a linear-Gaussian upper-level policy.
+
+    Args:
+        context_dim: d_s.
+        param_dim: d_ω.
+        epsilon: KL bound ε per update.
+        features: value-function features φ(s): a name (``"linear"``, ``"quadratic"``,
+            ``"rbf"``, ``"constant"``), a :class:`~torchreps.features.FeatureMap` or a callable.
+        history: H, the number of past iterations whose samples form q.
+        init_mean: initial policy offset a (`d_ω`), e.g. a task's demonstration parameters.
+        init_std: initial exploration standard deviation (scalar or `d_ω`).
+        policy_ridge: ridge λ on A in the weighted ML fit.
+        dual_ridge: ridge ρ on θ in the dual.
+        min_eigenvalue: covariance eigenvalue floor of the policy.
+        dtype, device: of the policy and of all computations.
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        param_dim: int,
+        epsilon: float = 0.5,
+        features: str | FeatureMap | Callable[[torch.Tensor], torch.Tensor] = "linear",
+        history: int = 1,
+        init_mean: torch.Tensor | None = None,
+        init_std: float | torch.Tensor = 1.0,
+        policy_ridge: float = 1e-6,
+        dual_ridge: float = 0.0,
+        min_eigenvalue: float = 1e-10,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if not float(epsilon) > 0:
+            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        self.epsilon = float(epsilon)
+        self.features = make_features(features)
+        self.dual_ridge = float(dual_ridge)
+        std = torch.as_tensor(init_std, dtype=dtype).expand(self.param_dim)
+        if not (std > 0).all():
+            raise ValueError(f"init_std must be > 0, got {init_std}")
+        self.policy = LinearGaussianPolicy(
+            self.context_dim,
+            self.param_dim,
+            mean=init_mean,
+            cov=torch.diag(std**2),
+            ridge=policy_ridge,
+            min_eigenvalue=min_eigenvalue,
+            dtype=dtype,
+            device=device,
+        )
+        self.buffer = SampleBuffer(history)
+        self.iteration = 0
+
+    @property
+    def device(self) -> torch.device:
+        return self.policy.a.device
+
+    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.policy.sample(contexts, generator=generator)
+
+    def _check_batch(self, contexts, params, returns) -> tuple[torch.Tensor, ...]:
+        ref = self.policy.a
+        if not isinstance(params, torch.Tensor) or params.ndim != 2:
+            raise ValueError(f"params must have shape (n, {self.param_dim})")
+        n = params.shape[0]
+        if n == 0:
+            raise ValueError("params is an empty batch; tell() needs at least one episode")
+        if params.shape[1] != self.param_dim:
+            raise ValueError(f"params must have shape (n, {self.param_dim}), got {params.shape}")
+        if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, self.context_dim):
+            got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
+            raise ValueError(f"contexts must have shape ({n}, {self.context_dim}), got {got}")
+        returns = torch.as_tensor(returns)
+        if returns.shape != (n,):
+            raise ValueError(f"returns must have shape ({n},), got {tuple(returns.shape)}")
+        if not torch.isfinite(returns).all():
+            raise ValueError("returns contains NaN/inf; every episode needs a finite return")
+        return contexts.to(ref), params.to(ref), returns.to(ref)
+
+    def tell(
+        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
+    ) -> dict[str, float]:
+        """One REPS update. Returns ``kl`` (achieved dual KL), ``eta``, ``entropy`` (of the new
+        policy), ``mean_return`` (of this batch), ``policy_kl`` (mean KL(new ‖ old) over the
+        sample contexts), ``converged``, ``iterations``, ``samples``."""
+        contexts, params, returns = self._check_batch(contexts, params, returns)
+        self.buffer.add(contexts, params, returns)
+        s, omega, r = self.buffer.data()
+        phi = self.features.fit(s)(s)
+        result = solve_creps(r, phi, self.epsilon, ridge=self.dual_ridge)
+        old = copy.deepcopy(self.policy)
+        self.policy.fit(s, omega, result.weights)
+        self.iteration += 1
+        return {
+            "kl": float(result.kl),
+            "eta": float(result.eta),
+            "entropy": float(self.policy.entropy()),
+            "mean_return": float(returns.mean()),
+            "policy_kl": float(self.policy.kl(old, s)),
+            "converged": float(result.converged),
+            "iterations": float(result.iterations),
+            "samples": float(len(r)),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "iteration": self.iteration,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.iteration = int(state["iteration"])
+
+
+class REPS(ContextualREPS):
+    """Episodic REPS: one Gaussian search distribution N(a, Σ) over ω, blind to any context.
+
+    ``ask`` takes a batch size or a context tensor of any width (only its length is used) and
+    ``tell`` ignores the contexts, so the same object runs context-free tasks and serves as the
+    context-blind baseline on contextual ones. The dual is the episodic one.
+    """
+
+    def __init__(
+        self,
+        param_dim: int,
+        epsilon: float = 0.5,
+        history: int = 1,
+        init_mean: torch.Tensor | None = None,
+        init_std: float | torch.Tensor = 1.0,
+        min_eigenvalue: float = 1e-10,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__(
+            0,
+            param_dim,
+            epsilon=epsilon,
+            features="constant",
+            history=history,
+            init_mean=init_mean,
+            init_std=init_std,
+            min_eigenvalue=min_eigenvalue,
+            dtype=dtype,
+            device=device,
+        )
+
+    def ask(
+        self, contexts: torch.Tensor | int, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        n = contexts if isinstance(contexts, int) else int(torch.as_tensor(contexts).shape[0])
+        return self.policy.sample(n, generator=generator)
+
+    def tell(
+        self, contexts: torch.Tensor | None, params: torch.Tensor, returns: torch.Tensor
+    ) -> dict[str, float]:
+        n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
+        return super().tell(self.policy.a.new_zeros(n, 0), params, returns)
