@@ -47,6 +47,10 @@ class GPForwardModel(ForwardModel):
         use_priors: Put log-normal priors on lengthscales and signal variances.
         warm_start: Start refits from the last hyperparameters when the dimensions match.
         min_points: Fewest training points accepted.
+        max_fit_points: If set and N exceeds it, θ is fitted on a random subset of this many
+            points (O(n³) per evaluation instead of O(N³)); the posterior then conditions
+            exactly on all N points with that θ.
+        subset_seed: Seed of the subset draw (refits on the same data pick the same subset).
         progress: Show a progress bar with the loss during fits.
         predict_batch_size: Test points per posterior evaluation (bounds memory; `D x n x N`).
         max_cholesky_size: Largest N solved by Cholesky (larger N would fall back to CG).
@@ -68,6 +72,8 @@ class GPForwardModel(ForwardModel):
         use_priors: bool = True,
         warm_start: bool = True,
         min_points: int = 3,
+        max_fit_points: int | None = None,
+        subset_seed: int = 0,
         progress: bool = False,
         predict_batch_size: int = 1024,
         max_cholesky_size: int = 20_000,
@@ -84,6 +90,8 @@ class GPForwardModel(ForwardModel):
             raise ValueError(f"noise_lower_bound must be > 0, got {noise_lower_bound}")
         if min_points < 2:
             raise ValueError(f"min_points must be >= 2 (standardisation needs 2), got {min_points}")
+        if max_fit_points is not None and max_fit_points < min_points:
+            raise ValueError(f"max_fit_points must be >= min_points, got {max_fit_points}")
         if predict_batch_size < 1:
             raise ValueError(f"predict_batch_size must be >= 1, got {predict_batch_size}")
         if not dtype.is_floating_point:
@@ -98,6 +106,8 @@ class GPForwardModel(ForwardModel):
         self.use_priors = bool(use_priors)
         self.warm_start = bool(warm_start)
         self.min_points = int(min_points)
+        self.max_fit_points = None if max_fit_points is None else int(max_fit_points)
+        self.subset_seed = int(subset_seed)
         self.progress = bool(progress)
         self.predict_batch_size = int(predict_batch_size)
         self.max_cholesky_size = int(max_cholesky_size)
@@ -215,6 +225,12 @@ class GPForwardModel(ForwardModel):
         self.gp.prediction_strategy = None
         result = None
         if optimize and self.max_iter > 0:
+            n = X.shape[0]
+            subset = None
+            if self.max_fit_points is not None and n > self.max_fit_points:
+                draw = torch.Generator().manual_seed(self.subset_seed)
+                subset = torch.randperm(n, generator=draw)[: self.max_fit_points].to(self.device)
+                self.gp.set_train_data(train_x[:, subset], train_y[:, subset], strict=False)
             result = fit_hyperparameters(
                 self.gp,
                 optimizer=self.optimizer,
@@ -226,6 +242,8 @@ class GPForwardModel(ForwardModel):
                 max_cholesky_size=self.max_cholesky_size,
                 cholesky_max_tries=self.cholesky_max_tries,
             )
+            if subset is not None:
+                self.gp.set_train_data(train_x, train_y, strict=False)
             self.last_fit = result
         self.eval()
         return result
@@ -323,6 +341,8 @@ class GPForwardModel(ForwardModel):
             "use_priors": self.use_priors,
             "warm_start": self.warm_start,
             "min_points": self.min_points,
+            "max_fit_points": self.max_fit_points,
+            "subset_seed": self.subset_seed,
             "progress": self.progress,
             "predict_batch_size": self.predict_batch_size,
             "max_cholesky_size": self.max_cholesky_size,

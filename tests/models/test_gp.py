@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 
+import gpytorch
 import numpy as np
 import pytest
 import torch
@@ -241,6 +242,34 @@ def test_max_iter_reached_warns(smooth_data):
     with pytest.warns(ConvergenceWarning, match="max_iter"):
         result = GPForwardModel(max_iter=2).fit(X, Y)
     assert not result.converged
+
+
+def test_hyperparameters_from_subset_condition_on_all_data(smooth_data):
+    X, Y, Xs = smooth_data
+    model = GPForwardModel(max_fit_points=25, subset_seed=3)
+    model.fit(X, Y)
+    assert model.gp.train_targets.shape == (2, 40)  # the posterior uses all 40 points
+    mean_ref, _, noisy_ref = closed_form_posterior(model, X, Y, Xs)
+    mean, var = model.predict(Xs)
+    assert_close(mean, torch.from_numpy(mean_ref), rtol=0, atol=1e-6)
+    assert_close(var, torch.from_numpy(noisy_ref), rtol=0, atol=1e-6)
+    # θ is a stationary point of the objective on the subset, not on all data
+    subset = torch.randperm(40, generator=torch.Generator().manual_seed(3))[:25]
+    gp = GPForwardModel.from_checkpoint(model.to_checkpoint()).gp
+    gp.train()
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
+    x_all, y_all = gp.train_inputs[0], gp.train_targets
+
+    def grad_norm(idx):
+        gp.zero_grad()
+        with gpytorch.settings.max_cholesky_size(10_000):
+            x, y = x_all[:, idx], y_all[:, idx]
+            gp.set_train_data(x, y, strict=False)
+            (-mll(gp(x), y).sum()).backward()
+        return max(float(p.grad.abs().max()) for p in gp.parameters() if p.grad is not None)
+
+    assert grad_norm(subset) < 1e-4
+    assert grad_norm(torch.arange(40)) > 1e-3
 
 
 # ----------------------------------------------------------------------------- persistence
