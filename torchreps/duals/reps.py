@@ -301,8 +301,10 @@ def _result(problem, scale, x, r64, phi64, ridge, iterations, done, out_dtype) -
         kl = float((p[support] * (log_p[support] - problem.log_q[support])).sum())
     theta = scale * problem.embed(theta_std)
     feat_err = float(torch.linalg.vector_norm(problem.phi_hat - p @ phi64))
+    # optimality of θ in standardised units: (φ̂ − Σ p φ + 2ρθ)_j / sd_j (= feature error if ρ = 0)
+    theta_residual = problem.phi_hat - p @ phi64 + 2.0 * ridge * theta
     feat_err_std = (
-        float(((problem.phi_hat - p @ phi64)[problem.keep] / problem.sd).abs().max())
+        float((theta_residual[problem.keep] / problem.sd).abs().max())
         if bool(problem.keep.any())
         else 0.0
     )

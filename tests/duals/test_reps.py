@@ -1,0 +1,240 @@
+"""Contextual and episodic REPS duals against properties and an independent scipy solution."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+from torch.testing import assert_close
+
+from torchreps import ConvergenceWarning
+from torchreps.duals import KL_TOL, creps_dual, reps_dual, solve_creps, solve_reps
+from torchreps.duals.reps import _standardise
+
+
+def _problem(n: int, n_features: int, seed: int):
+    g = torch.Generator().manual_seed(seed)
+    s = torch.rand(n, 2, generator=g, dtype=torch.float64)
+    phi = torch.cat([torch.ones(n, 1, dtype=torch.float64), s, s[:, :1] * s[:, 1:]], 1)
+    phi = phi[:, :n_features]
+    returns = -((s - 0.3) ** 2).sum(1) + 0.3 * torch.randn(n, generator=g, dtype=torch.float64)
+    return returns, phi
+
+
+def _scipy_creps(returns, features, epsilon, q=None):
+    """Independent float64 solution of the same dual: SLSQP-free L-BFGS-B on (log η, θ)."""
+    r = returns.numpy().astype(np.float64)
+    phi = features.numpy().astype(np.float64)
+    n = len(r)
+    logq = np.full(n, -math.log(n)) if q is None else np.log(q.numpy() / q.numpy().sum())
+    phi_hat = np.exp(logq) @ phi
+    r_scale = r.std() or 1.0
+    rn = (r - r.max()) / r_scale
+
+    def g(x):
+        eta, theta = math.exp(x[0]), x[1:]
+        z = (rn - phi @ theta) / eta + logq
+        lse = logsumexp(z)
+        p = np.exp(z - lse)
+        val = eta * epsilon + theta @ phi_hat + eta * lse
+        d_eta = epsilon + lse - p @ (z - logq)
+        grad = np.concatenate([[d_eta * eta], phi_hat - p @ phi])
+        return val, grad
+
+    x0 = np.zeros(1 + phi.shape[1])
+    res = minimize(
+        g, x0, jac=True, method="L-BFGS-B", options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10000}
+    )
+    eta, theta = math.exp(res.x[0]), res.x[1:]
+    z = (rn - phi @ theta) / eta + logq
+    p = np.exp(z - logsumexp(z))
+    return eta * r_scale, p
+
+
+@pytest.mark.parametrize("n", [2, 10, 1000, 100_000, 1_000_000])
+def test_reps_kl_equals_epsilon_for_any_n(n):
+    g = torch.Generator().manual_seed(n)
+    returns = torch.randn(n, generator=g, dtype=torch.float64)
+    epsilon = 0.5 if n > 2 else 0.1
+    res = solve_reps(returns, epsilon)
+    assert res.converged
+    assert abs(res.kl - epsilon) <= KL_TOL * epsilon
+    assert_close(res.weights.sum(), torch.tensor(1.0, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("n", [1000, 100_000, 1_000_000])
+def test_creps_kl_and_feature_match_large_n(n):
+    returns, phi = _problem(n, 4, seed=n)
+    res = solve_creps(returns, phi, 0.5)
+    assert res.converged
+    assert abs(res.kl - 0.5) <= KL_TOL * 0.5
+    assert_close(res.weights @ phi, phi.mean(0), atol=1e-8, rtol=0)
+
+
+@pytest.mark.parametrize("scale", [1e-12, 1e-6, 1.0, 1e6, 1e12])
+def test_kl_exact_and_weights_invariant_across_return_scales(scale):
+    returns, phi = _problem(500, 4, seed=1)
+    ref = solve_creps(returns, phi, 0.3)
+    res = solve_creps(returns * scale, phi, 0.3)
+    assert res.converged
+    assert abs(res.kl - 0.3) <= KL_TOL * 0.3
+    assert_close(res.weights, ref.weights, rtol=1e-6, atol=1e-12)
+    assert res.eta == pytest.approx(ref.eta * scale, rel=1e-6)  # η scales with the returns
+    assert_close(res.theta, ref.theta * scale, rtol=1e-5, atol=1e-9 * scale)
+
+
+@pytest.mark.parametrize("offset", [-1e9, -1e3, 1e3, 1e9])
+def test_shift_invariance(offset):
+    returns, phi = _problem(500, 4, seed=2)
+    ref = solve_creps(returns, phi, 0.3)
+    res = solve_creps(returns + offset, phi, 0.3)
+    assert res.converged and abs(res.kl - 0.3) <= KL_TOL * 0.3
+    assert_close(res.weights, ref.weights, rtol=1e-5, atol=1e-10)
+
+
+def test_equal_returns_give_uniform_weights_and_inactive_bound():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = solve_reps(torch.full((7,), 3.5), 0.1)
+        _, phi = _problem(50, 3, seed=0)
+        linear = phi @ torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+        res_lin = solve_creps(linear, phi, 0.1)  # returns explained exactly by V(s)
+    for r in (res, res_lin):
+        assert r.converged and r.kl == 0.0 and r.eta == 0.0
+        assert_close(r.weights, torch.full_like(r.weights, 1.0 / len(r.weights)))
+
+
+def test_greedy_limit_when_bound_exceeds_max_kl():
+    res = solve_reps(torch.tensor([0.0, 1.0]), 10.0)  # max KL is log 2 < ε
+    assert res.converged
+    assert res.kl == pytest.approx(math.log(2))
+    assert float(res.weights[1]) == pytest.approx(1.0)
+
+
+def test_agrees_with_independent_scipy_solution():
+    for n_features, eps, seed in [(1, 0.5, 0), (3, 0.2, 1), (4, 1.0, 2)]:
+        returns, phi = _problem(400, n_features, seed)
+        res = solve_creps(returns, phi, eps)
+        eta_ref, p_ref = _scipy_creps(returns, phi, eps)
+        assert res.eta == pytest.approx(eta_ref, rel=1e-6)
+        assert_close(res.weights, torch.from_numpy(p_ref), rtol=1e-6, atol=1e-12)
+
+
+def test_sample_weights_equal_duplicated_samples():
+    returns, phi = _problem(60, 3, seed=3)
+    counts = torch.randint(1, 4, (60,), generator=torch.Generator().manual_seed(0))
+    res_w = solve_creps(returns, phi, 0.4, sample_weights=counts.double())
+    res_dup = solve_creps(returns.repeat_interleave(counts), phi.repeat_interleave(counts, 0), 0.4)
+    _, p_ref = _scipy_creps(returns, phi, 0.4, q=counts.double())
+    per_sample = torch.zeros(60, dtype=torch.float64).index_add_(
+        0, torch.arange(60).repeat_interleave(counts), res_dup.weights
+    )
+    assert_close(res_w.weights, per_sample, rtol=1e-6, atol=1e-12)
+    assert_close(res_w.weights, torch.from_numpy(p_ref), rtol=1e-6, atol=1e-12)
+
+
+def test_dual_gradients_pass_gradcheck_and_equal_constraint_violations():
+    returns, phi = _problem(30, 3, seed=4)
+    eta = torch.tensor(0.7, dtype=torch.float64, requires_grad=True)
+    theta = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64, requires_grad=True)
+    r = returns.clone().requires_grad_()
+    q = torch.rand(30, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) + 0.1
+    assert torch.autograd.gradcheck(
+        lambda e, t, rr: creps_dual(e, t, rr, phi, 0.3, q), (eta, theta, r)
+    )
+    assert torch.autograd.gradgradcheck(
+        lambda e, t: creps_dual(e, t, returns, phi, 0.3), (eta, theta)
+    )
+    assert torch.autograd.gradcheck(lambda e: reps_dual(e, returns, 0.3), (eta,))
+    # ∂g/∂η = ε − KL(p‖q) and ∂g/∂θ = φ̂ − Σ p φ at any point
+    g = creps_dual(eta, theta, returns, phi, 0.3)
+    d_eta, d_theta = torch.autograd.grad(g, (eta, theta))
+    log_p = torch.log_softmax((returns - phi @ theta) / eta, 0).detach()
+    p = log_p.exp()
+    assert_close(d_eta, 0.3 - (p * (log_p + math.log(30))).sum())
+    assert_close(d_theta, phi.mean(0) - p @ phi)
+
+
+def test_closed_form_hessian_equals_autograd_hessian():
+    returns, phi = _problem(80, 4, seed=5)
+    log_q = torch.log_softmax(torch.randn(80, dtype=torch.float64), 0)
+    problem, _ = _standardise(returns, phi, log_q, 0.5, 0.01, None)
+    x = torch.tensor([0.8, 0.3, -0.4, 0.2], dtype=torch.float64)
+    assert_close(problem.hessian(x), torch.func.hessian(problem.dual)(x), rtol=1e-10, atol=1e-12)
+
+
+def test_float32_inputs_give_float32_weights():
+    returns, phi = _problem(100, 3, seed=6)
+    res = solve_creps(returns.float(), phi.float(), 0.5)
+    assert res.weights.dtype == torch.float32 and res.converged
+
+
+def test_ridge_shrinks_theta():
+    returns, phi = _problem(200, 4, seed=7)
+    free = solve_creps(returns, phi, 0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ridged = solve_creps(returns, phi, 0.5, ridge=10.0)
+    assert ridged.converged and abs(ridged.kl - 0.5) <= KL_TOL * 0.5
+    # the ridge trades feature matching for a smaller θ: φ̂ − Σ p φ = −2ρθ at the optimum
+    assert_close(phi.mean(0) - ridged.weights @ phi, -20.0 * ridged.theta, atol=1e-8, rtol=1e-6)
+    assert float(ridged.theta[1:].norm()) < float(free.theta[1:].norm())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"returns": torch.tensor([0.0, float("nan")])}, "returns"),
+        ({"returns": torch.tensor([0.0, float("inf")])}, "returns"),
+        ({"returns": torch.zeros(0)}, "returns"),
+        ({"returns": torch.zeros(3, 1)}, "returns"),
+        ({"epsilon": 0.0}, "epsilon"),
+        ({"epsilon": -1.0}, "epsilon"),
+        ({"epsilon": float("nan")}, "epsilon"),
+        ({"features": torch.ones(4, 2)}, "features"),
+        ({"features": torch.full((3, 2), float("nan"))}, "features"),
+        ({"sample_weights": torch.tensor([1.0, -1.0, 1.0])}, "sample_weights"),
+        ({"sample_weights": torch.ones(2)}, "sample_weights"),
+        ({"ridge": -1.0}, "ridge"),
+    ],
+)
+def test_bad_input_names_the_argument(kwargs, match):
+    args = {"returns": torch.tensor([0.0, 1.0, 2.0]), "features": torch.ones(3, 2), "epsilon": 0.5}
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        solve_creps(**args)
+
+
+def test_nonconvergence_is_reported_not_silent():
+    returns, phi = _problem(100, 4, seed=8)
+    with pytest.warns(ConvergenceWarning):
+        res = solve_creps(returns, phi, 0.5, max_iter=1)
+    assert not res.converged
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(3, 300),
+    log_scale=st.floats(-8, 8),
+    epsilon=st.floats(0.01, 1.5),
+    seed=st.integers(0, 10_000),
+)
+def test_property_kl_bound_and_normalisation(n, log_scale, epsilon, seed):
+    g = torch.Generator().manual_seed(seed)
+    returns = torch.randn(n, generator=g, dtype=torch.float64).exp() * 10.0**log_scale
+    phi = torch.cat([torch.ones(n, 1), torch.rand(n, 2, generator=g)], 1).double()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        res = solve_creps(returns, phi, epsilon)
+    assert_close(res.weights.sum(), torch.tensor(1.0, dtype=torch.float64))
+    assert (res.weights >= 0).all()
+    assert res.kl <= epsilon * (1 + KL_TOL)
+    if res.converged and res.eta > 0 and res.kl < epsilon * (1 - KL_TOL):
+        pytest.fail("converged with an inactive bound but η > 0")
