@@ -1,0 +1,91 @@
+"""REPS and contextual REPS learners on analytic tasks with known optima."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch.testing import assert_close
+from torchreps.envs import make
+
+import torchreps
+
+
+def _regret(task, learner, n=2000) -> float:
+    """Expected regret of the policy's mean action over fresh contexts."""
+    s = task.sample_contexts(n, generator=torch.Generator().manual_seed(123))
+    omega = learner.policy.mean(s)
+    return float((task.optimum(s) - task.evaluate(s, omega)).mean())
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_contextual_reps_reaches_optimum_on_linear_quadratic(seed):
+    task = make("linear-quadratic", context_dim=2, param_dim=3, seed=seed)
+    learner = torchreps.ContextualREPS(2, 3, epsilon=0.5, features="linear")
+    initial = _regret(task, learner)
+    history = learner.optimize(task, 30, 40, generator=torch.Generator().manual_seed(seed))
+    assert all(h["converged"] == 1.0 for h in history)
+    assert all(abs(h["kl"] - 0.5) <= 1e-3 * 0.5 for h in history)
+    # within 1% of the optimum, measured as regret relative to the initial policy's regret
+    assert _regret(task, learner) <= 0.01 * initial
+
+
+def test_episodic_reps_solves_a_context_free_bowl_and_is_blind_to_contexts():
+    g = torch.Generator().manual_seed(0)
+    bowl = make("linear-quadratic", context_dim=0, param_dim=4)
+    reps = torchreps.REPS(4, epsilon=0.5, history=2)
+    initial = _regret(bowl, reps)
+    reps.optimize(bowl, 30, 40, generator=g)
+    assert _regret(bowl, reps) <= 0.01 * initial
+    # on a contextual task one Gaussian cannot follow the context: contextual REPS does better
+    task = make("linear-quadratic", context_dim=2, param_dim=3, seed=1)
+    blind, creps = torchreps.REPS(3), torchreps.ContextualREPS(2, 3)
+    blind.optimize(task, 30, 40, generator=torch.Generator().manual_seed(1))
+    creps.optimize(task, 30, 40, generator=torch.Generator().manual_seed(1))
+    s = task.sample_contexts(500, generator=torch.Generator().manual_seed(2))
+    blind_regret = float(-task.evaluate(s, blind.ask(s, torch.Generator().manual_seed(3))).mean())
+    creps_regret = float(-task.evaluate(s, creps.policy.mean(s)).mean())
+    assert creps_regret < 0.1 * blind_regret
+
+
+def test_rosenbrock_improves_with_history():
+    task = make("rosenbrock", context_dim=1, param_dim=2)
+    learner = torchreps.ContextualREPS(1, 2, epsilon=0.5, history=3, init_std=0.5)
+    initial = _regret(task, learner)
+    learner.optimize(task, 40, 30, generator=torch.Generator().manual_seed(0))
+    assert len(learner.buffer) == 90
+    assert _regret(task, learner) < 0.05 * initial
+
+
+def test_tell_validates_input():
+    learner = torchreps.ContextualREPS(2, 3)
+    s = torch.zeros(4, 2, dtype=torch.float64)
+    w = learner.ask(s)
+    with pytest.raises(ValueError, match="returns"):
+        learner.tell(s, w, torch.tensor([0.0, 1.0, float("nan"), 2.0]))
+    with pytest.raises(ValueError, match="returns"):
+        learner.tell(s, w, torch.zeros(3))
+    with pytest.raises(ValueError, match="empty"):
+        learner.tell(s[:0], w[:0], torch.zeros(0))
+    with pytest.raises(ValueError, match="contexts"):
+        learner.tell(torch.zeros(4, 1), w, torch.zeros(4))
+    with pytest.raises(ValueError, match="epsilon"):
+        torchreps.ContextualREPS(2, 3, epsilon=0.0)
+
+
+def test_state_dict_resume_reproduces_the_uninterrupted_run():
+    task = make("linear-quadratic")
+
+    def run(learner, iterations, g):
+        learner.optimize(task, iterations, 20, generator=g)
+
+    full = torchreps.ContextualREPS(2, 3, history=2)
+    run(full, 6, torch.Generator().manual_seed(0))
+    first = torchreps.ContextualREPS(2, 3, history=2)
+    g = torch.Generator().manual_seed(0)
+    run(first, 3, g)
+    resumed = torchreps.ContextualREPS(2, 3, history=2)
+    resumed.load_state_dict(first.state_dict())
+    run(resumed, 3, g)
+    assert_close(resumed.policy.a, full.policy.a)
+    assert_close(resumed.policy.cov, full.policy.cov)
+    assert resumed.iteration == 6

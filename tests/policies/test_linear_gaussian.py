@@ -1,0 +1,131 @@
+"""LinearGaussianPolicy against torch.distributions and closed-form weighted ML."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.distributions import MultivariateNormal, kl_divergence
+from torch.testing import assert_close
+
+from torchreps.policies import LinearGaussianPolicy
+
+
+def _random_policy(context_dim=2, param_dim=3, seed=0) -> LinearGaussianPolicy:
+    g = torch.Generator().manual_seed(seed)
+    pol = LinearGaussianPolicy(context_dim, param_dim)
+    L = torch.randn(param_dim, param_dim, generator=g, dtype=torch.float64)
+    pol.a.copy_(torch.randn(param_dim, generator=g, dtype=torch.float64))
+    pol.A.copy_(torch.randn(param_dim, context_dim, generator=g, dtype=torch.float64))
+    cov = L @ L.T + 0.1 * torch.eye(param_dim, dtype=torch.float64)
+    pol.cov.copy_(cov)
+    pol.scale_tril.copy_(torch.linalg.cholesky(cov))
+    return pol
+
+
+def test_log_prob_entropy_kl_match_torch_distributions():
+    pol, other = _random_policy(seed=0), _random_policy(seed=1)
+    s = torch.rand(20, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    w = pol.sample(s, generator=torch.Generator().manual_seed(3))
+    ref = MultivariateNormal(pol.mean(s), pol.cov)
+    assert_close(pol.log_prob(s, w), ref.log_prob(w))
+    assert_close(pol.entropy(), ref.entropy()[0])
+    ref_other = MultivariateNormal(other.mean(s), other.cov)
+    assert_close(pol.kl(other, s), kl_divergence(ref, ref_other).mean())
+    assert_close(pol.kl(pol, s), torch.tensor(0.0, dtype=torch.float64), atol=1e-12, rtol=0)
+
+
+def test_samples_have_the_policy_moments():
+    pol = _random_policy(context_dim=0, param_dim=3, seed=4)
+    w = pol.sample(200_000, generator=torch.Generator().manual_seed(5))
+    assert_close(w.mean(0), pol.a, atol=0.02, rtol=0)
+    assert_close(torch.cov(w.T), pol.cov, atol=0.05, rtol=0.02)
+
+
+def test_batched_leading_dimensions():
+    pol = _random_policy()
+    s = torch.rand(4, 5, 2, dtype=torch.float64)
+    w = pol.sample(s)
+    assert w.shape == (4, 5, 3) and pol.log_prob(s, w).shape == (4, 5)
+
+
+def test_weighted_fit_equals_closed_form_weighted_least_squares():
+    g = torch.Generator().manual_seed(6)
+    n = 500
+    s = torch.rand(n, 2, generator=g, dtype=torch.float64)
+    omega = s @ torch.tensor([[1.0, -2.0, 0.5], [0.3, 0.0, 1.0]], dtype=torch.float64) + 0.1
+    omega = omega + 0.2 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    w = torch.rand(n, generator=g, dtype=torch.float64)
+    pol = LinearGaussianPolicy(2, 3, ridge=0.0).fit(s, omega, w)
+    # numpy reference: weighted least squares and the unbiased weighted covariance
+    X = np.hstack([np.ones((n, 1)), s.numpy()])
+    W = np.diag(w.numpy() / w.numpy().sum())
+    beta = np.linalg.solve(X.T @ W @ X, X.T @ W @ omega.numpy())
+    resid = omega.numpy() - X @ beta
+    wn = w.numpy() / w.numpy().sum()
+    cov = (resid.T * wn) @ resid / (1.0 - (wn**2).sum())
+    assert_close(pol.a, torch.from_numpy(beta[0]))
+    assert_close(pol.A, torch.from_numpy(beta[1:].T))
+    assert_close(pol.cov, torch.from_numpy(cov))
+
+
+def test_uniform_weights_give_the_unbiased_sample_covariance():
+    g = torch.Generator().manual_seed(7)
+    omega = torch.randn(40, 2, generator=g, dtype=torch.float64)
+    pol = LinearGaussianPolicy(0, 2).fit(40, omega, torch.ones(40))
+    assert_close(pol.a, omega.mean(0))
+    assert_close(pol.cov, torch.cov(omega.T))
+
+
+def test_ridge_acts_on_A_only():
+    g = torch.Generator().manual_seed(8)
+    s = torch.rand(100, 1, generator=g, dtype=torch.float64)
+    omega = 3.0 * s + 2.0
+    pol = LinearGaussianPolicy(1, 1, ridge=1e6).fit(s, omega, torch.ones(100))
+    assert abs(float(pol.A)) < 1e-3
+    assert_close(pol.a, omega.mean(0), atol=1e-3, rtol=0)  # a is not shrunk towards zero
+
+
+def test_eigenvalue_floor_keeps_cholesky_defined():
+    s = torch.rand(10, 2, dtype=torch.float64)
+    omega = torch.zeros(10, 3, dtype=torch.float64)  # no spread at all
+    pol = LinearGaussianPolicy(2, 3, min_eigenvalue=1e-6).fit(s, omega, torch.rand(10))
+    assert torch.linalg.eigvalsh(pol.cov).min() >= 1e-6 * (1 - 1e-9)
+    assert torch.isfinite(pol.log_prob(s, omega)).all()
+
+
+def test_state_dict_round_trip_and_dtype_move():
+    pol = _random_policy(seed=9)
+    clone = LinearGaussianPolicy(2, 3)
+    clone.load_state_dict(pol.state_dict())
+    s = torch.rand(5, 2, dtype=torch.float64)
+    assert_close(clone.mean(s), pol.mean(s))
+    assert_close(clone.cov, pol.cov)
+    pol32 = pol.to(torch.float32)
+    assert pol32.a.dtype == torch.float32 and pol32.sample(s).dtype == torch.float32
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda p: p.mean(torch.zeros(3, 5)), "contexts"),
+        (lambda p: p.fit(torch.zeros(3, 2), torch.zeros(3, 4), torch.ones(3)), "params"),
+        (lambda p: p.fit(torch.zeros(3, 2), torch.zeros(3, 3), torch.ones(2)), "weights"),
+        (lambda p: p.fit(torch.zeros(3, 2), torch.zeros(3, 3), -torch.ones(3)), "weights"),
+        (
+            lambda p: p.fit(torch.zeros(3, 2), torch.full((3, 3), float("nan")), torch.ones(3)),
+            "finite",
+        ),
+        (lambda p: p.fit(torch.zeros(0, 2), torch.zeros(0, 3), torch.ones(0)), "params"),
+    ],
+)
+def test_bad_input(call, match):
+    with pytest.raises(ValueError, match=match):
+        call(LinearGaussianPolicy(2, 3))
+
+
+def test_constructor_validation():
+    with pytest.raises(ValueError, match="param_dim"):
+        LinearGaussianPolicy(1, 0)
+    with pytest.raises(ValueError, match="mean"):
+        LinearGaussianPolicy(1, 2, mean=torch.zeros(3))
