@@ -6,6 +6,7 @@ import math
 
 import gpytorch
 import torch
+from linear_operator.utils.cholesky import psd_safe_cholesky
 from torch import Tensor
 
 
@@ -65,3 +66,63 @@ class BatchExactGP(gpytorch.models.ExactGP):
 
     def forward(self, x: Tensor) -> gpytorch.distributions.MultivariateNormal:
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+    # ------------------------------------------------------------------ exact posterior
+    # GPyTorch's eval-mode call forms the full test-test covariance (O(n²) per batch of test
+    # points) even when only its diagonal is needed. Sampling M·L trajectories needs the
+    # diagonal only, so the posterior is computed here from the same kernel modules, with the
+    # factorisation of the training covariance cached until data or hyperparameters change.
+
+    def clear_posterior(self) -> None:
+        """Drops the cached factorisation (call after changing θ or data by hand)."""
+        self.__dict__["_posterior"] = None
+
+    def set_train_data(self, inputs=None, targets=None, strict=True) -> None:
+        self.clear_posterior()
+        super().set_train_data(inputs, targets, strict)
+
+    def _apply(self, fn, *args, **kwargs):
+        self.clear_posterior()
+        return super()._apply(fn, *args, **kwargs)
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self.clear_posterior()
+        super()._load_from_state_dict(*args, **kwargs)
+
+    def train(self, mode: bool = True):
+        if mode:
+            self.clear_posterior()  # training changes θ
+        return super().train(mode)
+
+    @torch.no_grad()
+    def _posterior_cache(self) -> tuple[Tensor, Tensor]:
+        cache = self.__dict__.get("_posterior")
+        if cache is None:
+            (x,) = self.train_inputs
+            # K + σ²_n I — shape [D, N, N]; L its Cholesky factor (jitter added if needed)
+            K = self.covar_module(x).to_dense()
+            K = K + torch.diag_embed(self.likelihood.noise.expand(K.shape[:-1]))
+            L = psd_safe_cholesky(K)
+            # α = (K + σ²_n I)⁻¹ (y − c) — GP weight vectors (R&W Eq. 2.25); shape [D, N, 1]
+            residual = (self.train_targets - self.mean_module(x)).unsqueeze(-1)
+            alpha = torch.cholesky_solve(residual, L)
+            cache = (L, alpha)
+            self.__dict__["_posterior"] = cache
+        return cache
+
+    @torch.no_grad()
+    def posterior(self, z: Tensor, observation_noise: bool) -> tuple[Tensor, Tensor]:
+        """Marginal posterior at standardised inputs ``z`` (`D x n x d`), R&W Eq. 2.25–2.26.
+
+        Returns:
+            Mean and variance, each `D x n`; the variance includes σ²_n if asked.
+        """
+        L, alpha = self._posterior_cache()
+        (x,) = self.train_inputs
+        K_star = self.covar_module(z, x).to_dense()  # k(x*, X); shape [D, n, N]
+        mean = self.mean_module(z) + (K_star @ alpha).squeeze(-1)
+        v = torch.linalg.solve_triangular(L, K_star.mT, upper=False)  # L⁻¹ k(X, x*)
+        variance = self.covar_module(z, diag=True) - v.square().sum(-2)
+        if observation_noise:
+            variance = variance + self.likelihood.noise
+        return mean, variance.clamp_min(0.0)

@@ -167,7 +167,7 @@ def fit_hyperparameters(
     ):
         final = float(loss_fn())
     gp.eval()
-    gp.prediction_strategy = None
+    gp.clear_posterior()
     return FitResult(
         neg_mll=float(final),
         iterations=iterations,

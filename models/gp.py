@@ -222,7 +222,7 @@ class GPForwardModel(ForwardModel):
                 noise_lower_bound=self.noise_lower_bound,
                 use_priors=self.use_priors,
             ).to(self._anchor)
-        self.gp.prediction_strategy = None
+        self.gp.clear_posterior()
         result = None
         if optimize and self.max_iter > 0:
             n = X.shape[0]
@@ -287,11 +287,11 @@ class GPForwardModel(ForwardModel):
             context="GP prediction",
         ):
             for chunk in z.split(self.predict_batch_size):
-                dist = self.gp(chunk.expand(num_outputs, *chunk.shape))
-                if observation_noise:
-                    dist = self.gp.likelihood(dist)
-                means.append(dist.mean.mT)
-                variances.append(dist.variance.mT)
+                mean_z, var_z = self.gp.posterior(
+                    chunk.expand(num_outputs, *chunk.shape), observation_noise
+                )
+                means.append(mean_z.mT)
+                variances.append(var_z.mT)
         if means:
             mean_z, var_z = torch.cat(means), torch.cat(variances)
         else:
@@ -382,13 +382,13 @@ class GPForwardModel(ForwardModel):
             model.fit(state["train_X"], state["train_Y"], optimize=False)
         model.load_state_dict(state)
         if model.gp is not None:
-            model.gp.prediction_strategy = None
+            model.gp.clear_posterior()
         return model
 
     def _apply(self, fn, *args, **kwargs):
         # Cached posterior solves live outside the module tree; drop them on device/dtype moves.
         if self.gp is not None:
-            self.gp.prediction_strategy = None
+            self.gp.clear_posterior()
         return super()._apply(fn, *args, **kwargs)
 
     def _require_fitted(self) -> None:

@@ -35,6 +35,8 @@ class Args:
     fit time is extrapolated from the time per evaluation (said so in the output)"""
     large_fit_iter: int = 2
     """L-BFGS iterations actually run for N above `full_fit_limit`"""
+    subset_points: int = 1000
+    """also time fits whose θ comes from this many points for larger N (0: skip)"""
     pairs: int = 500
     """M artificial (s, ω) pairs"""
     samples_per_pair: int = 20
@@ -70,64 +72,71 @@ def sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
+def time_fit(model: GPForwardModel, X: torch.Tensor, Y: torch.Tensor, args: Args) -> dict:
+    """Fits once and returns the wall time and the optimiser's counts."""
+    sync(args.device)
+    start = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", NumericalWarning)
+        result = model.fit(X, Y)
+    sync(args.device)
+    seconds = time.perf_counter() - start
+    return {
+        "fit_s": seconds,
+        "iterations": result.iterations,
+        "evaluations": result.evaluations,
+        "s_per_eval": seconds / max(result.evaluations, 1),
+        "converged": result.converged,
+        "jitter": any(issubclass(w.category, NumericalWarning) for w in caught),
+        "extrapolated": False,
+    }
+
+
+def print_row(label: str, row: dict, note: str) -> None:
+    if row["jitter"]:
+        note += " (jitter added)"
+    print(
+        f"{label:>10} {row['fit_s']:>10.2f} {row['iterations']:>6} {row['evaluations']:>6} "
+        f"{row['s_per_eval']:>8.3f}  {note}"
+    )
+
+
 def main(args: Args) -> None:
     torch.set_num_threads(args.threads)
     g = torch.Generator().manual_seed(args.seed)
     warnings.simplefilter("ignore", ConvergenceWarning)
     print(f"# torch {torch.__version__}, device {args.device}, threads {args.threads}, float64")
     print(f"# fits: 6 inputs, 4 outputs, L-BFGS up to {args.fit_max_iter} iterations\n")
-    print(f"{'N':>6} {'fit [s]':>10} {'iters':>6} {'evals':>6} {'s/eval':>8}  note")
-    fits = {}
-    per_eval_at_limit = None
+    print(f"{'N':>10} {'fit [s]':>10} {'iters':>6} {'evals':>6} {'s/eval':>8}  note")
+    common = {"predict_differences": True, "device": args.device}
+    warm_up = make_data(50, torch.Generator().manual_seed(args.seed + 1), args.device)
+    GPForwardModel(**common, max_iter=5).fit(*warm_up)  # one-time costs stay out of the table
+    fits: dict[str, dict] = {}
+    evals_of_full_fit = None
     for n in args.fit_sizes:
         X, Y = make_data(n, g, args.device)
-        full = n <= args.full_fit_limit
-        model = GPForwardModel(
-            predict_differences=True,
-            max_iter=args.fit_max_iter if full else args.large_fit_iter,
-            device=args.device,
-        )
-        sync(args.device)
-        start = time.perf_counter()
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", NumericalWarning)
-            result = model.fit(X, Y)
-        sync(args.device)
-        seconds = time.perf_counter() - start
-        per_eval = seconds / max(result.evaluations, 1)
-        jitter = any(issubclass(w.category, NumericalWarning) for w in caught)
-        if full:
-            per_eval_at_limit = result.evaluations
-            note = "converged" if result.converged else "max_iter"
-            fits[n] = {
-                "fit_s": seconds,
-                "iterations": result.iterations,
-                "evaluations": result.evaluations,
-                "s_per_eval": per_eval,
-                "extrapolated": False,
-            }
-        else:
-            evals = per_eval_at_limit or args.fit_max_iter
-            estimate = per_eval * evals
+        if n <= args.full_fit_limit:
+            row = time_fit(GPForwardModel(**common, max_iter=args.fit_max_iter), X, Y, args)
+            evals_of_full_fit = row["evaluations"]
+            note = "converged" if row["converged"] else "max_iter"
+        else:  # a few iterations, scaled to the evaluations the largest full fit needed
+            row = time_fit(GPForwardModel(**common, max_iter=args.large_fit_iter), X, Y, args)
+            evals = evals_of_full_fit or args.fit_max_iter
+            row.update(measured_s=row["fit_s"], extrapolated=True)
+            row["fit_s"] = row["s_per_eval"] * evals
             note = (
-                f"EXTRAPOLATED: ran {result.evaluations} evals ({seconds:.1f} s), "
+                f"EXTRAPOLATED: ran {row['evaluations']} evals ({row['measured_s']:.1f} s) "
                 f"x {evals} evals of the largest full fit"
             )
-            fits[n] = {
-                "fit_s": estimate,
-                "iterations": result.iterations,
-                "evaluations": result.evaluations,
-                "s_per_eval": per_eval,
-                "measured_s": seconds,
-                "extrapolated": True,
-            }
-            seconds = estimate
-        if jitter:
-            note += " (jitter added)"
-        print(
-            f"{n:>6} {seconds:>10.2f} {result.iterations:>6} {result.evaluations:>6} "
-            f"{per_eval:>8.3f}  {note}"
-        )
+        fits[str(n)] = row
+        print_row(str(n), row, note)
+        if args.subset_points and n > args.subset_points:
+            model = GPForwardModel(
+                **common, max_iter=args.fit_max_iter, max_fit_points=args.subset_points
+            )
+            row = time_fit(model, X, Y, args)
+            fits[f"{n}_subset{args.subset_points}"] = row
+            print_row(f"{n}/{args.subset_points}", row, "θ on a subset, posterior on all N")
 
     # ---------------------------------------------------------------- trajectory sampling
     M, L, T = args.pairs, args.samples_per_pair, args.horizon
@@ -176,8 +185,8 @@ def main(args: Args) -> None:
         "threads": args.threads,
         "dtype": "float64",
         "fit": {
-            str(n): {k: round(v, 4) if isinstance(v, float) else v for k, v in f.items()}
-            for n, f in fits.items()
+            key: {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}
+            for key, row in fits.items()
         },
         "sampling": {
             "pairs": M,

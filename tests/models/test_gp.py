@@ -117,6 +117,21 @@ def test_predictions_equal_closed_form_posterior(smooth_data, fitted):
     assert_close(var_latent, torch.from_numpy(latent_ref), rtol=0, atol=1e-6)
 
 
+def test_predictions_equal_gpytorch_exact_prediction(smooth_data, fitted):
+    """The cached diagonal posterior agrees with GPyTorch's own eval-mode prediction."""
+    _, _, Xs = smooth_data
+    model, _ = fitted
+    gp = GPForwardModel.from_checkpoint(model.to_checkpoint()).gp
+    gp.eval()
+    z = model.input_standardizer.transform(Xs).expand(2, *Xs.shape)
+    with torch.no_grad(), gpytorch.settings.max_cholesky_size(10_000):
+        noisy = gp.likelihood(gp(z))
+    scale = model.output_standardizer.scale
+    mean, var = model.predict(Xs)
+    assert_close(mean, model.output_standardizer.untransform(noisy.mean.mT), rtol=0, atol=1e-8)
+    assert_close(var, noisy.variance.mT * scale.square(), rtol=0, atol=1e-8)
+
+
 def test_difference_model_equals_closed_form_posterior(smooth_data):
     X, Y, Xs = smooth_data
     model = GPForwardModel(predict_differences=True)
@@ -125,6 +140,22 @@ def test_difference_model_equals_closed_form_posterior(smooth_data):
     mean, var = model.predict(Xs)
     assert_close(mean, torch.from_numpy(mean_ref), rtol=0, atol=1e-6)
     assert_close(var, torch.from_numpy(noisy_ref), rtol=0, atol=1e-6)
+
+
+def test_cached_posterior_follows_new_data_and_moves(smooth_data):
+    X, Y, Xs = smooth_data
+    model = GPForwardModel(max_iter=30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model.fit(X[:30], Y[:30])
+    model.predict(Xs)  # builds the cached factorisation
+    model.fit(X, Y, optimize=False)
+    mean_ref, _, noisy_ref = closed_form_posterior(model, X, Y, Xs)
+    mean, var = model.predict(Xs)
+    assert_close(mean, torch.from_numpy(mean_ref), rtol=0, atol=1e-6)
+    assert_close(var, torch.from_numpy(noisy_ref), rtol=0, atol=1e-6)
+    mean32, _ = model.to(torch.float32).predict(Xs)
+    assert mean32.dtype == torch.float32
 
 
 def test_outputs_are_one_batch_gp(fitted):
