@@ -235,33 +235,47 @@ class Executor:
         return state
 
     def check(self, q_des: Tensor, qd_des: Tensor) -> tuple[Tensor, Tensor]:
-        """Largest limit violations per episode: ``(position_excess, velocity_excess)``, `B`."""
+        """Largest limit violations per episode: ``(position_excess, velocity_excess)``, `B`.
+
+        Non-finite desired values count as an infinite violation.
+        """
         lo, hi = self.position_limits[:, 0], self.position_limits[:, 1]
-        pos_excess = torch.maximum(lo - q_des, q_des - hi).clamp(min=0.0)
-        vel_excess = (qd_des.abs() - self.velocity_limits).clamp(min=0.0)
-        pos_excess = pos_excess.nan_to_num(nan=float("inf")).amax(dim=(-2, -1))
-        vel_excess = vel_excess.nan_to_num(nan=float("inf")).amax(dim=(-2, -1))
+        q_max, q_min = q_des.amax(dim=-2), q_des.amin(dim=-2)  # B x 7 (NaN propagates)
+        qd_max = qd_des.abs().amax(dim=-2)
+        pos_excess = torch.maximum(lo - q_min, q_max - hi).clamp(min=0.0)
+        vel_excess = (qd_max - self.velocity_limits).clamp(min=0.0)
+        pos_excess = pos_excess.nan_to_num(nan=float("inf")).amax(dim=-1)
+        vel_excess = vel_excess.nan_to_num(nan=float("inf")).amax(dim=-1)
         return pos_excess, vel_excess
 
-    def controls(self, q_des: Tensor, qd_des: Tensor, extra_ctrl: Tensor | None = None):
+    def controls(
+        self, q_des: Tensor, qd_des: Tensor, extra_ctrl: Tensor | None = None
+    ) -> np.ndarray:
         """Control sequence `B x nstep x nu` (numpy float64) for the desired trajectory.
 
         ``nstep = (T − 1) substeps + 1``; step ``i`` targets the desired state at its end time
         ``(i + 1) h`` (linear interpolation; the last sample is held for the extra step).
         """
         b, t, _ = q_des.shape
-        target = torch.cat([q_des, qd_des], dim=-1)  # B x T x 14
         s = self.substeps
-        if s == 1:
-            arm = torch.cat([target[:, 1:], target[:, -1:]], dim=1)
-        else:
-            frac = torch.arange(1, s + 1, dtype=torch.float64) / s  # s
-            lo, hi = target[:, :-1, None], target[:, 1:, None]
-            arm = (lo + (hi - lo) * frac[:, None]).reshape(b, (t - 1) * s, ARM_NU)
-            arm = torch.cat([arm, target[:, -1:]], dim=1)
-        nstep = arm.shape[1]
+        nstep = (t - 1) * s + 1
         ctrl = np.zeros((b, nstep, self.model.nu))
-        ctrl[..., self.arm_ctrl_idx] = arm.numpy()
+        for part, cols in (
+            (q_des, self.arm_ctrl_idx[:_N_ARM]),
+            (qd_des, self.arm_ctrl_idx[_N_ARM:]),
+        ):
+            x = part.numpy()
+            if s == 1:
+                target = np.concatenate([x[:, 1:], x[:, -1:]], axis=1)
+            else:
+                frac = (np.arange(1, s + 1) / s)[None, None, :, None]
+                lo, hi = x[:, :-1, None], x[:, 1:, None]
+                target = (lo + (hi - lo) * frac).reshape(b, (t - 1) * s, _N_ARM)
+                target = np.concatenate([target, x[:, -1:]], axis=1)
+            if np.array_equal(cols, np.arange(cols[0], cols[0] + _N_ARM)):
+                ctrl[..., cols[0] : cols[0] + _N_ARM] = target  # contiguous: a plain slice
+            else:
+                ctrl[..., cols] = target
         if extra_ctrl is not None:
             extra = _as_f64(extra_ctrl, "extra_ctrl").numpy()
             n_extra = self.extra_ctrl_idx.size
@@ -330,25 +344,35 @@ class Executor:
             valid = torch.ones(b, dtype=torch.bool)
 
         m = self.model
-        states = np.full((b, t, self.nstate), np.nan)
-        sensors = np.full((b, t, m.nsensordata), np.nan)
-        idx = np.flatnonzero(valid.numpy())
+        valid_np = valid.numpy()
+        idx = np.flatnonzero(valid_np)
+        states = np.empty((b, t, self.nstate))
+        sensors = np.empty((b, t, m.nsensordata))
+        if idx.size < b:
+            states[~valid_np] = np.nan
+            sensors[~valid_np] = np.nan
         if idx.size:
-            ctrl = self.controls(q_des[idx], qd_des[idx], _take(extra_ctrl, idx, b))
-            init = np.ascontiguousarray(state0[idx].numpy())
+            sub = slice(None) if idx.size == b else idx
+            ctrl = self.controls(q_des[sub], qd_des[sub], _take(extra_ctrl, idx, b))
+            init = np.ascontiguousarray(state0[sub].numpy())
             st, sd = self._rollout.rollout(m, self._datas, init, ctrl)
-            grid = np.arange(t - 1) * self.substeps + self.substeps - 1  # after k substeps
-            states[idx, 0] = init
-            states[idx, 1:] = st[:, grid]
-            # sensordata[i] belongs to the state *before* step i (see module docstring).
-            sensors[idx] = sd[:, np.arange(t) * self.substeps]
+            s = self.substeps
+            states[sub, 0] = init
+            if s == 1:
+                states[sub, 1:] = st[:, : t - 1]
+                # sensordata[i] belongs to the state *before* step i (see module docstring).
+                sensors[sub] = sd
+            else:
+                states[sub, 1:] = st[:, s - 1 : (t - 1) * s : s]
+                sensors[sub] = sd[:, :: s]
 
         time0 = state0[:, 0].numpy()
         expected = time0[:, None] + np.arange(t) * self.dt
-        bad = ~np.isfinite(states).all(axis=-1) | (
-            np.abs(states[..., 0] - expected) > 0.25 * m.opt.timestep
-        )
-        bad[~valid.numpy()] = False
+        clock_ok = np.abs(states[..., 0] - expected) <= 0.25 * m.opt.timestep
+        bad = ~clock_ok
+        if not np.isfinite(states[idx]).all():
+            bad |= ~np.isfinite(states).all(axis=-1)
+        bad[~valid_np] = False
         diverged = bad.any(axis=1)
         diverged_at = np.where(diverged, bad.argmax(axis=1), -1)
         if diverged.any():

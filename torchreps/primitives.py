@@ -251,6 +251,31 @@ class DMP(nn.Module):
         # log-sum-exp normalisation: stable even where every ψ_j underflows.
         return x[..., None] * torch.softmax(self._log_psi(x), dim=-1)
 
+    def forcing(self, s: Tensor, weights: Tensor) -> Tensor:
+        """Forcing term ``f(x) = x Σ_j ψ_j(x) v_j / Σ_j ψ_j(x)`` at ``x = exp(−α_x s)``.
+
+        Args:
+            s: normalised times ``t / τ`` (seconds over seconds), `*B x T`.
+            weights: shape weights v, `*B x D x n_basis`.
+
+        Returns:
+            `*B x T x D`.
+        """
+        x = torch.exp(-self.alpha_x * s)
+        # log ψ_j = −h_j x² + 2 h_j c_j x − h_j c_j²: one small matmul instead of broadcasting.
+        h, c = self.widths, self.centers
+        # Shift by log ψ of the centre nearest in time (≈ the max over j, exactly cancelling in
+        # the normalisation) so that exp never underflows to 0/0, even far past T.
+        with torch.no_grad():
+            j = torch.clamp(torch.round(s * (self.n_basis - 1)), 0, self.n_basis - 1).long()
+            shift = -h[j] * (x - c[j]) ** 2  # *B x T
+        poly = torch.stack([x * x, x, torch.ones_like(x), shift], dim=-1)  # *B x T x 4
+        coef = torch.stack([-h, 2 * h * c, -h * c * c, -torch.ones_like(h)])  # 4 x n_basis
+        psi = torch.exp(poly @ coef)  # *B x T x n_basis (max ≈ 1)
+        ones = torch.ones_like(weights[..., :1, :])
+        num_den = psi @ torch.cat([weights, ones], dim=-2).transpose(-1, -2)  # *B x T x D+1
+        return num_den[..., :-1] * (x / num_den[..., -1])[..., None]
+
     def _log_psi(self, x: Tensor) -> Tensor:
         """``log ψ_j(x) = −h_j (x − c_j)²``; `*S x n_basis`."""
         return (x[..., None] - self.centers).square_().mul_(-self.widths)
@@ -354,10 +379,7 @@ class DMP(nn.Module):
 
         # --- forcing part: u = f(x)/τ², convolved with the impulse responses (FFT).
         if weights is not None or bool(torch.any(v != 0)):
-            phase = torch.exp(-self.alpha_x * t / tau_s)  # *B x T
-            # f = x Σ ψ v / Σ ψ; the factor x is applied after the (cheaper) contraction.
-            psi_n = torch.softmax(self._log_psi(phase), dim=-1)  # *B x T x n_basis
-            u = (psi_n @ v.transpose(-1, -2)) * (phase / tau_s**2)[..., None]  # *B x T x D
+            u = self.forcing(t / tau_s, v) / (tau_s**2)[..., None]  # *B x T x D
             k0, k1 = self._kernels(t, tau_s)  # *B x T
             h = torch.stack([k1, k0 - D * k1], dim=-2)  # position and velocity responses
             e_f, ed_f = self._forced_response(h, u, K, D)

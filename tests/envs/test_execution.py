@@ -110,7 +110,8 @@ def test_limit_violations_are_reported_not_simulated(executor, swing_result):
     assert "episode 1" in out.report() and "episode 2" in out.report()
 
 
-def test_divergence_is_detected_per_episode(executor, swing_result):
+def test_divergence_is_detected_per_episode(executor, swing_result, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
     pos, vel, _ = swing_result
     state0 = executor.initial_state(pos[:, 0], vel[:, 0])
     state0[2, 1 + 7 + 6] = 1e12  # absurd joint-7 velocity: MuJoCo resets the data
