@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import gpytorch
 import torch
+from linear_operator.utils.cholesky import psd_safe_cholesky
 from linear_operator.utils.errors import NanError, NotPSDError
 from torch import Tensor
 from tqdm.auto import tqdm
@@ -40,6 +41,52 @@ class FitResult:
     history: list[float] = field(default_factory=list)
 
 
+class _GaussianNLL(torch.autograd.Function):
+    """½ rᵀK⁻¹r + log|L| per batch element, with the closed-form gradient (R&W Eq. 5.9).
+
+    ∂/∂K = ½ (K⁻¹ − α αᵀ) and ∂/∂r = α = K⁻¹ r. One Cholesky plus one ``cholesky_inverse``
+    (≈ N³ flops) replaces autograd through the factorisation (≈ 3 N³), the bulk of a fit.
+    """
+
+    @staticmethod
+    def forward(ctx, K: Tensor, r: Tensor) -> Tensor:
+        L = psd_safe_cholesky(K)  # K = L Lᵀ, shape [D, N, N] (jitter added if needed)
+        alpha = torch.cholesky_solve(r.unsqueeze(-1), L).squeeze(-1)  # α = K⁻¹ r; [D, N]
+        ctx.save_for_backward(L, alpha)
+        return 0.5 * (r * alpha).sum(-1) + L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        L, alpha = ctx.saved_tensors
+        grad_K = grad_r = None
+        if ctx.needs_input_grad[0]:
+            W = torch.cholesky_inverse(L) - alpha.unsqueeze(-1) * alpha.unsqueeze(-2)
+            grad_K = 0.5 * grad[:, None, None] * W
+        if ctx.needs_input_grad[1]:
+            grad_r = grad[:, None] * alpha
+        return grad_K, grad_r
+
+
+def negative_mll(gp: gpytorch.models.ExactGP) -> Tensor:
+    """−(log p(y | X, θ) + log p(θ)) / N summed over the output batch (R&W Eq. 2.30).
+
+    The same objective as GPyTorch's ``ExactMarginalLogLikelihood`` on a batch GP with a
+    Gaussian likelihood (each output's priors added to its own term, divided by N), with the
+    gradient of :class:`_GaussianNLL`.
+    """
+    (x,) = gp.train_inputs
+    y = gp.train_targets  # shape [D, N]
+    K = gp.covar_module(x).to_dense()  # a fresh tensor, so the in-place σ²_n I is safe
+    K.diagonal(dim1=-2, dim2=-1).add_(gp.likelihood.noise)
+    r = y - gp.mean_module(x)
+    num_data = y.shape[-1]
+    value = _GaussianNLL.apply(K, r) + 0.5 * num_data * math.log(2 * math.pi)
+    for _, module, prior, closure, _ in gp.named_priors():
+        log_p = prior.log_prob(closure(module))
+        value = value - log_p.reshape(*log_p.shape[: value.dim()], -1).sum(-1)
+    return value.sum() / num_data
+
+
 def fit_hyperparameters(
     gp: gpytorch.models.ExactGP,
     *,
@@ -54,8 +101,9 @@ def fit_hyperparameters(
 ) -> FitResult:
     """Minimises −log p(y | X, θ) − log p(θ), divided by N and summed over the output batch.
 
-    The objective is GPyTorch's ``ExactMarginalLogLikelihood`` (R&W 2006, Eq. 2.30, plus the
-    hyperparameter log priors). A failed factorisation or non-finite θ restores the best θ seen
+    The objective is :func:`negative_mll`, equal to GPyTorch's ``ExactMarginalLogLikelihood``
+    (R&W 2006, Eq. 2.30, plus the hyperparameter log priors) with a cheaper exact gradient.
+    A failed factorisation or non-finite θ restores the best θ seen
     and warns with :class:`torchreps.ConvergenceWarning`, as does stopping at ``max_iter``.
     Numerical (jitter) warnings are reported only for the final θ, not for line-search trials.
 
@@ -74,15 +122,13 @@ def fit_hyperparameters(
         The :class:`FitResult`.
     """
     gp.train()
-    mll = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)
     params = [p for p in gp.parameters() if p.requires_grad]
     history: list[float] = []
     best = {"loss": math.inf, "state": None}
     bar = tqdm(total=max_iter, desc="GP fit", disable=not progress, leave=False)
 
     def loss_fn() -> Tensor:
-        output = gp(*gp.train_inputs)
-        return -mll(output, gp.train_targets).sum()
+        return negative_mll(gp)
 
     def closure() -> Tensor:
         opt.zero_grad()
