@@ -96,7 +96,6 @@ def fit_hyperparameters(
     tolerance: float,
     progress: bool,
     warm: bool,
-    max_cholesky_size: int,
     cholesky_max_tries: int,
 ) -> FitResult:
     """Minimises −log p(y | X, θ) − log p(θ), divided by N and summed over the output batch.
@@ -115,7 +114,6 @@ def fit_hyperparameters(
         tolerance: L-BFGS gradient tolerance; Adam's relative loss change.
         progress: Show a tqdm bar.
         warm: Recorded in the result (the fit started from earlier hyperparameters).
-        max_cholesky_size: Largest N solved by Cholesky.
         cholesky_max_tries: Jitter escalations per factorisation.
 
     Returns:
@@ -147,7 +145,6 @@ def fit_hyperparameters(
         # Trial points of the line search may be badly conditioned; only the conditioning
         # at the final θ is reported (below).
         with exact_solves(
-            max_cholesky_size=max_cholesky_size,
             cholesky_max_tries=cholesky_max_tries,
             context="GP hyperparameter fit",
             report=False,
@@ -205,7 +202,6 @@ def fit_hyperparameters(
         torch.no_grad(),
         contextlib.suppress(NotPSDError, NanError),
         exact_solves(
-            max_cholesky_size=max_cholesky_size,
             cholesky_max_tries=cholesky_max_tries,
             context="GP hyperparameter fit (at the fitted hyperparameters)",
             stacklevel=5,

@@ -16,7 +16,6 @@ from torchreps.warnings import NumericalWarning
 @contextlib.contextmanager
 def exact_solves(
     *,
-    max_cholesky_size: int,
     cholesky_max_tries: int,
     context: str,
     stacklevel: int = 4,
@@ -24,16 +23,15 @@ def exact_solves(
 ) -> Iterator[None]:
     """Forces Cholesky solves and re-emits jitter warnings as :class:`torchreps.NumericalWarning`.
 
-    Inside the block every kernel matrix up to ``max_cholesky_size`` rows is factorised exactly
-    (no CG/Lanczos). When a factorisation fails, ``linear_operator`` retries with diagonal jitter
-    growing tenfold per try (1e-8 in float64, 1e-6 in float32), up to ``cholesky_max_tries``
-    times. Those warnings, and GPyTorch's negative-variance warnings, are collected and re-emitted
-    once as the package's typed warning so that callers can filter or escalate them. The
-    "input matches the stored training data" hint is dropped: predicting at training inputs is
-    legitimate here. Other warnings pass through unchanged.
+    Inside the block any GPyTorch solve is an exact Cholesky factorisation (never CG/Lanczos,
+    which GPyTorch would use above 800 rows). When a factorisation fails, ``linear_operator``
+    retries with diagonal jitter growing tenfold per try (1e-8 in float64, 1e-6 in float32), up
+    to ``cholesky_max_tries`` times. Those warnings, and GPyTorch's negative-variance warnings,
+    are collected and re-emitted once as the package's typed warning so that callers can filter
+    or escalate them. The "input matches the stored training data" hint is dropped: predicting
+    at training inputs is legitimate here. Other warnings pass through unchanged.
 
     Args:
-        max_cholesky_size: Largest matrix size solved by Cholesky.
         cholesky_max_tries: Number of jitter escalations before giving up.
         context: What was being computed, for the warning message (e.g. ``"fit"``).
         stacklevel: Stack level for the re-emitted warning.
@@ -42,7 +40,7 @@ def exact_solves(
     """
     with (
         warnings.catch_warnings(record=True) as caught,
-        gpytorch.settings.max_cholesky_size(max_cholesky_size),
+        gpytorch.settings.max_cholesky_size(2**62),
         gpytorch.settings.cholesky_max_tries(cholesky_max_tries),
     ):
         warnings.simplefilter("always")

@@ -53,7 +53,6 @@ class GPForwardModel(ForwardModel):
         subset_seed: Seed of the subset draw (refits on the same data pick the same subset).
         progress: Show a progress bar with the loss during fits.
         predict_batch_size: Test points per posterior evaluation (bounds memory; `D x n x N`).
-        max_cholesky_size: Largest N solved by Cholesky (larger N would fall back to CG).
         cholesky_max_tries: Jitter escalations before a factorisation gives up.
         device: Device of the model.
         dtype: Floating dtype of the model (float64 recommended).
@@ -76,7 +75,6 @@ class GPForwardModel(ForwardModel):
         subset_seed: int = 0,
         progress: bool = False,
         predict_batch_size: int = 1024,
-        max_cholesky_size: int = 20_000,
         cholesky_max_tries: int = 6,
         device: torch.device | str | None = None,
         dtype: torch.dtype = torch.float64,
@@ -110,7 +108,6 @@ class GPForwardModel(ForwardModel):
         self.subset_seed = int(subset_seed)
         self.progress = bool(progress)
         self.predict_batch_size = int(predict_batch_size)
-        self.max_cholesky_size = int(max_cholesky_size)
         self.cholesky_max_tries = int(cholesky_max_tries)
         # Carries the model's device and dtype before any data is seen.
         self.register_buffer("_anchor", torch.zeros((), device=device, dtype=dtype))
@@ -239,7 +236,6 @@ class GPForwardModel(ForwardModel):
                 tolerance=self.tolerance,
                 progress=self.progress if progress is None else progress,
                 warm=reuse,
-                max_cholesky_size=self.max_cholesky_size,
                 cholesky_max_tries=self.cholesky_max_tries,
             )
             if subset is not None:
@@ -282,7 +278,6 @@ class GPForwardModel(ForwardModel):
         means, variances = [], []
         self.gp.eval()
         with exact_solves(
-            max_cholesky_size=self.max_cholesky_size,
             cholesky_max_tries=self.cholesky_max_tries,
             context="GP prediction",
         ):
@@ -345,7 +340,6 @@ class GPForwardModel(ForwardModel):
             "subset_seed": self.subset_seed,
             "progress": self.progress,
             "predict_batch_size": self.predict_batch_size,
-            "max_cholesky_size": self.max_cholesky_size,
             "cholesky_max_tries": self.cholesky_max_tries,
             "dtype": str(self.dtype).removeprefix("torch."),
         }
