@@ -79,6 +79,11 @@ class GPRewardModel(nn.Module):
         if returns.dim() != 1:
             raise ValueError(f"returns must be 1-D (N), got shape {tuple(returns.shape)}")
         X, context_dim = self._join(contexts, params, fitting=True)
+        if returns.shape[0] != X.shape[0]:
+            raise ValueError(
+                f"returns must have one entry per row of params ({X.shape[0]}), "
+                f"got {returns.shape[0]}"
+            )
         result = self.gp.fit(X, returns, optimize=optimize)
         self.context_dim = context_dim
         return result

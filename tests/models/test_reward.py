@@ -90,6 +90,8 @@ def test_errors(fitted):
         GPRewardModel().fit(torch.zeros(5, 1), torch.zeros(5, 2), torch.zeros(5, 1))
     with pytest.raises(ValueError, match=r"same rows|leading shape"):
         GPRewardModel().fit(torch.zeros(4, 1), torch.zeros(5, 2), torch.zeros(5))
+    with pytest.raises(ValueError, match="returns must have one entry"):
+        GPRewardModel().fit(torch.zeros(5, 1), torch.zeros(5, 2), torch.zeros(4))
     with pytest.raises(ValueError, match="contexts must have 1"):
         fitted.predict(torch.zeros(3, 2), torch.zeros(3, 2))
     with pytest.raises(ValueError, match="predict_differences"):
