@@ -43,12 +43,14 @@ __all__ = [
     "add_table",
     "build_hockey_model",
     "closest_approach",
+    "hit_geom",
     "minimum_jerk_hit",
     "puck_qpos_slice",
     "rest_position",
     "restitution_solref",
     "slide_distance",
     "solve_ik",
+    "support_geom",
 ]
 
 GRAVITY = 9.81
@@ -119,7 +121,49 @@ def add_puck(spec: mujoco.MjSpec, puck: Puck, xy: tuple[float, float]) -> str:
         contype=0,
         conaffinity=0,
     )
+    # Impact proxy: a massless sphere of the puck's radius at its centre. Against other pucks
+    # and the mallet it gives one contact point with the normal along the centre line (the
+    # side-on contact of two discs); cylinder–cylinder collisions produce a varying number of
+    # contact points, which would change the effective stiffness and damping of the impact.
+    body.add_geom(
+        name=hit_geom(puck.name),
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[puck.radius, 0.0, 0.0],
+        mass=0.0,
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+        contype=0,
+        conaffinity=0,
+    )
+    # Support proxy: a small massless sphere at the centre of the bottom face carries the
+    # puck–table contact, one contact point with a vertical normal. (A cylinder on a plane
+    # gets 3–4 contact points that appear and vanish as the puck settles, which makes it
+    # chatter on the table.) The puck cannot tip (slide joints only), so one support is enough.
+    body.add_geom(
+        name=support_geom(puck.name),
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        pos=[0.0, 0.0, -0.5 * puck.height + _SUPPORT_RADIUS],
+        size=[_SUPPORT_RADIUS, 0.0, 0.0],
+        mass=0.0,
+        rgba=[0.0, 0.0, 0.0, 0.0],
+        group=3,
+        contype=0,
+        conaffinity=0,
+    )
     return puck.name
+
+
+_SUPPORT_RADIUS = 0.005
+
+
+def hit_geom(name: str) -> str:
+    """Name of the impact proxy geom of puck ``name``."""
+    return f"{name}_hit"
+
+
+def support_geom(name: str) -> str:
+    """Name of the table-contact proxy geom of puck ``name``."""
+    return f"{name}_support"
 
 
 def add_contact_pair(
@@ -233,8 +277,17 @@ def solve_ik(
     return q
 
 
-def _measured_restitution(stiffness: float, damping: float, timestep: float) -> float:
-    """Simulated e of a head-on impact of two equal frictionless pucks (no gravity, no table)."""
+def _measured_restitution(
+    stiffness: float, damping: float, timestep: float, n_phases: int = 8
+) -> float:
+    """Simulated e of a head-on impact of two equal frictionless pucks (no gravity, no table),
+    averaged over ``n_phases`` arrival phases within a time step.
+
+    The impact starts at the first step that finds the pucks overlapping, i.e. with an
+    initial penetration anywhere between 0 and ``v · dt``; with a contact resolved in ~10
+    steps this shifts e by a few hundredths from impact to impact, so the calibration targets
+    the phase average.
+    """
     spec = mujoco.MjSpec()
     spec.option.timestep = timestep
     spec.option.gravity = [0.0, 0.0, 0.0]
@@ -243,8 +296,8 @@ def _measured_restitution(stiffness: float, damping: float, timestep: float) -> 
         body.add_joint(type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1.0, 0.0, 0.0])
         body.add_geom(
             name=f"p{i}",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[0.04, 0.01, 0.0],
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[0.04, 0.0, 0.0],
             mass=0.1,
             contype=0,
             conaffinity=0,
@@ -253,24 +306,29 @@ def _measured_restitution(stiffness: float, damping: float, timestep: float) -> 
     model = spec.compile()
     data = mujoco.MjData(model)
     v0 = 1.0
-    data.qpos[:] = [0.0, 0.0]
-    data.qvel[:] = [v0, 0.0]
     # 0.02 m gap at 1 m/s, then the contact; simulate well past its end.
-    n_steps = math.ceil((0.02 / v0 + 20.0 * math.pi / math.sqrt(stiffness)) / timestep)
-    for _ in range(n_steps):
-        mujoco.mj_step(model, data)
-    return float((data.qvel[1] - data.qvel[0]) / v0)
+    n_steps = math.ceil((0.03 / v0 + 20.0 * math.pi / math.sqrt(stiffness)) / timestep)
+    total = 0.0
+    for phase in np.arange(n_phases) / n_phases:
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = [-phase * v0 * timestep, 0.0]
+        data.qvel[:] = [v0, 0.0]
+        for _ in range(n_steps):
+            mujoco.mj_step(model, data)
+        total += (data.qvel[1] - data.qvel[0]) / v0
+    return float(total / n_phases)
 
 
 @functools.lru_cache(maxsize=32)
 def restitution_solref(
-    restitution: float, contact_time: float = 0.016, timestep: float = 0.002
+    restitution: float, contact_time: float = 0.02, timestep: float = 0.002
 ) -> tuple[float, float]:
     """Direct ``solref = (−k, −b)`` giving coefficient of restitution ``restitution``.
 
     k = (π / t_c)² sets the contact duration t_c (s) of the undamped contact; the damping b is
-    found by bisection so that the simulated restitution at ``timestep`` equals ``restitution``
-    to 1e-4. Pure function of its arguments (hence cached).
+    found by bisection so that the simulated restitution at ``timestep``, averaged over the
+    arrival phase within a step, equals ``restitution`` to 1e-3. Single impacts scatter by
+    about ±0.02 around it (t_c = 0.02 s, 2 ms steps). Pure function of its arguments (cached).
 
     Raises:
         ValueError: if ``restitution`` is outside (0, 1] or the contact spans fewer than 4 steps.
@@ -284,13 +342,13 @@ def restitution_solref(
     stiffness = (math.pi / contact_time) ** 2
     omega = math.sqrt(stiffness)
     lo, hi = 0.0, 4.0 * omega
-    for _ in range(40):
+    for _ in range(30):
         mid = 0.5 * (lo + hi)
         if _measured_restitution(stiffness, mid, timestep) > restitution:
             lo = mid
         else:
             hi = mid
-        if hi - lo < 1e-6 * omega:
+        if hi - lo < 1e-3 * omega:
             break
     return -stiffness, -0.5 * (lo + hi)
 
@@ -336,7 +394,7 @@ def build_hockey_model(
     pucks: list[Puck],
     restitution: float = 0.8,
     stick_restitution: float = 0.8,
-    contact_time: float = 0.016,
+    contact_time: float = 0.02,
     timestep: float = 0.002,
 ) -> mujoco.MjModel:
     """Compile arm + stick + table + ``pucks`` (in qpos order after the arm's 7 joints).
@@ -353,19 +411,19 @@ def build_hockey_model(
     mallet = add_mallet(spec)
     for puck in pucks:
         add_puck(spec, puck, (0.0, 0.0))
-        add_contact_pair(spec, table, puck.name, friction=puck.friction)
+        add_contact_pair(spec, table, support_geom(puck.name), friction=puck.friction)
         add_contact_pair(
             spec,
             mallet,
-            puck.name,
+            hit_geom(puck.name),
             solref=restitution_solref(stick_restitution, contact_time, timestep),
         )
     for i, first in enumerate(pucks):
         for second in pucks[i + 1 :]:
             add_contact_pair(
                 spec,
-                first.name,
-                second.name,
+                hit_geom(first.name),
+                hit_geom(second.name),
                 solref=restitution_solref(restitution, contact_time, timestep),
             )
     add_contact_pair(spec, mallet, table)

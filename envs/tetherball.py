@@ -144,10 +144,10 @@ def build_tetherball_model(
     )
     tether.add_site(name="ball", pos=[0, 0, -STRING_LENGTH], size=[0.01, 0, 0])
     hc.add_contact_pair(
-        spec, "paddle", "ball", solref=hc.restitution_solref(paddle_restitution, 0.016, timestep)
+        spec, "paddle", "ball", solref=hc.restitution_solref(paddle_restitution, 0.02, timestep)
     )
     hc.add_contact_pair(
-        spec, "pole", "ball", solref=hc.restitution_solref(pole_restitution, 0.016, timestep)
+        spec, "pole", "ball", solref=hc.restitution_solref(pole_restitution, 0.02, timestep)
     )
     spec.add_sensor(
         name="ball_pos",

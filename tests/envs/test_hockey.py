@@ -14,18 +14,26 @@ from torchreps.envs.hockey import CTRL_START, HockeyTargetShooting
 # Parameter vectors found by CMA-ES (the search of test_search_controls_travel, seeds as
 # there, rounded to 1e-6) for |d_T − d*| ≤ 5 cm at two target positions and d* ∈ {0.3, 0.8}.
 SHIPPED = {
-    (1.8, 0.6, 0.3): [1.603947, 0.987503, -0.043021, 1.112921, 0.010252, 1.066242, 0.077574,
-                      -0.312506, 0.15965, -0.730024, 0.146812, -0.707707, 0.263601, 0.046838,
-                      0.785824],
-    (1.8, 0.6, 0.8): [1.525334, 0.995997, 0.057639, 1.020036, 0.009335, 1.142274, 0.083086,
-                      -0.811398, -0.169247, -0.613842, 0.064139, -0.504266, -0.146618, 0.151233,
-                      1.023282],
-    (2.3, 0.9, 0.3): [1.673394, 1.05468, -0.038577, 1.146264, -0.044804, 1.114591, 0.103755,
-                      -0.460266, 0.28914, -0.657647, -0.061789, -0.666161, 0.494195, 0.021083,
-                      0.892275],
-    (2.3, 0.9, 0.8): [1.641884, 1.089448, -0.0899, 1.105433, -0.050646, 1.165226, 0.133588,
-                      -0.356239, 0.551528, -0.909341, 0.19405, -0.735629, 0.33362, 0.006426,
-                      0.941687],
+    (1.8, 0.6, 0.3): [
+        1.653462, 0.980199, -0.005016, 1.189168, -0.070139,
+        1.001371, 0.165624, -0.643262, -0.146767, -0.422803,
+        -0.010422, -0.485907, 0.302838, 0.110831, 1.015968,
+    ],
+    (1.8, 0.6, 0.8): [
+        1.592313, 0.992797, -0.021821, 1.108769, -0.053205,
+        1.058891, 0.184863, -0.624127, -0.010112, -0.539491,
+        0.044415, -0.545143, -0.016423, 0.100766, 0.898584,
+    ],
+    (2.3, 0.9, 0.3): [
+        1.65209, 1.015595, -0.008563, 1.131929, -0.061938,
+        1.086119, 0.111939, -0.723074, 0.063161, -0.745433,
+        0.238554, -0.584665, 0.16509, 0.304983, 0.744608,
+    ],
+    (2.3, 0.9, 0.8): [
+        1.665925, 1.146523, -0.044286, 1.151667, -0.028147,
+        1.134176, 0.111595, -0.650096, 0.29299, -0.724136,
+        0.087909, -0.47833, 0.099175, 0.415619, 0.690099,
+    ],
 }  # fmt: skip
 
 
@@ -68,26 +76,27 @@ def test_closed_form_rest_position_matches_simulation(task):
     np.testing.assert_allclose(stop, rest.numpy(), atol=0.01)
 
 
-def _measured_restitution(model: mujoco.MjModel, approach_speed: float) -> float:
+def _measured_restitution(model: mujoco.MjModel, approach_speed: float, offset: float) -> float:
     """Head-on impact of the control puck on the resting target puck, table friction included;
-    relative velocities right before the first contact and right after separation."""
+    relative normal velocity right before the first contact and right after separation.
+    ``offset`` (m) shifts the arrival phase of the impact within a time step."""
     data = mujoco.MjData(model)
     c, t = hc.puck_qpos_slice(model, "ctrl"), hc.puck_qpos_slice(model, "target")
-    data.qpos[c.start : c.start + 2] = [1.0, -0.5]
+    data.qpos[c.start : c.start + 2] = [1.0 - offset, -0.5]
     data.qpos[t.start : t.start + 2] = [1.2, -0.5]
     cv = model.jnt_dofadr[model.joint("ctrl_x").id]
     tv = model.jnt_dofadr[model.joint("target_x").id]
     data.qvel[cv] = approach_speed
-    gap, before, after = [], None, None
-    for _ in range(400):
+    before = after = None
+    for _ in range(600):
         prev = data.qvel[cv] - data.qvel[tv]
         mujoco.mj_step(model, data)
         touching = data.qpos[t.start] - data.qpos[c.start] < 0.08
         if touching and before is None:
             before = prev
-        if before is not None and not touching and after is None:
+        if before is not None and not touching:
             after = data.qvel[cv] - data.qvel[tv]
-        gap.append(touching)
+            break
     assert before is not None and after is not None
     return float(-after / before)
 
@@ -95,9 +104,14 @@ def _measured_restitution(model: mujoco.MjModel, approach_speed: float) -> float
 @pytest.mark.parametrize("restitution", [0.5, 0.8])
 @pytest.mark.parametrize("speed", [0.5, 2.0])
 def test_measured_restitution_equals_configured(restitution, speed):
+    """Phase-averaged e equals the configured e; single impacts scatter by a few hundredths
+    (the impact starts at the first 2 ms step that finds the pucks overlapping)."""
     pucks = [hc.Puck("ctrl", friction=0.05), hc.Puck("target", friction=0.05)]
     model = hc.build_hockey_model(pucks, restitution=restitution)
-    assert _measured_restitution(model, speed) == pytest.approx(restitution, abs=0.02)
+    offsets = speed * model.opt.timestep * np.arange(8) / 8
+    measured = np.array([_measured_restitution(model, speed, x) for x in offsets])
+    assert measured.mean() == pytest.approx(restitution, abs=0.02)
+    assert np.abs(measured - restitution).max() < 0.05
 
 
 def test_restitution_solref_rejects_bad_input():
