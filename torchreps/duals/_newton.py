@@ -60,6 +60,7 @@ def minimize_newton(
     boundary_fraction: float = 0.9,
     armijo: float = 1e-4,
     hessian: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    flat_tol: float = 0.0,
 ) -> NewtonOutcome:
     """Minimise a convex ``fn`` with damped Newton steps and a backtracking line search.
 
@@ -76,6 +77,11 @@ def minimize_newton(
         hessian: optional closed-form Hessian ``hessian(x) -> P x P`` for duals whose structure
             gives one that is cheaper than forward-over-reverse autograd (it must agree with
             ``torch.func.hessian(fn)``; the tests check this). The gradient is always autograd's.
+        flat_tol: when the predicted decrease −gᵀd of a step is at most ``flat_tol·(1 + |f|)``,
+            i.e. below the resolution of f in float64 (e.g. 1e-13), the Armijo test would only
+            compare rounding noise; the (boundary-limited) Newton step is then taken as it is,
+            which keeps the quadratic convergence of the gradient near the optimum. The default
+            0 never applies (the line search is always used).
 
     Returns:
         The last iterate, its value and gradient, the iteration count and whether ``is_done``
@@ -99,6 +105,11 @@ def minimize_newton(
         slope = float(grad @ d)
         if slope >= 0:  # the floored Hessian can only produce this at machine precision
             return NewtonOutcome(x, value, grad, it, is_done(x, grad))
+        if -slope <= flat_tol * (1.0 + abs(float(value))):
+            cand_value, cand_grad = value_grad(x + alpha * d)
+            if torch.isfinite(cand_value) and torch.isfinite(cand_grad).all():
+                x, value, grad = x + alpha * d, cand_value, cand_grad
+                continue
         accepted = False
         for _ in range(60):
             candidate = x + alpha * d
