@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.integrate
 import scipy.linalg
 import torch
 from torch.testing import assert_close
@@ -97,6 +98,40 @@ def test_reaches_goal_with_goal_velocity():
     for b in range(n):
         after = pos[b, k_end[b] :] - g[b]
         assert bool(torch.all(after.abs() <= bound[b])), b
+
+
+def test_forced_matches_ode_solver():
+    """With a forcing term: agreement with SPEC §4's ODE (phase as a state) solved by DOP853."""
+    gen = torch.Generator().manual_seed(10)
+    dmp = DMP(2, 15, duration=0.5, dt=0.005, horizon=1.0)
+    y0, yd0, g, gd = (a[0] for a in _random_state(gen, (1,), dofs=2))
+    weights = 30 * torch.randn(2, 15, generator=gen, dtype=torch.float64)
+    tau = 0.9
+    pos, vel, _ = dmp.trajectory(y0, yd0, g, gd, tau, weights=weights)
+    ts = tau * dmp.duration  # time constant and end of the movement (s)
+    az, bz, ax = dmp.alpha_z, dmp.beta_z, dmp.alpha_x
+    c, h, v = dmp.centers.numpy(), dmp.widths.numpy(), weights.numpy()
+    gn, gdn = g.numpy(), gd.numpy()
+
+    def rhs(t, state, moving):
+        y, z, x = state[:2], state[2:4], state[4]
+        psi = np.exp(-h * (x - c) ** 2)
+        f = x * (v @ psi) / psi.sum()
+        g_m, g_v = (gn - gdn * (ts - t), gdn) if moving else (gn, 0.0 * gdn)
+        zd = (az * (bz * (g_m - y) + ts * g_v - z) + f) / ts
+        return np.concatenate([z / ts, zd, [-ax * x / ts]])
+
+    t_grid = dmp.times.numpy()
+    first = t_grid <= ts
+    s0 = np.concatenate([y0.numpy(), ts * yd0.numpy(), [1.0]])
+    opts = {"method": "DOP853", "rtol": 1e-12, "atol": 1e-12}
+    sol1 = scipy.integrate.solve_ivp(rhs, (0, ts), s0, t_eval=t_grid[first], args=(True,),
+                                     dense_output=True, **opts)
+    sol2 = scipy.integrate.solve_ivp(rhs, (ts, t_grid[-1]), sol1.sol(ts), args=(False,),
+                                     t_eval=t_grid[~first], **opts)
+    ref = np.concatenate([sol1.y, sol2.y], axis=1).T
+    assert_close(pos, torch.from_numpy(ref[:, :2]), atol=1e-7, rtol=0)
+    assert_close(vel, torch.from_numpy(ref[:, 2:4] / ts), atol=1e-6, rtol=0)
 
 
 def _hitting_demo(n_steps, dt, dofs=7, seed=3):

@@ -26,10 +26,12 @@ Integration. With ``y = r(t) + e(t)``, ``r`` the piecewise-linear reference (``g
 ``ë = −K e − D ė + u`` with ``K = α_z β_z / τ²``, ``D = α_z / τ``. Its homogeneous part is
 evaluated in closed form, ``exp(A t) = e^{μt}(C(t) I + S(t)(A − μI))`` with ``μ = −D/2``, so
 the unforced movement is exact to round-off at every grid point. The forcing part is the
-convolution of ``u`` with the impulse responses of the same system, evaluated with the
-trapezoidal rule by FFT plus Euler–Maclaurin end corrections (fourth order in ``dt``). No
-time-stepping loop; everything is a tensor op over ``(*B, T, D)`` and differentiable w.r.t.
-start state, g, ġ, τ and the weights.
+convolution of ``u`` with the impulse responses of the same system. In normalised time
+``s = t/τ`` that response does not depend on τ, so it is tabulated once per DMP for every basis
+function on a fine grid (FFT convolution with Euler–Maclaurin end corrections, fourth order)
+and looked up with cubic Hermite interpolation (about 1e-10 relative error). No time-stepping
+loop; everything is a tensor op over ``(*B, T, D)`` and differentiable w.r.t. start state, g,
+ġ, τ and the weights.
 """
 
 from __future__ import annotations
@@ -217,6 +219,7 @@ class DMP(nn.Module):
         else:
             weights = self._check_weights(torch.as_tensor(weights, **kw), "weights")
         self.register_buffer("weights", weights)
+        self._build_response_tables()
 
     # ------------------------------------------------------------------ helpers
 
@@ -281,25 +284,8 @@ class DMP(nn.Module):
         return (x[..., None] - self.centers).square_().mul_(-self.widths)
 
     def _kernels(self, t: Tensor, tau_s: Tensor) -> tuple[Tensor, Tensor]:
-        """Coefficients of ``exp(A t) = c0(t) I + c1(t) A`` for ``A = [[0, 1], [−K, −D]]``.
-
-        Args:
-            t: `*S` times ≥ 0. tau_s: time constant τ in seconds, broadcastable to ``t``.
-
-        Returns:
-            ``(c0, c1)``, each of the broadcast shape.
-        """
-        mu = -self.alpha_z / (2.0 * tau_s)
-        decay = torch.exp(mu * t)
-        if self._omega_bar_sq == 0.0:  # critically damped: C = 1, S = t
-            c_t, s_t = torch.ones_like(decay), t * torch.ones_like(decay)
-        elif self._omega_bar_sq > 0.0:  # over-damped
-            omega = math.sqrt(self._omega_bar_sq) / tau_s
-            c_t, s_t = torch.cosh(omega * t), torch.sinh(omega * t) / omega
-        else:  # under-damped
-            omega = math.sqrt(-self._omega_bar_sq) / tau_s
-            c_t, s_t = torch.cos(omega * t), torch.sin(omega * t) / omega
-        return decay * (c_t - mu * s_t), decay * s_t
+        """:func:`_transition` with this DMP's gains."""
+        return _transition(t, self.alpha_z, self.beta_z, tau_s, self._omega_bar_sq)
 
     # ------------------------------------------------------------------ rollout
 
@@ -377,60 +363,89 @@ class DMP(nn.Module):
         state = torch.stack(torch.broadcast_tensors(y0, yd0, g, gd), dim=-2)  # *B x 4 x D
         out = coeffs @ state[..., None, :, :]  # *B x 3 x T x D
 
-        # --- forcing part: u = f(x)/τ², convolved with the impulse responses (FFT).
+        # --- forcing part, from the normalised-time response tables (see _build_response_tables):
+        # e_f(t) = E(t/τ), ė_f = E'(t/τ)/τ, ë_f = E''(t/τ)/τ².
         if weights is not None or bool(torch.any(v != 0)):
-            u = self.forcing(t / tau_s, v) / (tau_s**2)[..., None]  # *B x T x D
-            k0, k1 = self._kernels(t, tau_s)  # *B x T
-            h = torch.stack([k1, k0 - D * k1], dim=-2)  # position and velocity responses
-            e_f, ed_f = self._forced_response(h, u, K, D)
+            resp = self._forced_response(t / tau_s, v, batch)  # 3 x *B x T x D
             full_shape = (*batch, 3, self.n_steps, self.n_dofs)
             if out.shape != full_shape:  # fresh matmul output otherwise: safe to add in place
                 out = out.expand(full_shape).clone()
-            out[..., 0, :, :] += e_f
-            out[..., 1, :, :] += ed_f
-            # ë_f = u − K e_f − D ė_f
-            out[..., 2, :, :] += u - K[..., None] * e_f - D[..., None] * ed_f
+            out[..., 0, :, :] += resp[0]
+            out[..., 1, :, :] += resp[1] / tau_s[..., None]
+            out[..., 2, :, :] += resp[2] / (tau_s**2)[..., None]
 
         shape = (*batch, self.n_steps, self.n_dofs)
         pos, vel, acc = (out[..., i, :, :].expand(shape) for i in range(3))
         return pos, vel, acc
 
-    def _forced_response(
-        self, h: Tensor, u: Tensor, K: Tensor, D: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """Convolutions ``∫_0^t h(t − s) u(s) ds`` on the grid, fourth order in ``dt``.
+    def _build_response_tables(self) -> None:
+        """Responses of the normalised system to each basis function, on a fine grid.
 
-        The trapezoidal rule ``dt Σ_{j=0}^{k} w_j h[k − j] u[j]`` (``w_0 = w_k = 1/2``) is
-        evaluated by FFT and corrected with the Euler–Maclaurin end terms
-        ``−dt²/12 (F'(t) − F'(0))``, ``F(s) = h(t − s) u(s)``, using ``h_p(0) = 0``,
-        ``h_p' = h_v``, ``h_v(0) = 1``, ``h_v' = −K h_p − D h_v`` and ``u'`` by finite differences.
+        In normalised time ``s = t/τ`` the forced error ``E(s) = e_f(τ s)`` obeys
+        ``E'' = −α_z β_z E − α_z E' + f(s)``, independent of τ (this is what makes τ a pure
+        temporal scaling). Its response to each regressor ``φ_j(s) = x ψ_j / Σ ψ`` with zero
+        initial state is tabulated once at ``s_i = i Δs`` with the fourth-order convolution
+        of :func:`_convolve`, together with its first three derivatives (from the ODE); buffer
+        ``response``: `4 x S x n_basis`. Trajectories interpolate it with cubic Hermite
+        splines (error ``O(Δs⁴)``, about 1e-10 relative with the defaults). Beyond ``s_max``
+        the response is below ``e^{−40}`` of its size and is taken as 0.
+        """
+        az, bz, ax = self.alpha_z, self.beta_z, self.alpha_x
+        om = math.sqrt(abs(self._omega_bar_sq))
+        slow = az / 2 - om if self._omega_bar_sq > 0 else az / 2  # slowest decay rate
+        fast = az / 2 + om
+        s_max = 1.0 + 40.0 / min(ax, slow)
+        ds = min(1.0 / (40.0 * (self.n_basis - 1)), 0.02 / fast)
+        n = math.ceil(s_max / ds) + 2
+        kw64 = {"dtype": torch.float64, "device": "cpu"}
+        s = torch.arange(n, **kw64) * ds
+        centers, widths = self.centers.to(**kw64), self.widths.to(**kw64)
 
-        Args:
-            h: kernels `*B x 2 x T`: position (``h_p``) and velocity (``h_v``) responses of the
-                spring-damper to a unit acceleration impulse.
-            u: input accelerations `*B x T x D`.
-            K, D: stiffness and damping, `*B x 1`.
+        # Regressors φ_j = x w_j, w = softmax(L), L_j = −h_j (x − c_j)², and their s-derivative
+        # dφ_j/ds = −α_x x (w_j + x w_j (L_j' − Σ_k w_k L_k')), L_j' = −2 h_j (x − c_j).
+        x = torch.exp(-ax * s)[:, None]  # S x 1
+        w = torch.softmax(-widths * (x - centers) ** 2, dim=-1)
+        dlog = -2.0 * widths * (x - centers)
+        phi = x * w  # S x n_basis
+        dphi = -ax * x * (w + x * w * (dlog - (w * dlog).sum(-1, keepdim=True)))
+        k0, k1 = _transition(s, az, bz, 1.0, self._omega_bar_sq)
+        K, D = az * bz, az
+        y, dy = _convolve(torch.stack([k1, k0 - D * k1]), phi, ds, K, D)
+        ddy = phi - K * y - D * dy
+        dddy = dphi - K * dy - D * ddy
+        table = torch.stack([y, dy, ddy, dddy])  # 4 x S x n_basis
+        self._ds = ds
+        self.register_buffer("response", table.to(self.times), persistent=False)
+
+    def _forced_response(self, s: Tensor, v: Tensor, batch: tuple[int, ...]) -> Tensor:
+        """``(E, E', E'')`` at normalised times ``s`` (`*B x T`) for weights ``v``.
+
+        Cubic Hermite interpolation of :attr:`response` between the knots ``i`` and ``i + 1``
+        around ``s / Δs``, using the next derivative of each quantity as its slope.
 
         Returns:
-            Position and velocity responses, each `*B x T x D`.
+            `3 x *batch x T x D`.
         """
-        n = self.n_steps
-        n_fft = _fast_fft_size(2 * n - 1)  # no circular wrap-around
-        u_t = u.transpose(-1, -2).clone()  # *B x D x T
-        u_t[..., 0] *= 0.5  # w_0 = 1/2
-        U = torch.fft.rfft(u_t, n=n_fft)[..., None, :, :]  # *B x 1 x D x F
-        H = torch.fft.rfft(self.dt * h, n=n_fft)[..., :, None, :]  # *B x 2 x 1 x F
-        full = torch.fft.irfft(U * H, n=n_fft)[..., :n].transpose(-1, -2)  # *B x 2 x T x D
-        h_p, h_v = h[..., 0, :, None], h[..., 1, :, None]  # *B x T x 1
-        du = torch.gradient(u, spacing=self.dt, dim=-2, edge_order=2)[0]
-        u0, du0 = u[..., :1, :], du[..., :1, :]
-        c = self.dt**2 / 12.0
-        # h_p[0] = 0: no w_k correction for the position.
-        pos = full[..., 0, :, :] + c * (u - h_v * u0 + h_p * du0)
-        dh_v = -K[..., None] * h_p - D[..., None] * h_v
-        vel = full[..., 1, :, :] - (0.5 * self.dt) * u  # w_k = 1/2 with h_v[0] = 1
-        vel = vel - c * (D[..., None] * u + du + dh_v * u0 - h_v * du0)
-        return pos, vel
+        table = self.response  # 4 x S x n_basis
+        n_knots = table.shape[1]
+        n_t = s.shape[-1]
+        pos = s.expand(*batch, n_t).reshape(-1) / self._ds  # N
+        i = torch.clamp(pos.detach().floor(), 0, n_knots - 2).long()
+        r = torch.where(pos >= n_knots - 1, torch.ones_like(pos), pos - i)  # past the end: 0
+        h00 = (1 + 2 * r) * (1 - r) ** 2
+        h10 = r * (1 - r) ** 2 * self._ds
+        h01 = r * r * (3 - 2 * r)
+        h11 = r * r * (r - 1) * self._ds
+        if v.ndim == 2:  # shared weights: contract first, then gather along a contiguous axis
+            tab = (table @ v.transpose(-1, -2)).transpose(-1, -2)  # 4 x D x S
+            g0, g1 = tab.index_select(-1, i), tab.index_select(-1, i + 1)  # 4 x D x N
+            res = h00 * g0[:3] + h01 * g1[:3] + h10 * g0[1:] + h11 * g1[1:]  # 3 x D x N
+            return res.reshape(3, self.n_dofs, *batch, n_t).movedim(1, -1)
+        g0, g1 = table.index_select(1, i), table.index_select(1, i + 1)  # 4 x N x n_basis
+        h00, h10, h01, h11 = (c[:, None] for c in (h00, h10, h01, h11))
+        res = h00 * g0[:3] + h01 * g1[:3] + h10 * g0[1:] + h11 * g1[1:]  # 3 x N x n_basis
+        res = res.reshape(3, *batch, n_t, self.n_basis)
+        return res @ v.transpose(-1, -2)  # 3 x *batch x T x D
 
     # ------------------------------------------------------------------ imitation
 
@@ -500,6 +515,67 @@ class DMP(nn.Module):
         rhs = phi.T @ f_target  # *B x n_basis x D
         w = torch.linalg.solve(gram, rhs)
         return w.transpose(-1, -2)
+
+
+def _transition(t, alpha_z: float, beta_z: float, tau_s, omega_bar_sq: float):
+    """Coefficients of ``exp(A t) = c0(t) I + c1(t) A`` for ``A = [[0, 1], [−K, −D]]``.
+
+    ``K = α_z β_z / τ²``, ``D = α_z / τ``, ``μ = −D/2``, ``ω = ω̄ / τ`` with
+    ``ω̄² = α_z²/4 − α_z β_z``: ``exp(A t) = e^{μt} (C I + S (A − μ I))`` where (C, S) are
+    (1, t), (cosh ωt, sinh ωt / ω) or (cos ωt, sin ωt / ω) for critically, over- and
+    under-damped gains. The regime depends on (α_z, β_z) only, so no branch depends on data.
+
+    Args:
+        t: times ≥ 0. tau_s: time constant τ in seconds, broadcastable to ``t``.
+
+    Returns:
+        ``(c0, c1)`` of the broadcast shape.
+    """
+    mu = -alpha_z / (2.0 * tau_s)
+    decay = torch.exp(mu * t)
+    if omega_bar_sq == 0.0:
+        c_t, s_t = torch.ones_like(decay), t * torch.ones_like(decay)
+    elif omega_bar_sq > 0.0:
+        omega = math.sqrt(omega_bar_sq) / tau_s
+        c_t, s_t = torch.cosh(omega * t), torch.sinh(omega * t) / omega
+    else:
+        omega = math.sqrt(-omega_bar_sq) / tau_s
+        c_t, s_t = torch.cos(omega * t), torch.sin(omega * t) / omega
+    return decay * (c_t - mu * s_t), decay * s_t
+
+
+def _convolve(h: Tensor, u: Tensor, dt: float, K: float, D: float) -> tuple[Tensor, Tensor]:
+    """Convolutions ``∫_0^t h(t − s) u(s) ds`` on a uniform grid, fourth order in ``dt``.
+
+    The trapezoidal rule ``dt Σ_{j=0}^{k} w_j h[k − j] u[j]`` (``w_0 = w_k = 1/2``) is
+    evaluated by FFT and corrected with the Euler–Maclaurin end terms
+    ``−dt²/12 (F'(t) − F'(0))``, ``F(s) = h(t − s) u(s)``, using ``h_p(0) = 0``,
+    ``h_p' = h_v``, ``h_v(0) = 1``, ``h_v' = −K h_p − D h_v`` and ``u'`` by finite differences.
+
+    Args:
+        h: kernels `2 x T`: position (``h_p``) and velocity (``h_v``) responses of the
+            spring-damper ``ë = −K e − D ė + u`` to a unit acceleration impulse.
+        u: inputs `T x C`.
+        dt: grid step. K, D: the spring-damper's gains.
+
+    Returns:
+        Position and velocity responses, each `T x C`.
+    """
+    n = u.shape[0]
+    n_fft = _fast_fft_size(2 * n - 1)  # no circular wrap-around
+    u_t = u.T.clone()  # C x T
+    u_t[:, 0] *= 0.5  # w_0 = 1/2
+    full = torch.fft.irfft(
+        torch.fft.rfft(u_t, n=n_fft)[None] * torch.fft.rfft(dt * h, n=n_fft)[:, None], n=n_fft
+    )[..., :n].transpose(-1, -2)  # 2 x T x C
+    h_p, h_v = h[0, :, None], h[1, :, None]  # T x 1
+    du = torch.gradient(u, spacing=dt, dim=0, edge_order=2)[0]
+    u0, du0 = u[:1], du[:1]
+    c = dt**2 / 12.0
+    pos = full[0] + c * (u - h_v * u0 + h_p * du0)  # h_p[0] = 0: no w_k correction
+    vel = full[1] - (0.5 * dt) * u  # w_k = 1/2 with h_v[0] = 1
+    vel = vel - c * (D * u + du + (-K * h_p - D * h_v) * u0 - h_v * du0)
+    return pos, vel
 
 
 def _fast_fft_size(n: int) -> int:
