@@ -1,0 +1,239 @@
+"""Benchmark of the lower level: ω -> DMP -> controls -> batched MuJoCo rollout.
+
+Same model, same batch and same controls for all three execution paths:
+
+(a) the project's path: ``ParamLayout.split`` -> ``DMP.trajectory`` -> ``Executor.run``
+    (limit checks, control building, ``mujoco.rollout`` on a persistent pool, tensors out);
+(b) raw ``mujoco.rollout`` on precomputed controls (same pool size, persistent MjData);
+(c) a per-episode Python ``mj_step`` loop recording the state after every step.
+
+Each on two models: the arm alone (``arm_spec()``) and a hockey-like scene built here (arm +
+stick + table + two free pucks, i.e. with contacts). Plus the DMP alone (B = 1024, T = 1000,
+D = 7) and forward kinematics of 100k configurations.
+Prints a table and, last, one JSON line ``{"bench": "execution", ...}``.
+
+Run: ``python scripts/bench_execution.py`` (``--help`` for the options).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import mujoco
+import numpy as np
+import torch
+import tyro
+from mujoco import rollout as mj_rollout
+from torchreps.envs.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
+from torchreps.envs.execution import Executor
+
+from torchreps.primitives import DMP, ParamLayout
+
+
+@dataclasses.dataclass
+class Args:
+    episodes: int = 64
+    """episodes per batch for the execution paths"""
+    steps: int = 1000
+    """physics steps per episode (the DMP grid has steps + 1 points)"""
+    threads: int = 2
+    """rollout threads for (a) and (b)"""
+    repeats: int = 5
+    """timed repetitions (the median is reported)"""
+    dmp_batch: int = 1024
+    """batch of the DMP-alone timing"""
+    dmp_steps: int = 1000
+    """time steps of the DMP-alone timing"""
+    fk_configs: int = 100_000
+    """configurations of the FK timing"""
+    device: str = "cpu"
+    """torch device of the DMP-alone and FK timings"""
+    torch_threads: int = 1
+    """torch intra-op threads (1: leave the cores to the rollout threads)"""
+    seed: int = 0
+    """random seed"""
+
+
+def median_time(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls after one warm-up call."""
+    return interleaved({"f": fn}, repeats)["f"]
+
+
+def interleaved(fns: dict, repeats: int) -> dict:
+    """Median wall time of each function, calling them in turn ``repeats`` times (+ warm-up)."""
+    for fn in fns.values():
+        fn()
+    times = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def make_skill(dt: float, horizon: float) -> tuple[DMP, ParamLayout, torch.Tensor]:
+    """A hitting DMP imitating a quintic swing, its layout and the nominal ω (hockey-like)."""
+    duration = 0.8
+    goal = torch.tensor([0.6, 0.9, 0.4, -0.8, 0.6, 0.0, 0.8], dtype=torch.float64)
+    goal_vel = 0.4 * VELOCITY_LIMITS * torch.tensor([1, 1, 0, 1, 0, 1, 0.0])
+    n = round(duration / dt) + 1
+    s = (torch.arange(n, dtype=torch.float64) * dt / duration)[:, None]
+    d, v = goal - HOME, goal_vel * duration
+    demo = HOME + (10 * d - 4 * v) * s**3 + (-15 * d + 7 * v) * s**4 + (6 * d - 3 * v) * s**5
+    dmp = DMP(7, 25, duration=duration, dt=dt, horizon=horizon)
+    dmp.weights = dmp.imitate(demo)
+    layout = ParamLayout([("goal", 7), ("goal_vel", 7), ("tau", 1)])
+    omega = layout.join({"goal": goal, "goal_vel": goal_vel, "tau": torch.tensor([1.1])})
+    return dmp, layout, omega.double()
+
+
+def hockey_like_scene() -> mujoco.MjModel:
+    """The arm with a stick on the tool site, a table and two sliding pucks (contacts)."""
+    spec = arm_spec()
+    stick = spec.body("link7").add_body(name="stick", pos=[0, 0, 0.045], gravcomp=1.0)
+    stick.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, 0, 0, 0.5],
+                   size=[0.02, 0, 0], mass=0.3)
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, pos=[1.5, 0, 0.05],
+                            size=[1.2, 1.0, 0.05])
+    for name, x in (("puck_ctrl", 0.9), ("puck_target", 1.8)):
+        puck = spec.worldbody.add_body(name=name, pos=[x, 0.3, 0.125])
+        puck.add_freejoint(name=f"{name}_free")
+        puck.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.04, 0.02, 0], mass=0.2)
+    return spec.compile()
+
+
+def bench_scene(args: Args, model: mujoco.MjModel) -> dict:
+    """(a), (b), (c) on one model; returns the three median times and the ok count."""
+    h = model.opt.timestep
+    dmp, layout, omega0 = make_skill(h, args.steps * h)
+    omega = omega0 + 0.02 * torch.randn(args.episodes, layout.dim, dtype=torch.float64)
+    executor = Executor(model, n_threads=args.threads)
+
+    # (a) ω -> executed states.
+    def project_path():
+        p = layout.split(omega)
+        pos, vel, _ = dmp.trajectory(HOME, torch.zeros(7), p["goal"], p["goal_vel"], p["tau"])
+        return executor.run(pos, vel)
+
+    result = project_path()
+    n_ok = int(result.ok.sum())
+
+    # Precomputed inputs for (b) and (c): the same controls and initial states as in (a).
+    p = layout.split(omega)
+    pos, vel, _ = dmp.trajectory(HOME, torch.zeros(7), p["goal"], p["goal_vel"], p["tau"])
+    ctrl = executor.controls(pos, vel)  # B x (steps + 1) x nu
+    init = executor.initial_state(pos[:, 0], vel[:, 0]).numpy()
+    datas = [mujoco.MjData(model) for _ in range(max(args.threads, 1))]
+    pool = mj_rollout.Rollout(nthread=args.threads if args.threads > 1 else 0)
+
+    def raw_rollout():
+        return pool.rollout(model, datas, init, ctrl)
+
+    nstate = executor.nstate
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    data = mujoco.MjData(model)
+
+    def python_loop():
+        out = np.empty((ctrl.shape[0], ctrl.shape[1], nstate))
+        for b in range(ctrl.shape[0]):
+            mujoco.mj_setState(model, data, init[b], full)
+            for i in range(ctrl.shape[1]):
+                data.ctrl[:] = ctrl[b, i]
+                mujoco.mj_step(model, data)
+                mujoco.mj_getState(model, data, out[b, i], full)
+        return out
+
+    # Same physics in all paths.
+    st_raw, _ = raw_rollout()
+    np.testing.assert_allclose(result.state[:, 1:].numpy(), st_raw[:, :-1], atol=1e-12)
+
+    # Interleaved repetitions, so that load from other processes hits all paths alike.
+    times = interleaved({"a": project_path, "b": raw_rollout}, args.repeats)
+    times |= interleaved({"c": python_loop}, max(1, args.repeats // 2))
+    executor.close()
+    pool.close()
+    return {**times, "ok": n_ok, "steps": int(ctrl.shape[1])}
+
+
+def main(args: Args) -> dict:
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(args.torch_threads)
+    arm = arm_spec().compile()
+    h = arm.opt.timestep
+    scenes = {"arm": bench_scene(args, arm), "hockey_like": bench_scene(args, hockey_like_scene())}
+    dmp, _, _ = make_skill(h, args.steps * h)
+
+    # DMP alone and FK.
+    dev = torch.device(args.device)
+    dmp_big = DMP(7, 25, duration=0.8, dt=h, horizon=(args.dmp_steps - 1) * h, device=dev)
+    dmp_big.weights = dmp.weights.to(dev)
+    gen = torch.Generator().manual_seed(args.seed)
+    g = (HOME + 0.1 * torch.randn(args.dmp_batch, 7, generator=gen, dtype=torch.float64)).to(dev)
+    tau = (1.0 + 0.1 * torch.rand(args.dmp_batch, generator=gen, dtype=torch.float64)).to(dev)
+    zeros = torch.zeros(7, dtype=torch.float64, device=dev)
+
+    def dmp_alone():
+        out = dmp_big.trajectory(HOME.to(dev), zeros, g, zeros, tau)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        return out
+
+    t_dmp = median_time(dmp_alone, args.repeats)
+    kin = Kinematics(device=dev)
+    q = (torch.rand(args.fk_configs, 7, generator=gen, dtype=torch.float64) - 0.5).to(dev)
+
+    def fk():
+        out = kin.forward(q)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        return out
+
+    t_fk = median_time(fk, args.repeats)
+
+    figures = {
+        "bench": "execution",
+        "episodes": args.episodes,
+        "steps": scenes["arm"]["steps"],
+        "threads": args.threads,
+        "torch_threads": torch.get_num_threads(),
+    }
+    for name, r in scenes.items():
+        figures.update({
+            f"{name}_ok": r["ok"],
+            f"{name}_a_project_s": round(r["a"], 4),
+            f"{name}_b_raw_rollout_s": round(r["b"], 4),
+            f"{name}_c_python_loop_s": round(r["c"], 4),
+            f"{name}_a_over_b": round(r["a"] / r["b"], 3),
+            f"{name}_c_over_a": round(r["c"] / r["a"], 2),
+        })
+    figures.update({
+        "dmp_batch": args.dmp_batch,
+        "dmp_steps": dmp_big.n_steps,
+        "dmp_s": round(t_dmp, 4),
+        "fk_configs": args.fk_configs,
+        "fk_s": round(t_fk, 4),
+        "device": str(dev),
+    })
+    print(f"{args.episodes} episodes x {scenes['arm']['steps']} steps, {args.threads} rollout "
+          f"threads, {torch.get_num_threads()} torch threads")
+    print(f"{'model':12s} {'path':32s} {'median s':>9s}   relative")
+    for name, r in scenes.items():
+        rows = [
+            ("(a) ω -> DMP -> Executor.run", r["a"], f"{r['a'] / r['b']:.3f} x (b)"),
+            ("(b) raw mujoco.rollout", r["b"], "1.000 x (b)"),
+            ("(c) Python mj_step loop", r["c"], f"{r['c'] / r['a']:.2f} x (a)"),
+        ]
+        for path, t, rel in rows:
+            print(f"{name:12s} {path:32s} {t:9.4f}   {rel}")
+        print(f"{'':12s} ({r['ok']} of {args.episodes} episodes within limits)")
+    print(f"{'':12s} {f'DMP {args.dmp_batch} x {dmp_big.n_steps} x 7':32s} {t_dmp:9.4f}   {dev}")
+    print(f"{'':12s} {f'FK {args.fk_configs} configurations':32s} {t_fk:9.4f}   {dev}")
+    print(json.dumps(figures))
+    return figures
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
