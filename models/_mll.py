@@ -161,9 +161,12 @@ def fit_hyperparameters(
                     line_search_fn="strong_wolfe",
                 )
                 opt.step(closure)
-                iterations = int(opt.state[params[0]].get("n_iter", 0))
+                state = opt.state[params[0]]
+                iterations = int(state.get("n_iter", 0))
                 bar.update(iterations)
-                converged = iterations < max_iter
+                # stopped by its tolerances, not by the iteration or evaluation budget
+                max_eval = opt.param_groups[0]["max_eval"]
+                converged = iterations < max_iter and state.get("func_evals", 0) < max_eval
             else:
                 opt = torch.optim.Adam(params, lr=lr)
                 previous = math.inf
