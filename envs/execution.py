@@ -330,9 +330,14 @@ class Executor:
             state0 = self.initial_state(q_des[:, 0], qd_des[:, 0], qpos, qvel)
         else:
             state0 = _as_f64(initial_state, "initial_state")
-            if state0.shape[-1] != self.nstate or state0.ndim > 2:
+            if (
+                state0.shape[-1:] != (self.nstate,)
+                or state0.ndim > 2
+                or (state0.ndim == 2 and state0.shape[0] not in (1, b))
+            ):
                 raise ValueError(
-                    f"initial_state: expected shape (B, {self.nstate}), got {state0.shape}"
+                    f"initial_state: expected shape ({b}, {self.nstate}) or ({self.nstate},), "
+                    f"got {tuple(state0.shape)}"
                 )
             state0 = state0.expand(b, self.nstate)
 

@@ -18,8 +18,14 @@ duration`` seconds and the time constant of the equations above is that same ``T
 ends before the end of the grid (``tau * duration < horizon``) the system keeps running with the
 goal frozen at ``g`` and goal velocity 0, i.e. a critically damped braking phase that starts at
 ``(g, ġ)`` and settles within ``ġ T / (e α_z / 2)`` of ``g``: a follow-through, as a hitting
-movement needs (position, velocity continuous; the acceleration jumps at ``T``). A movement
-longer than the grid is simply cut at the end of the grid.
+movement needs (position, velocity continuous; the acceleration jumps at ``T``; the forcing
+term keeps fading with x). A movement longer than the grid is simply cut at the end of the grid.
+
+Shape and goal. As in SPEC §4 the forcing term is not scaled by ``g − y(0)``: imitated weights
+reproduce the demonstration for its own start and goal, and moving g (or ġ) by Δ adds the
+unforced spring-damper's response to Δ, whose velocity peaks near ``4.6 Δ / T`` right after the
+start. Keep explored goals near the demonstration's, or rescale the weights per sample (they
+may be batched, `*B x D x n_basis`).
 
 Integration. With ``y = r(t) + e(t)``, ``r`` the piecewise-linear reference (``g_m`` before,
 ``g`` after ``T``) and ``u = f/τ²``, the error obeys the linear ODE

@@ -166,6 +166,8 @@ def test_invalid_arguments(arm_model, executor):
         executor.run(torch.zeros(2, 10, 6))
     with pytest.raises(ValueError, match="qd_des"):
         executor.run(torch.zeros(2, 10, 7), torch.zeros(2, 9, 7))
+    with pytest.raises(ValueError, match="initial_state"):
+        executor.run(torch.zeros(2, 10, 7), initial_state=torch.zeros(3, executor.nstate))
     with pytest.raises(ValueError, match="qpos"):
         executor.run(torch.zeros(1, 10, 7), qpos={"nope": torch.zeros(1)})
     with pytest.raises(ValueError, match="n_threads"):
