@@ -41,7 +41,7 @@ from torchreps.primitives import DMP, ParamLayout
 from . import _hockey_common as hc
 from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
 from .base import ContextualTask
-from .execution import Executor
+from .execution import Execution, Executor
 
 __all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
 
@@ -199,6 +199,17 @@ class HockeyShooter:
         }
         return self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos=qpos)
 
+    def execute(
+        self,
+        target_xy: torch.Tensor,
+        goal: torch.Tensor,
+        goal_vel: torch.Tensor,
+        tau: torch.Tensor,
+    ) -> Execution:
+        """Simulate the shots and return the raw :class:`~.execution.Execution` (all states)."""
+        q_des, qd_des = self.trajectories(goal, goal_vel, tau)
+        return self.executor.run(q_des, qd_des, initial_state=self.initial_states(target_xy))
+
     def shoot(
         self,
         target_xy: torch.Tensor,
@@ -221,8 +232,7 @@ class HockeyShooter:
             ``contact_time`` (first puck–puck contact, s; NaN if none) and ``unresolved`` (the
             control puck would still reach the target after the simulated window).
         """
-        q_des, qd_des = self.trajectories(goal, goal_vel, tau)
-        res = self.executor.run(q_des, qd_des, initial_state=self.initial_states(target_xy))
+        res = self.execute(target_xy, goal, goal_vel, tau)
         qpos, qvel = res.qpos, res.qvel
         c, t = self._c, self._t
         ctrl_path, target_path = qpos[..., c : c + 2], qpos[..., t : t + 2]
@@ -374,6 +384,16 @@ class HockeyTargetShooting(ContextualTask):
     def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """Returns `n` of one batched rollout (module docstring)."""
         return self.rollout(contexts, params)["return"]
+
+    #: Free camera for :func:`~.render.render`: (lookat, distance, azimuth, elevation).
+    camera = ((1.1, 0.7, 0.0), 2.8, 90.0, -55.0)
+
+    def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""
+        contexts, params = check_inputs(self, contexts, params)
+        parts = self.layout.split(params)
+        tau = parts["tau"][:, 0].clamp(min=self.tau_range[0] * 1e-3)
+        return self.shooter.execute(contexts[:, :2], parts["goal"], parts["goal_vel"], tau).qpos
 
     def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
         """Run the episodes; returns the per-episode information of :meth:`HockeyShooter.shoot`

@@ -208,6 +208,36 @@ class SequentialHockey(SequentialTask):
         demo = hit_demonstration(self.model, CTRL_START, aim, speed, dt=self.shooter.dt)
         return torch.cat([torch.from_numpy(demo.q_hit), torch.from_numpy(demo.qd_hit)])
 
+    #: Free camera for :func:`~.render.render`: (lookat, distance, azimuth, elevation).
+    camera = ((1.2, 0.7, 0.0), 3.0, 90.0, -45.0)
+
+    def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """qpos of every physics step of whole episodes (shots one after the other),
+        `n x (horizon · T) x nq`; ``params`` as in :meth:`run_episodes` (for rendering)."""
+        params = self._episode_params(contexts, params)
+        self.reset_to(contexts)
+        frames = []
+        for k in range(self.horizon):  # the K = 3 decisions are sequential by definition
+            start = self._target
+            parts = self.layout.split(params[:, k])
+            tau = torch.full((start.shape[0],), self.tau, dtype=torch.float64)
+            frames.append(self.shooter.execute(start, parts["goal"], parts["goal_vel"], tau).qpos)
+            self.step(params[:, k])
+        return torch.cat(frames, dim=1)
+
+    def _episode_params(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        n = contexts.shape[0] if isinstance(contexts, torch.Tensor) else -1
+        if not isinstance(params, torch.Tensor):
+            raise TypeError("params must be a torch.Tensor")
+        if params.shape == (n, self.horizon * self.param_dim):
+            params = params.reshape(n, self.horizon, self.param_dim)
+        if params.shape != (n, self.horizon, self.param_dim):
+            raise ValueError(
+                f"params must have shape ({n}, {self.horizon}, {self.param_dim}) or "
+                f"({n}, {self.horizon * self.param_dim}), got {tuple(params.shape)}"
+            )
+        return params.detach().to("cpu", torch.float64)
+
     def run_episodes(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
         """Run whole episodes with one parameter vector per shot.
 
@@ -220,16 +250,7 @@ class SequentialHockey(SequentialTask):
             (r_F) `n`, ``targets`` `n x (horizon + 1) x 2` (target positions before each shot
             and at the end) and ``valid`` `n x horizon`.
         """
-        n = contexts.shape[0] if isinstance(contexts, torch.Tensor) else -1
-        if not isinstance(params, torch.Tensor):
-            raise TypeError("params must be a torch.Tensor")
-        if params.shape == (n, self.horizon * self.param_dim):
-            params = params.reshape(n, self.horizon, self.param_dim)
-        if params.shape != (n, self.horizon, self.param_dim):
-            raise ValueError(
-                f"params must have shape ({n}, {self.horizon}, {self.param_dim}) or "
-                f"({n}, {self.horizon * self.param_dim}), got {tuple(params.shape)}"
-            )
+        params = self._episode_params(contexts, params)
         targets = [self.reset_to(contexts)]
         rewards, valid = [], []
         for k in range(self.horizon):  # the K = 3 decisions are sequential by definition

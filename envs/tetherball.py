@@ -41,7 +41,7 @@ from torchreps.primitives import DMP, ParamLayout
 from . import _hockey_common as hc
 from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS, arm_spec
 from .base import ContextualTask
-from .execution import Executor
+from .execution import Execution, Executor
 
 __all__ = ["POLE_XY", "Tetherball", "mirror_params"]
 
@@ -377,19 +377,10 @@ class Tetherball(ContextualTask):
         )
         return q, qd
 
-    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Run the episodes and return returns and per-episode information.
+    #: Free camera for :func:`~.render.render`: (lookat, distance, azimuth, elevation).
+    camera = ((0.7, 0.0, 0.8), 3.0, 200.0, -20.0)
 
-        Returns:
-            dict with ``return`` `n`; ``valid`` `n` (within the joint limits, simulated,
-            stable); ``limit_excess`` `n`; ``ball_path`` `n x T x 3` and ``ball_speed``
-            `n x T` (m, m/s at every physics step; NaN where not simulated); ``azimuth`` `n x T`
-            (unwrapped φ(t) − φ(0), rad); ``passed`` `n` (reached the opposite side);
-            ``pass_time`` `n` (s, NaN if not); ``pass_speed`` `n` (m/s, NaN if not);
-            ``winding`` `n` (+1 counter-clockwise from above, −1 clockwise, 0 none);
-            ``max_azimuth`` `n`; ``hit_time`` `n` (first paddle–ball contact... approximated by
-            the first ball motion > 5 cm/s, s).
-        """
+    def _execute(self, contexts: torch.Tensor, params: torch.Tensor) -> Execution:
         if not isinstance(contexts, torch.Tensor) or not isinstance(params, torch.Tensor):
             raise TypeError("contexts and params must be torch.Tensor")
         if params.ndim != 2 or params.shape[1] != self.param_dim:
@@ -405,7 +396,27 @@ class Tetherball(ContextualTask):
         q_des, qd_des = self.desired_trajectory(params)
         quat = torch.from_numpy(_tether_quat()).expand(n, 4)
         state0 = self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos={"tether": quat})
-        res = self.executor.run(q_des, qd_des, initial_state=state0)
+        return self.executor.run(q_des, qd_des, initial_state=state0)
+
+    def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""
+        return self._execute(contexts, params).qpos
+
+    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Run the episodes and return returns and per-episode information.
+
+        Returns:
+            dict with ``return`` `n`; ``valid`` `n` (within the joint limits, simulated,
+            stable); ``limit_excess`` `n`; ``ball_path`` `n x T x 3` and ``ball_speed``
+            `n x T` (m, m/s at every physics step; NaN where not simulated); ``azimuth`` `n x T`
+            (unwrapped φ(t) − φ(0), rad); ``passed`` `n` (reached the opposite side);
+            ``pass_time`` `n` (s, NaN if not); ``pass_speed`` `n` (m/s, NaN if not);
+            ``winding`` `n` (+1 counter-clockwise from above, −1 clockwise, 0 none);
+            ``max_azimuth`` `n`; ``hit_time`` `n` (first paddle–ball contact... approximated by
+            the first ball motion > 5 cm/s, s).
+        """
+        res = self._execute(contexts, params)
+        n = res.qpos.shape[0]
         ball = self.executor.sensor(res, "ball_pos")
         vel = self.executor.sensor(res, "ball_vel")
         speed = vel.norm(dim=-1)
