@@ -49,3 +49,33 @@ def test_gaussian_nll_gradcheck():
     expected = 0.5 * (r.detach() * torch.linalg.solve(Ks, r.detach())).sum(-1)
     expected = expected + 0.5 * torch.logdet(Ks)
     assert_close(_GaussianNLL.apply(Ks, r.detach()), expected)
+
+
+def test_failed_factorisation_restores_best_hyperparameters(monkeypatch):
+    import torchreps.models._mll as mll_module
+    from linear_operator.utils.errors import NotPSDError
+
+    from torchreps.warnings import ConvergenceWarning
+
+    g = torch.Generator().manual_seed(2)
+    X = torch.rand(30, 2, generator=g, dtype=torch.float64)
+    Y = torch.sin(3 * X) + 0.05 * torch.randn(30, 2, generator=g, dtype=torch.float64)
+    calls, values = [0], []
+    original = mll_module.negative_mll
+
+    def failing(gp):
+        calls[0] += 1
+        if calls[0] == 4:
+            raise NotPSDError("simulated failure")
+        value = original(gp)
+        values.append(float(value))
+        return value
+
+    monkeypatch.setattr(mll_module, "negative_mll", failing)
+    model = GPForwardModel()
+    with pytest.warns(ConvergenceWarning, match="restored the best"):
+        result = model.fit(X, Y)
+    assert not result.converged
+    assert result.neg_mll == pytest.approx(min(values[:3]), rel=1e-12)  # the restored θ
+    mean, var = model.predict(X)
+    assert bool(torch.isfinite(mean).all() and (var > 0).all())
