@@ -88,10 +88,13 @@ def minimize_newton(
         accepted it.
     """
     def value_grad(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        grad, value = grad_and_value(fn)(z)
-        return value, grad
+        z = z.detach().requires_grad_(True)
+        with torch.enable_grad():
+            value = fn(z)
+            (grad,) = torch.autograd.grad(value, z)
+        return value.detach(), grad
 
-    x = x0.clone()
+    x = x0.detach().clone()
     value, grad = value_grad(x)
     for it in range(max_iter):
         if is_done(x, grad):
@@ -113,7 +116,8 @@ def minimize_newton(
         accepted = False
         for _ in range(60):
             candidate = x + alpha * d
-            cand_value = fn(candidate)
+            with torch.no_grad():
+                cand_value = fn(candidate)
             if torch.isfinite(cand_value) and cand_value <= value + armijo * alpha * slope:
                 accepted = True
                 break

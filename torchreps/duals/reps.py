@@ -98,11 +98,11 @@ class _Problem:
     sd: torch.Tensor  # column spreads of the kept columns, `F'`
     ridge: torch.Tensor  # ridge in standardised units, `F'`
     epsilon: float
+    embedding: torch.Tensor  # θ' → θ_e, `F x F'` (rows of constant columns are zero)
 
     def embed(self, theta: torch.Tensor) -> torch.Tensor:
         """θ' (`F'`, standardised) → θ_e (`F`) with θ_e · s = θ in original units."""
-        full = theta.new_zeros(self.phi.shape[1])
-        return full.index_put((self.keep,), theta / self.sd)
+        return self.embedding @ theta
 
     def advantage(self, theta: torch.Tensor) -> torch.Tensor:
         """a_i = r_i − V'(s_i), V' centred at φ̂, `N`."""
@@ -149,7 +149,7 @@ class _Problem:
         phi = self.phi[index]
         return _Problem(
             self.r[index], phi, log_q, self.phi_ref, torch.exp(log_q) @ phi,
-            self.keep, self.sd, self.ridge, self.epsilon,
+            self.keep, self.sd, self.ridge, self.epsilon, self.embedding,
         )  # fmt: skip
 
 
@@ -178,7 +178,11 @@ def _standardise(
     r = (r - r_mean) / scale
     # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² in the standardised problem.
     ridge_std = ridge * scale / sd**2
-    problem = _Problem(r, features, log_q, phi_hat, phi_hat, keep, sd, ridge_std, epsilon)
+    embedding = features.new_zeros(features.shape[1], int(keep.sum()))
+    embedding[keep] = torch.diag(1.0 / sd)
+    problem = _Problem(
+        r, features, log_q, phi_hat, phi_hat, keep, sd, ridge_std, epsilon, embedding
+    )
     return problem, scale
 
 
@@ -214,8 +218,9 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
     positive = torch.zeros_like(x0, dtype=torch.bool)
     positive[0] = True
     return minimize_newton(
-        problem.dual, x0, positive, is_done, max_iter=max_iter, hessian=problem.hessian
-    )
+        problem.dual, x0, positive, is_done, max_iter=max_iter, hessian=problem.hessian,
+        flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
+    )  # fmt: skip
 
 
 _SUBSAMPLE = 20_000  # warm-start size for large N

@@ -1,0 +1,116 @@
+"""Benchmark: contextual REPS dual (torchreps) against a plain scipy L-BFGS-B solution.
+
+For N ∈ {1e3, 1e5, 1e6} samples and F ∈ {1, 10, 50} features, both solvers get the same returns
+and features; the scipy baseline is what one would write by hand: numpy dual with its analytic
+gradient, returns divided by their spread, L-BFGS-B on (η, θ) with η ≥ 1e-10, tight tolerances.
+Prints wall times (best of ``--repeats``), their ratio and the achieved |KL − ε|/ε of both, then
+one JSON line.
+
+    python scripts/bench_duals.py            # full grid
+    python scripts/bench_duals.py --quick    # N ≤ 1e5
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import tyro
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+
+from torchreps.duals import solve_creps
+
+
+@dataclass
+class Args:
+    epsilon: float = 0.5
+    """KL bound"""
+    repeats: int = 3
+    """timing repeats per configuration (best is reported); 1 for N = 1e6"""
+    quick: bool = False
+    """skip N = 1e6"""
+    seed: int = 0
+
+
+def make_problem(n: int, f: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    s = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    rest = torch.randn(n, f - 1, generator=g, dtype=torch.float64) if f > 1 else s[:, :0]
+    phi = torch.cat([torch.ones(n, 1, dtype=torch.float64), rest], 1)
+    returns = -((s - 0.5) ** 2).sum(1) + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
+    if f > 1:
+        returns = returns + 0.3 * rest[:, 0]
+    return returns, phi
+
+
+def scipy_creps(returns: np.ndarray, phi: np.ndarray, epsilon: float) -> tuple[float, float]:
+    """Plain numpy/scipy solution; returns (η, achieved KL)."""
+    n = len(returns)
+    r = (returns - returns.max()) / (returns.std() or 1.0)
+    phi_hat = phi.mean(0)
+    log_n = math.log(n)
+
+    def dual(x):
+        eta, theta = x[0], x[1:]
+        z = (r - phi @ theta) / eta
+        lse = logsumexp(z) - log_n
+        p = np.exp(z - log_n - lse)
+        value = eta * epsilon + theta @ phi_hat + eta * lse
+        grad = np.concatenate([[epsilon + lse - p @ z], phi_hat - phi.T @ p])
+        return value, grad
+
+    x0 = np.concatenate([[1.0], np.zeros(phi.shape[1])])
+    bounds = [(1e-10, None)] + [(None, None)] * phi.shape[1]
+    res = minimize(dual, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 10_000})  # fmt: skip
+    eta, theta = res.x[0], res.x[1:]
+    z = (r - phi @ theta) / eta
+    log_p = z - logsumexp(z)
+    kl = float(np.exp(log_p) @ (log_p + log_n))
+    return float(eta), kl
+
+
+def best_time(fn, args: tuple, repeats: int):
+    best, out = math.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main(args: Args) -> None:
+    sizes = [1_000, 100_000] + ([] if args.quick else [1_000_000])
+    solve_creps(*make_problem(100, 3, 0), args.epsilon)  # warm-up (torch.func first call)
+    figures: dict[str, float] = {"bench": "duals"}
+    print(f"{'N':>9} {'F':>3} | {'torchreps s':>11} {'scipy s':>9} {'speedup':>8} | "
+          f"{'|KL-eps|/eps ours':>17} {'scipy':>9}")  # fmt: skip
+    for n in sizes:
+        for f in (1, 10, 50):
+            returns, phi = make_problem(n, f, args.seed)
+            reps = 1 if n >= 1_000_000 else args.repeats
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
+            baseline_args = (returns.numpy(), phi.numpy(), args.epsilon)
+            t_scipy, (_, kl_scipy) = best_time(scipy_creps, baseline_args, reps)
+            err_ours = abs(res.kl - args.epsilon) / args.epsilon
+            err_scipy = abs(kl_scipy - args.epsilon) / args.epsilon
+            speedup = t_scipy / t_ours
+            print(f"{n:>9} {f:>3} | {t_ours:>11.4f} {t_scipy:>9.4f} {speedup:>7.2f}x | "
+                  f"{err_ours:>17.2e} {err_scipy:>9.2e}")  # fmt: skip
+            key = f"n{n:.0e}_f{f}".replace("+0", "").replace("+", "")
+            figures[f"speedup_{key}"] = round(speedup, 3)
+            figures[f"kl_relerr_{key}"] = float(f"{err_ours:.3e}")
+            figures[f"scipy_kl_relerr_{key}"] = float(f"{err_scipy:.3e}")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
