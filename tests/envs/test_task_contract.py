@@ -6,6 +6,7 @@ the same checks.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from torchreps.envs import ContextualTask, SequentialTask, make, registered
@@ -134,3 +135,41 @@ def test_unknown_name_lists_valid_names():
         assert name in str(err.value)
     for name in ("hockey", "sequential-hockey", "tetherball"):
         assert name in NAMES
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_gym_wrapper_runs_one_episode(name):
+    from torchreps.envs.gym import GymWrapper
+
+    env = GymWrapper(make(name), seed=3)
+    obs, info = env.reset()
+    assert info == {}
+    assert obs.shape == env.observation_space.shape
+    assert env.action_space.shape == (env.task.param_dim,)
+    steps, done = 0, False
+    while not done:
+        obs, reward, done, truncated, _ = env.step(env.initial_action())
+        assert np.isfinite(reward) and not truncated
+        steps += 1
+    assert steps == getattr(env.task, "horizon", 1)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.initial_action())
+    with pytest.raises(ValueError, match="action"):
+        env.reset()
+        env.step(np.zeros(env.task.param_dim + 1))
+
+
+def test_render_image_strip(tmp_path):
+    from torchreps.envs.render import render
+
+    task = make("tetherball")
+    try:
+        frames = render(
+            task, torch.zeros(1, 0), task.initial_params()[None], tmp_path / "strip.png",
+            n_frames=3, width=64, height=48,
+        )  # fmt: skip
+    except Exception as err:  # no OpenGL context on this machine (set MUJOCO_GL=egl)
+        pytest.skip(f"offscreen rendering unavailable: {err}")
+    assert frames.shape == (1, 3, 48, 64, 3)
+    assert (tmp_path / "strip.png").stat().st_size > 0
+    assert frames.std() > 0  # not a blank image
