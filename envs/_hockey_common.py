@@ -14,11 +14,15 @@ Contacts are explicit ``<pair>`` elements so that each pair has its own law:
   restitution e. The normal contact is a linear spring-damper in MuJoCo's constraint space,
   given by a *direct* ``solref = (−k, −b)`` (stiffness, damping) and a constant impedance, so
   the response does not depend on the masses or the impact speed. k fixes the contact duration
-  (k = (π / t_c)² for the undamped case); b is calibrated numerically (bisection on a two-puck
-  model at the task's time step) so that the simulated e equals the configured one — the
-  continuous-time formula is off by a few percent because the contact releases as soon as the
-  spring-damper force would pull. Direct solref is stable at 1–2 ms steps; a soft
-  time-constant solref with little damping gains energy on slide joints and is not used.
+  (k = (π / t_c)² for the undamped case, t_c = 20 ms); b is calibrated numerically (bisection
+  on a two-puck model at the task's time step) so that the simulated e, averaged over the
+  arrival phase of the impact within a time step, equals the configured one — the
+  continuous-time formula is off because the contact releases as soon as the spring-damper
+  force would pull, and single impacts scatter by about ±0.02–0.04 with the phase. Impacts use
+  sphere proxies of the puck radius (one contact point, normal along the centre line), the
+  table contact a small support sphere under each puck. Direct solref is stable at 1–2 ms
+  steps; a soft time-constant solref with little damping gains energy on slide joints and is
+  not used.
 """
 
 from __future__ import annotations

@@ -18,10 +18,21 @@ Parameters per shot (14): the hitting DMP's final joint positions (7, rad) and v
 Physics chosen for the intended structure (SPEC §7): the control puck slides easily
 (μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes faster (μ_T = 0.1, 0.4 kg);
 restitution 0.8. A head-on impact gives the target ``v_T = m_c (1 + e) / (m_c + m_T) v_c =
-0.36 v_c`` and it stops after ``v_T² / (2 μ_T g)``; the stick's speed is bounded by the arm's joint
-velocity limits, so every shot moves the target a bounded distance and zone 3 is out of reach
-of one shot from the start but reachable in two or three. The numbers of the structure check
-are in :data:`STRUCTURE` (measured by ``tests/envs/test_sequential_hockey.py``).
+0.36 v_c`` and it stops after ``v_T² / (2 μ_T g)``; the stick's speed is bounded by the arm's
+joint velocity limits, so every shot moves the target a bounded distance and zone 3 is out of
+reach of one shot from the start but reachable in two or three.
+
+Structure check (``tests/envs/test_sequential_hockey.py``, default physics, 2 ms steps):
+
+* shot-strength sweep from (0.9, 0.7) (1.14 m from the robot), the demonstration's contact
+  velocity scaled by f = 0.6 … 1.4: target travel 0.07 … 0.66 m, distance up to 1.78 m
+  (f ≥ 1.5 leaves the joint velocity limits); shots aimed at the target with a mallet speed of
+  1.8 / 2.1 / 2.4 m/s: travel 0.33 / 0.48 / 0.61 m (2.7 m/s is beyond the limits);
+* from the farthest start (1.0, 0.8) (1.28 m): aimed shots travel 0.32 / 0.44 / 0.54 m (up to
+  1.82 m from the robot); a random search of 400 shots around a strong aimed shot: 75 within
+  the limits, longest travel 0.77 m, farthest target 1.99 m — zone 2 at best, never zone 3;
+* three shots (found by CMA-ES per shot, shipped in the test) take the target from 1.14 m to
+  1.68 m, 2.30 m and 2.34 m: zone 3 after two or three shots, return 2.81.
 """
 
 from __future__ import annotations
