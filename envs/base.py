@@ -56,6 +56,13 @@ class ContextualTask(ABC):
         """A sensible starting mean for ω (`param_dim`); zeros unless a task knows better."""
         return torch.zeros(self.param_dim, dtype=torch.float64)
 
+    def exploration_std(self) -> torch.Tensor:
+        """A sensible initial exploration standard deviation of ω (`param_dim`).
+
+        5% of the parameter range where the task has bounds, else ones; tasks may override.
+        """
+        return _default_exploration_std(self)
+
     def optimum(self, contexts: torch.Tensor) -> torch.Tensor | None:
         """The best achievable return per context (`n`), where the task knows it."""
         return None
@@ -92,3 +99,15 @@ class SequentialTask(ABC):
 
     def initial_params(self) -> torch.Tensor:
         return torch.zeros(self.param_dim, dtype=torch.float64)
+
+    def exploration_std(self) -> torch.Tensor:
+        """Initial exploration standard deviation of one step's ω (see ContextualTask)."""
+        return _default_exploration_std(self)
+
+
+def _default_exploration_std(task: ContextualTask | SequentialTask) -> torch.Tensor:
+    bounds = task.param_bounds
+    if bounds is None:
+        return torch.ones(task.param_dim, dtype=torch.float64)
+    low, high = (torch.as_tensor(b, dtype=torch.float64) for b in bounds)
+    return 0.05 * (high - low)

@@ -39,7 +39,7 @@ class Args:
     history: int = 1
     """number of past iterations whose samples are reused"""
     init_std: float = 1.0
-    """initial exploration standard deviation (in units of the task's parameters)"""
+    """initial exploration std as a multiple of the task's exploration_std()"""
     seed: int = 0
     """random seed of contexts and exploration"""
     run_dir: str | None = None
@@ -61,7 +61,7 @@ def main(args: Args) -> None:
         "epsilon": args.epsilon,
         "history": args.history,
         "init_mean": init_mean,
-        "init_std": args.init_std,
+        "init_std": args.init_std * task.exploration_std(),
         "device": args.device,
     }
     if args.algo == "creps":
