@@ -6,8 +6,10 @@ Build a task by name with :func:`make`; :func:`registered` lists the names.
 from .analytic import ContextualRosenbrock, LinearQuadratic
 from .base import ContextualTask, SequentialTask
 from .hockey import HockeyTargetShooting
+from .multimodal import Bimodal
 from .registry import make, register, registered
 from .sequential_hockey import SequentialHockey
+from .sequential_toy import OpenLoopTask, SequentialPush
 from .tetherball import Tetherball
 
 register("linear-quadratic", LinearQuadratic)
@@ -15,13 +17,18 @@ register("rosenbrock", ContextualRosenbrock)
 register("hockey", HockeyTargetShooting)
 register("sequential-hockey", SequentialHockey)
 register("tetherball", Tetherball)
+register("bimodal", Bimodal)
+register("sequential-toy", SequentialPush)
 
 __all__ = [
+    "Bimodal",
     "ContextualRosenbrock",
     "ContextualTask",
     "HockeyTargetShooting",
     "LinearQuadratic",
+    "OpenLoopTask",
     "SequentialHockey",
+    "SequentialPush",
     "SequentialTask",
     "Tetherball",
     "make",
