@@ -319,7 +319,7 @@ class HockeyTargetShooting(ContextualTask):
 
     def __init__(
         self,
-        duration: float = 3.0,
+        duration: float = 2.5,
         movement_duration: float = 0.5,
         n_basis: int = 20,
         friction: float = 0.05,

@@ -166,10 +166,12 @@ def test_shipped_parameters_control_the_travel(task):
     assert (err <= 0.05).all(), err
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("context", list(SHIPPED))
 def test_search_controls_travel(task, context):
-    """CMA-ES over ω from the demonstration reaches |d_T − d*| ≤ 5 cm (d* = 0.3, 0.8)."""
+    """CMA-ES over ω from the demonstration reaches |d_T − d*| ≤ 5 cm (d* = 0.3, 0.8).
+
+    About 1–40 generations of 12 episodes per context (≈ 20 s for all four on 2 cores).
+    """
     cma = pytest.importorskip("cma")
     w0 = task.initial_params().numpy()
     ctx = torch.tensor([context], dtype=torch.float64)
