@@ -37,6 +37,8 @@ class Args:
     """L-BFGS iterations actually run for N above `full_fit_limit`"""
     subset_points: int = 1000
     """also time fits whose θ comes from this many points for larger N (0: skip)"""
+    warm_refit_iter: int = 10
+    """then refit on all N warm-started from the subset θ, up to this many iterations (0: skip)"""
     pairs: int = 500
     """M artificial (s, ω) pairs"""
     samples_per_pair: int = 20
@@ -87,7 +89,12 @@ def time_fit(model: GPForwardModel, X: torch.Tensor, Y: torch.Tensor, args: Args
         "evaluations": result.evaluations,
         "s_per_eval": seconds / max(result.evaluations, 1),
         "converged": result.converged,
-        "jitter": any(issubclass(w.category, NumericalWarning) for w in caught),
+        # ConvergenceWarning (max_iter reached) subclasses NumericalWarning; count jitter only
+        "jitter": any(
+            issubclass(w.category, NumericalWarning)
+            and not issubclass(w.category, ConvergenceWarning)
+            for w in caught
+        ),
         "extrapolated": False,
     }
 
@@ -137,6 +144,13 @@ def main(args: Args) -> None:
             row = time_fit(model, X, Y, args)
             fits[f"{n}_subset{args.subset_points}"] = row
             print_row(f"{n}/{args.subset_points}", row, "θ on a subset, posterior on all N")
+            if args.warm_refit_iter:  # then all N, starting from that θ (an incremental refit)
+                model.max_fit_points, model.max_iter = None, args.warm_refit_iter
+                row = time_fit(model, X, Y, args)
+                fits[f"{n}_warm_refit"] = row
+                print_row(
+                    f"{n} warm", row, f"refit on all N from the subset θ (≤ {model.max_iter} it)"
+                )
 
     # ---------------------------------------------------------------- trajectory sampling
     M, L, T = args.pairs, args.samples_per_pair, args.horizon
