@@ -14,18 +14,24 @@ Geometry (metres, robot base frame, z up, the floor is z = 0):
   restitution 0.7 and 0.5.
 
 Movement (29 parameters, :attr:`Tetherball.layout`): a swing-in DMP from the rest pose to
-(g₁, ġ₁) (7 + 7), a waiting time w ∈ [0, 1] s during which the swing-in DMP brakes and holds,
-and a hitting DMP from the state reached at ``T₁ + w`` to (g₂, ġ₂) (7 + 7). Both DMPs have
-fixed durations and shape weights imitated from the demonstration.
+(g₁, ġ₁) (7 + 7) — the backswing that brings the paddle beside the ball —, a waiting time
+w ∈ [0, max_wait] s during which the swing-in DMP brakes and holds, and a hitting DMP from the
+state reached at ``T₁ + w`` to (g₂, ġ₂) (7 + 7). Both DMPs have fixed durations; their shape
+weights are imitated from a demonstration (a minimum-jerk backswing, then a hit that meets
+the resting ball at 2 m/s towards +y) and scaled with the movement amplitude per joint
+(Ijspeert et al. 2013), so that the parameterisation is mirror-equivariant.
 
 Return: with φ(t) the ball's unwrapped azimuth around the pole, the ball *passes the opposite
-side* when ``|φ(t) − φ(0)| ≥ π`` first; the return is then the ball's speed at that moment (m/s,
-``speed_scale`` times it). Otherwise a shaped penalty ``−(1 − max_t |φ(t) − φ(0)| / π)`` ∈
-[−1, 0]. Parameters outside the joint limits are not simulated and get
-``−invalid_penalty · (1 + excess)``. ``Δφ > 0`` (counter-clockwise seen from above: the ball
-first swings to the robot's right, −y) is ``winding = +1``; the mirror image ``−1`` is the
-other solution. The scene and the rest pose are mirror-symmetric about the x–z plane, so
-:func:`mirror_params` maps a solution of one winding onto one of the other.
+side* when ``|φ(t) − φ(0)| ≥ π`` first; the return is then the ball's speed at that moment
+(m/s, times ``speed_scale``). Otherwise a shaped penalty ``−(1 − max_t |φ(t) − φ(0)| / π)`` ∈
+[−1, 0]. Parameters outside the joint limits, or with w outside [0, max_wait], are not
+simulated and get ``−invalid_penalty · (1 + excess)``.
+
+Two solutions: ``Δφ > 0`` (counter-clockwise seen from above; the ball first swings to the
+robot's right, −y) is ``winding = +1``, the mirror image is ``winding = −1`` (the
+demonstration, hit to the left). Scene and rest pose are mirror-symmetric about the x–z plane,
+so :func:`mirror_params` maps a solution of one winding onto one of the other with the same
+return (tested: 2.48 m/s for both).
 """
 
 from __future__ import annotations
@@ -190,7 +196,8 @@ class Tetherball(ContextualTask):
         swing_duration: duration of the swing-in DMP (s).
         hit_speed: paddle speed (m/s) of the demonstrated hit.
         backswing: distance (m) the demonstrated hit accelerates over.
-        max_wait: upper bound of the waiting time (s).
+        max_wait: upper bound of the waiting time (s); with the default durations the ball
+            still passes the far side within the episode after the longest wait.
         n_basis: basis functions per joint of each DMP.
         speed_scale: return per m/s of ball speed on the opposite side.
         invalid_penalty: returns outside the joint limits are ``−invalid_penalty · (1 + excess)``.
@@ -218,7 +225,7 @@ class Tetherball(ContextualTask):
         swing_duration: float = 0.8,
         hit_speed: float = 2.0,
         backswing: float = 0.35,
-        max_wait: float = 1.0,
+        max_wait: float = 0.5,
         n_basis: int = 20,
         speed_scale: float = 1.0,
         invalid_penalty: float = 2.0,
@@ -434,20 +441,24 @@ class Tetherball(ContextualTask):
         max_az = azimuth.abs().nan_to_num(0.0).amax(dim=1)
         shaped = -(1.0 - max_az / math.pi).clamp(min=0.0)
         reward = torch.where(passed, self.speed_scale * pass_speed, shaped)
-        excess = res.position_excess + res.velocity_excess
+        # A waiting time outside [0, max_wait] is as invalid as a joint-limit violation.
+        wait = params.detach().to("cpu", torch.float64)[:, self.layout["wait"]][:, 0]
+        wait_excess = (-wait).clamp(min=0.0) + (wait - self.max_wait).clamp(min=0.0)
+        excess = res.position_excess + res.velocity_excess + wait_excess
+        ok = res.ok & (wait_excess == 0)
         penalty = -self.invalid_penalty * (1.0 + excess.clamp(max=10.0))
         moving = speed > 0.05
         hit_time = torch.where(
             moving.any(1), res.time[moving.to(torch.int8).argmax(1)], float("nan")
         )
         return {
-            "return": torch.where(res.ok, reward, penalty),
-            "valid": res.ok,
+            "return": torch.where(ok, reward, penalty),
+            "valid": ok,
             "limit_excess": excess,
             "ball_path": ball,
             "ball_speed": speed,
             "azimuth": azimuth,
-            "passed": passed & res.ok,
+            "passed": passed & ok,
             "pass_time": pass_time,
             "pass_speed": pass_speed,
             "winding": winding,

@@ -84,3 +84,14 @@ def test_rejects_bad_input(task):
         task.evaluate(torch.zeros(2, 0), torch.zeros(2, 28))
     with pytest.raises(ValueError, match="contexts"):
         task.evaluate(torch.zeros(3, 0), torch.zeros(2, 29))
+
+
+def test_waiting_time_outside_its_bounds_is_invalid(task):
+    params = task.initial_params().expand(3, -1).clone()
+    params[0, 14] = -0.1
+    params[1, 14] = task.max_wait + 0.1
+    params[2, 14] = task.max_wait  # the longest allowed wait still winds the ball around
+    info = task.rollout(torch.zeros(3, 0), params)
+    assert info["valid"].tolist() == [False, False, True]
+    assert (info["return"][:2] <= -task.invalid_penalty).all()
+    assert bool(info["passed"][2])
