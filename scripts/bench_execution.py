@@ -115,7 +115,9 @@ def bench_scene(args: Args, model: mujoco.MjModel) -> dict:
     # (a) ω -> executed states.
     def project_path():
         p = layout.split(omega)
-        pos, vel, _ = dmp.trajectory(HOME, torch.zeros(7), p["goal"], p["goal_vel"], p["tau"])
+        pos, vel, _ = dmp.trajectory(
+            HOME, torch.zeros(7), p["goal"], p["goal_vel"], p["tau"], acceleration=False
+        )
         return executor.run(pos, vel)
 
     result = project_path()

@@ -203,6 +203,23 @@ def test_forced_rollout_is_consistent():
     assert (fd_acc - acc[:, 1:-1]).abs().max() <= 1e-3 * scale_a
 
 
+def test_acceleration_flag_and_batched_weights():
+    gen = torch.Generator().manual_seed(11)
+    y0, yd0, g, gd = _random_state(gen, (3,), dofs=4)
+    weights = 10 * torch.randn(4, 8, generator=gen, dtype=torch.float64)
+    dmp = DMP(4, 8, duration=0.4, dt=0.01, horizon=0.6, weights=weights)
+    pos, vel, acc = dmp.trajectory(y0, yd0, g, gd, 1.1)
+    pos2, vel2, acc2 = dmp.trajectory(y0, yd0, g, gd, 1.1, acceleration=False)
+    assert acc2 is None
+    assert_close(pos2, pos)
+    assert_close(vel2, vel)
+    # Per-sample weights (here all equal) take the other code path and agree.
+    p3, v3, a3 = dmp.trajectory(y0, yd0, g, gd, 1.1, weights=weights.expand(3, 4, 8))
+    assert_close(p3, pos)
+    assert_close(v3, vel)
+    assert_close(a3, acc)
+
+
 def test_batch_broadcasting_matches_single():
     gen = torch.Generator().manual_seed(6)
     y0, yd0, g, gd = _random_state(gen, (2, 3), dofs=4)

@@ -303,7 +303,9 @@ class DMP(nn.Module):
         goal_vel: Tensor,
         tau: Tensor | float,
         weights: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor, Tensor]:
+        *,
+        acceleration: bool = True,
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
         """Positions, velocities and accelerations of the DMP on the grid :attr:`times`.
 
         Args:
@@ -312,10 +314,12 @@ class DMP(nn.Module):
             tau: dimensionless time scale, `*B`, `*B x 1` or a float; the movement ends at
                 ``T = tau · duration`` seconds (see the module docstring for ``t > T``).
             weights: shape weights v, `*B x D x n_basis` (default: :attr:`weights`).
+            acceleration: also compute the accelerations (``False`` saves a third of the work
+                when only positions and velocities are needed, e.g. for execution).
 
         Returns:
-            ``(pos, vel, acc)``, each `*B x T x D` with ``T = n_steps``. Leading dimensions of
-            all arguments are broadcast.
+            ``(pos, vel, acc)``, each `*B x T x D` with ``T = n_steps`` (``acc`` is ``None``
+            when ``acceleration=False``). Leading dimensions of all arguments are broadcast.
         """
         y0 = self._as(start_pos, "start_pos")
         yd0 = self._as(start_vel, "start_vel")
@@ -364,24 +368,27 @@ class DMP(nn.Module):
         e_c = torch.stack([e_e0, e_ed0, -e_e0, e_e0 * tau_s - e_ed0 + e_gd], dim=-1)
         ed_c = torch.stack([ed_e0, ed_ed0, -ed_e0, ed_e0 * tau_s - ed_ed0 + ed_gd], dim=-1)
         vel_c = ed_c + torch.stack([torch.zeros_like(rd_gd)] * 3 + [rd_gd], dim=-1)
-        acc_c = -K[..., None] * e_c - D[..., None] * ed_c  # ë = −K e − D ė (+ u), r̈ = 0
-        coeffs = torch.stack([pos_c, vel_c, acc_c], dim=-3)  # *B x 3 x T x 4
+        parts = [pos_c, vel_c]
+        if acceleration:
+            parts.append(-K[..., None] * e_c - D[..., None] * ed_c)  # ë = −K e − D ė (+ u)
+        coeffs = torch.stack(parts, dim=-3)  # *B x k x T x 4, k = 2 or 3
         state = torch.stack(torch.broadcast_tensors(y0, yd0, g, gd), dim=-2)  # *B x 4 x D
         out = coeffs @ state[..., None, :, :]  # *B x 3 x T x D
 
         # --- forcing part, from the normalised-time response tables (see _build_response_tables):
         # e_f(t) = E(t/τ), ė_f = E'(t/τ)/τ, ë_f = E''(t/τ)/τ².
         if weights is not None or bool(torch.any(v != 0)):
-            resp = self._forced_response(t / tau_s, v, batch)  # 3 x *B x T x D
-            full_shape = (*batch, 3, self.n_steps, self.n_dofs)
+            k = len(parts)
+            resp = self._forced_response(t / tau_s, tau_s[..., 0], v, batch, k)  # k x *B x T x D
+            full_shape = (*batch, k, self.n_steps, self.n_dofs)
             if out.shape != full_shape:  # fresh matmul output otherwise: safe to add in place
                 out = out.expand(full_shape).clone()
-            out[..., 0, :, :] += resp[0]
-            out[..., 1, :, :] += resp[1] / tau_s[..., None]
-            out[..., 2, :, :] += resp[2] / (tau_s**2)[..., None]
+            for j in range(k):
+                out[..., j, :, :] += resp[j]
 
         shape = (*batch, self.n_steps, self.n_dofs)
-        pos, vel, acc = (out[..., i, :, :].expand(shape) for i in range(3))
+        pos, vel = out[..., 0, :, :].expand(shape), out[..., 1, :, :].expand(shape)
+        acc = out[..., 2, :, :].expand(shape) if acceleration else None
         return pos, vel, acc
 
     def _build_response_tables(self) -> None:
@@ -423,14 +430,22 @@ class DMP(nn.Module):
         self._ds = ds
         self.register_buffer("response", table.to(self.times), persistent=False)
 
-    def _forced_response(self, s: Tensor, v: Tensor, batch: tuple[int, ...]) -> Tensor:
-        """``(E, E', E'')`` at normalised times ``s`` (`*B x T`) for weights ``v``.
+    def _forced_response(
+        self, s: Tensor, tau_s: Tensor, v: Tensor, batch: tuple[int, ...], k: int = 3
+    ) -> Tensor:
+        """Forced error ``(e_f, ė_f, ë_f)[:k] = (E, E'/τ, E''/τ²)(s)`` for weights ``v``.
 
         Cubic Hermite interpolation of :attr:`response` between the knots ``i`` and ``i + 1``
-        around ``s / Δs``, using the next derivative of each quantity as its slope.
+        around ``s / Δs``, using the next derivative of each quantity as its slope; the factors
+        ``τ^{-j}`` are folded into the interpolation weights.
+
+        Args:
+            s: normalised times ``t / τ``, `*B x T`. tau_s: τ in seconds, `*B`.
+            v: weights `D x n_basis` or `*B x D x n_basis`. batch: the broadcast batch shape.
+            k: number of derivatives (2: position and velocity, 3: also acceleration).
 
         Returns:
-            `3 x *batch x T x D`.
+            `k x *batch x T x D`.
         """
         table = self.response  # 4 x S x n_basis
         n_knots = table.shape[1]
@@ -438,20 +453,24 @@ class DMP(nn.Module):
         pos = s.expand(*batch, n_t).reshape(-1) / self._ds  # N
         i = torch.clamp(pos.detach().floor(), 0, n_knots - 2).long()
         r = torch.where(pos >= n_knots - 1, torch.ones_like(pos), pos - i)  # past the end: 0
-        h00 = (1 + 2 * r) * (1 - r) ** 2
-        h10 = r * (1 - r) ** 2 * self._ds
-        h01 = r * r * (3 - 2 * r)
-        h11 = r * r * (r - 1) * self._ds
-        if v.ndim == 2:  # shared weights: contract first, then gather along a contiguous axis
-            tab = (table @ v.transpose(-1, -2)).transpose(-1, -2)  # 4 x D x S
-            g0, g1 = tab.index_select(-1, i), tab.index_select(-1, i + 1)  # 4 x D x N
-            res = h00 * g0[:3] + h01 * g1[:3] + h10 * g0[1:] + h11 * g1[1:]  # 3 x D x N
-            return res.reshape(3, self.n_dofs, *batch, n_t).movedim(1, -1)
-        g0, g1 = table.index_select(1, i), table.index_select(1, i + 1)  # 4 x N x n_basis
-        h00, h10, h01, h11 = (c[:, None] for c in (h00, h10, h01, h11))
-        res = h00 * g0[:3] + h01 * g1[:3] + h10 * g0[1:] + h11 * g1[1:]  # 3 x N x n_basis
-        res = res.reshape(3, *batch, n_t, self.n_basis)
-        return res @ v.transpose(-1, -2)  # 3 x *batch x T x D
+        inv_tau = (1.0 / tau_s).expand(batch)[..., None].expand(*batch, n_t).reshape(-1)
+        scale = torch.stack([torch.ones_like(inv_tau), inv_tau, inv_tau**2][:k], dim=-1)
+        # Hermite weights times τ^{-j}: N x k x 1 each.
+        h00 = (scale * ((1 + 2 * r) * (1 - r) ** 2)[:, None])[..., None]
+        h10 = (scale * (r * (1 - r) ** 2 * self._ds)[:, None])[..., None]
+        h01 = (scale * (r * r * (3 - 2 * r))[:, None])[..., None]
+        h11 = (scale * (r * r * (r - 1) * self._ds)[:, None])[..., None]
+        # Row gathers (knot-major tables) are contiguous copies: S x (k+1) x C.
+        if v.ndim == 2:  # shared weights: contract first (C = D)
+            rows = (table[: k + 1] @ v.transpose(-1, -2)).transpose(0, 1)
+        else:  # per-sample weights: interpolate the basis responses (C = n_basis)
+            rows = table[: k + 1].transpose(0, 1)
+        rows = rows.contiguous()
+        g0, g1 = rows.index_select(0, i), rows.index_select(0, i + 1)  # N x (k+1) x C
+        res = g0[:, :k] * h00
+        res = res.addcmul(g1[:, :k], h01).addcmul(g0[:, 1:], h10).addcmul(g1[:, 1:], h11)
+        res = res.reshape(*batch, n_t, k, -1).movedim(-2, 0)  # k x *batch x T x C
+        return res if v.ndim == 2 else res @ v.transpose(-1, -2)
 
     # ------------------------------------------------------------------ imitation
 
