@@ -373,6 +373,20 @@ class HockeyTargetShooting(ContextualTask):
             ]
         )
 
+    def exploration_std(self) -> torch.Tensor:
+        """Initial exploration std of ω: 0.03 rad on g, 0.1 rad/s on ġ, 0.05 on τ.
+
+        About 98% of such samples around :meth:`initial_params` stay within the joint limits;
+        the default 5% of the (joint-range) bounds would leave most of them.
+        """
+        return torch.cat(
+            [
+                torch.full((N_DOFS,), 0.03, dtype=torch.float64),
+                torch.full((N_DOFS,), 0.1, dtype=torch.float64),
+                torch.full((1,), 0.05, dtype=torch.float64),
+            ]
+        )
+
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Uniform contexts in the box ``context_low`` – ``context_high``; `n x 3`."""
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:

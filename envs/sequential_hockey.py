@@ -147,6 +147,16 @@ class SequentialHockey(SequentialTask):
         demo = self.shooter.demo
         return torch.cat([torch.from_numpy(demo.q_hit), torch.from_numpy(demo.qd_hit)])
 
+    def exploration_std(self) -> torch.Tensor:
+        """Initial exploration std of one shot's ω: 0.02 rad on g, 0.07 rad/s on ġ (most
+        samples around :meth:`initial_params` then stay within the joint limits)."""
+        return torch.cat(
+            [
+                torch.full((N_DOFS,), 0.02, dtype=torch.float64),
+                torch.full((N_DOFS,), 0.07, dtype=torch.float64),
+            ]
+        )
+
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Uniform start positions of the target puck, `n x 2`."""
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:
@@ -300,6 +310,9 @@ class EpisodicSequentialHockey(ContextualTask):
 
     def initial_params(self) -> torch.Tensor:
         return self.sequential.initial_params().repeat(3)
+
+    def exploration_std(self) -> torch.Tensor:
+        return self.sequential.exploration_std().repeat(3)
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.sequential.sample_contexts(n, generator)

@@ -221,8 +221,8 @@ class Tetherball(ContextualTask):
 
     def __init__(
         self,
-        duration: float = 3.0,
-        swing_duration: float = 0.8,
+        duration: float = 3.2,
+        swing_duration: float = 1.0,
         hit_speed: float = 2.0,
         backswing: float = 0.35,
         max_wait: float = 0.5,
@@ -320,6 +320,15 @@ class Tetherball(ContextualTask):
             np.concatenate([d["q_windup"], np.zeros(N_DOFS), [d["wait"]], d["q_hit"], d["qd_hit"]])
         )
 
+    def exploration_std(self) -> torch.Tensor:
+        """Initial exploration std of ω: 0.015 rad on goals, 0.05 rad/s on goal velocities,
+        0.03 s on the wait (all 64 of 64 samples around :meth:`initial_params` stay within the
+        limits; twice that, 69%)."""
+        goal = torch.full((N_DOFS,), 0.015, dtype=torch.float64)
+        vel = torch.full((N_DOFS,), 0.05, dtype=torch.float64)
+        wait = torch.full((1,), 0.03, dtype=torch.float64)
+        return torch.cat([goal, vel, wait, goal, vel])
+
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """The task has no context: an `n x 0` tensor."""
         if not isinstance(n, int) or isinstance(n, bool) or n < 0:
@@ -338,10 +347,11 @@ class Tetherball(ContextualTask):
     ) -> torch.Tensor:
         """Spatially scaled shape weights `n x 7 x n_basis`: the demonstration's forcing term
         times ``(g − y₀) / (g − y₀)_demo`` per joint (Ijspeert et al. 2013, Sec. 2.1.3), clipped
-        to ±5 and zero for joints the demonstration hardly moves (< 0.01 rad)."""
-        moved = demo_amplitude.abs() > 1e-2
+        to ±2 and zero for joints the demonstration moves by less than 0.1 rad (their forcing
+        term would otherwise be amplified by small denominators)."""
+        moved = demo_amplitude.abs() > 0.1
         scale = torch.where(moved, amplitude / torch.where(moved, demo_amplitude, 1.0), 0.0)
-        return weights * scale.clamp(-5.0, 5.0)[..., None]
+        return weights * scale.clamp(-2.0, 2.0)[..., None]
 
     def desired_trajectory(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint positions and velocities `n x (n_steps + 1) x 7` of swing-in, wait and hit.

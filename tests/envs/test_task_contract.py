@@ -67,6 +67,13 @@ def test_initial_params_within_bounds(named_task):
         assert ((w0 >= lo) & (w0 <= hi)).all()
 
 
+def test_exploration_std_is_positive(named_task):
+    _, task = named_task
+    std = task.exploration_std()
+    assert std.shape == (task.param_dim,)
+    assert (std > 0).all() and torch.isfinite(std).all()
+
+
 def test_contexts_shape_and_determinism(named_task):
     _, task = named_task
     if isinstance(task, SequentialTask):
