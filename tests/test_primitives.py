@@ -249,18 +249,21 @@ def test_gradcheck_all_parameters():
     assert torch.autograd.gradcheck(f, (y0, yd0, g, gd, tau, weights), fast_mode=True)
 
 
-def test_forcing_matches_basis_and_stays_finite():
-    """The fast forcing evaluation equals x Σ ψ v / Σ ψ from :meth:`DMP.basis`, even far past T."""
+def test_forcing_matches_formula_and_stays_finite():
+    """f(x) = x Σ ψ v / Σ ψ (numpy reference), and no 0/0 far past T, even in float32."""
     gen = torch.Generator().manual_seed(9)
     dmp = DMP(3, 60, duration=0.5, dt=0.01, horizon=30.0)
     weights = torch.randn(3, 60, generator=gen, dtype=torch.float64)
-    s = dmp.times / 0.5
-    ref = dmp.basis(torch.exp(-dmp.alpha_x * s)) @ weights.T
-    assert_close(dmp.forcing(s, weights), ref, atol=1e-10, rtol=1e-9)
+    s = dmp.times[:200] / 0.5
+    x = np.exp(-dmp.alpha_x * s.numpy())[:, None]
+    psi = np.exp(-dmp.widths.numpy() * (x - dmp.centers.numpy()) ** 2)
+    ref = x * (psi @ weights.numpy().T) / psi.sum(-1, keepdims=True)
+    assert_close(dmp.forcing(s, weights), torch.from_numpy(ref), atol=1e-10, rtol=1e-9)
     dmp32 = DMP(3, 60, duration=0.5, dt=0.01, horizon=30.0, dtype=torch.float32)
     z = torch.zeros(3)
     pos, vel, acc = dmp32.trajectory(z, z, z + 1, z, 1.0, weights=weights.float())
     assert bool(torch.isfinite(pos).all() & torch.isfinite(vel).all() & torch.isfinite(acc).all())
+    assert bool(torch.isfinite(dmp.forcing(dmp.times / 0.5, weights)).all())
 
 
 def test_float32_and_device():

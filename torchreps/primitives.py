@@ -150,7 +150,13 @@ class DMP(nn.Module):
 
     Buffers:
         times: `T` grid times. centers: `n_basis` phase centres c_j (equally spaced in time).
-        widths: `n_basis` h_j. weights: `D x n_basis` default shape weights v.
+        widths: `n_basis` h_j. weights: `D x n_basis` default shape weights v (set it, e.g.
+        ``dmp.weights = dmp.imitate(demo)``, or pass weights per call).
+        response: `4 x S x n_basis` tabulated normalised responses (not in the state dict;
+        about 7 MB for 25 basis functions).
+
+    Accuracy: unforced movements are exact (closed form); the forced part agrees with a
+    DOP853 solution of the ODE to about 1e-9 of its size (see the tests).
     """
 
     times: Tensor
@@ -271,19 +277,7 @@ class DMP(nn.Module):
             `*B x T x D`.
         """
         x = torch.exp(-self.alpha_x * s)
-        # log ψ_j = −h_j x² + 2 h_j c_j x − h_j c_j²: one small matmul instead of broadcasting.
-        h, c = self.widths, self.centers
-        # Shift by log ψ of the centre nearest in time (≈ the max over j, exactly cancelling in
-        # the normalisation) so that exp never underflows to 0/0, even far past T.
-        with torch.no_grad():
-            j = torch.clamp(torch.round(s * (self.n_basis - 1)), 0, self.n_basis - 1).long()
-            shift = -h[j] * (x - c[j]) ** 2  # *B x T
-        poly = torch.stack([x * x, x, torch.ones_like(x), shift], dim=-1)  # *B x T x 4
-        coef = torch.stack([-h, 2 * h * c, -h * c * c, -torch.ones_like(h)])  # 4 x n_basis
-        psi = torch.exp(poly @ coef)  # *B x T x n_basis (max ≈ 1)
-        ones = torch.ones_like(weights[..., :1, :])
-        num_den = psi @ torch.cat([weights, ones], dim=-2).transpose(-1, -2)  # *B x T x D+1
-        return num_den[..., :-1] * (x / num_den[..., -1])[..., None]
+        return self.basis(x) @ weights.transpose(-1, -2)
 
     def _log_psi(self, x: Tensor) -> Tensor:
         """``log ψ_j(x) = −h_j (x − c_j)²``; `*S x n_basis`."""
