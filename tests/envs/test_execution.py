@@ -92,6 +92,8 @@ def test_threads_and_substeps(arm_model, swing_result):
     assert bool(res2.ok.all())
     assert (res2.arm_q - pos[:, ::2]).abs().mean() <= 0.02
     assert_close(res2.time, torch.arange(res2.arm_q.shape[1], dtype=torch.float64) * 2 * DT)
+    tool = ex.sensor(res2, "tool_pos")  # sensors of the recorded states with substeps too
+    assert_close(tool, Kinematics().position(res2.arm_q), atol=1e-6, rtol=0)
 
 
 def test_limit_violations_are_reported_not_simulated(executor, swing_result):
