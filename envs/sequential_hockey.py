@@ -294,14 +294,17 @@ class EpisodicSequentialHockey(ContextualTask):
     """The sequential task as one contextual episode: ω = the three shots' 42 parameters.
 
     For the episodic-REPS baseline of SPEC §6; the return is Σ_k r_k + r_F of
-    :class:`SequentialHockey` (same keyword arguments).
+    :class:`SequentialHockey`.
+
+    Args:
+        sequential: the sequential task to wrap (default: ``SequentialHockey()``).
     """
 
     context_dim = 2
     param_dim = 42
 
-    def __init__(self, **config: float) -> None:
-        self.sequential = SequentialHockey(**config)
+    def __init__(self, sequential: SequentialHockey | None = None) -> None:
+        self.sequential = SequentialHockey() if sequential is None else sequential
 
     @property
     def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:

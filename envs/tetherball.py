@@ -409,11 +409,13 @@ class Tetherball(ContextualTask):
                 f"contexts must have shape ({params.shape[0]}, 0), got {tuple(contexts.shape)}"
             )
         params = params.detach().to("cpu", torch.float64)
-        n = params.shape[0]
         q_des, qd_des = self.desired_trajectory(params)
+        return self.executor.run(q_des, qd_des, initial_state=self.initial_states(params.shape[0]))
+
+    def initial_states(self, n: int) -> torch.Tensor:
+        """Full-physics start states `n x nstate`: arm at rest, ball resting against the pole."""
         quat = torch.from_numpy(_tether_quat()).expand(n, 4)
-        state0 = self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos={"tether": quat})
-        return self.executor.run(q_des, qd_des, initial_state=state0)
+        return self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos={"tether": quat})
 
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""

@@ -47,12 +47,7 @@ def _raw_inputs(name: str, task, contexts, params) -> tuple[mujoco.MjModel, np.n
     """The model, initial states and control sequences the task's evaluate simulates."""
     if name == "tetherball":
         q_des, qd_des = task.desired_trajectory(params)
-        from torchreps.envs.tetherball import _tether_quat
-
-        quat = torch.from_numpy(_tether_quat()).expand(params.shape[0], 4)
-        state0 = task.executor.initial_state(
-            task.q_rest.expand(params.shape[0], 7), qpos={"tether": quat}
-        )
+        state0 = task.initial_states(params.shape[0])
         executor = task.executor
     else:
         shooter = task.shooter

@@ -8,7 +8,12 @@ import math
 import pytest
 import torch
 from torchreps.envs.hockey import CTRL_START
-from torchreps.envs.sequential_hockey import ZONES, SequentialHockey, zone_reward
+from torchreps.envs.sequential_hockey import (
+    ZONES,
+    EpisodicSequentialHockey,
+    SequentialHockey,
+    zone_reward,
+)
 
 # Three shots from the target start (0.9, 0.7) that end in zone 3, found by CMA-ES (popsize 12,
 # per shot, starting from SequentialHockey.aimed_params at the target's position with a
@@ -147,3 +152,15 @@ def test_three_shot_example_reaches_zone_3(task):
     # the target moved out with every shot
     dist = out["targets"][0].norm(dim=-1)
     assert (dist.diff() > 0).all()
+
+
+def test_episodic_view_matches_the_sequential_episode(task):
+    """The 42-dimensional episodic task (episodic-REPS baseline) returns Σ r_k + r_F."""
+    episodic = EpisodicSequentialHockey(task)
+    assert episodic.param_dim == 42 and episodic.context_dim == 2
+    contexts = torch.tensor([START], dtype=torch.float64)
+    flat = torch.tensor([THREE_SHOTS], dtype=torch.float64).reshape(1, 42)
+    expected = task.run_episodes(contexts, flat)["return"]
+    torch.testing.assert_close(episodic.evaluate(contexts, flat), expected)
+    lo, hi = episodic.param_bounds
+    assert lo.shape == hi.shape == episodic.initial_params().shape == (42,)
