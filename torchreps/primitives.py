@@ -233,6 +233,13 @@ class DMP(nn.Module):
         self.register_buffer("weights", weights)
         self._build_response_tables()
 
+    def extra_repr(self) -> str:
+        return (
+            f"n_dofs={self.n_dofs}, n_basis={self.n_basis}, duration={self.duration}, "
+            f"dt={self.dt}, horizon={self.horizon}, alpha_z={self.alpha_z}, "
+            f"beta_z={self.beta_z}, alpha_x={self.alpha_x:.4g}"
+        )
+
     # ------------------------------------------------------------------ helpers
 
     @property
