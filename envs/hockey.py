@@ -400,7 +400,7 @@ class HockeyTargetShooting(ContextualTask):
         return self.rollout(contexts, params)["return"]
 
     #: Free camera for :func:`~.render.render`: (lookat, distance, azimuth, elevation).
-    camera = ((1.1, 0.7, 0.0), 2.8, 90.0, -55.0)
+    camera = ((1.3, 0.6, 0.0), 3.0, 120.0, -50.0)
 
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""
