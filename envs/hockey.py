@@ -15,12 +15,14 @@ Context ``s = [b_x, b_y, d*]``, d* ∈ [0, 1] m the desired travel distance of t
 
 Parameters ω (15): the hitting DMP's final joint positions g (7, rad), final joint velocities ġ
 (7, rad/s) and its time scale τ (1; the movement lasts ``τ · movement_duration`` s). The shape
-weights are fixed, imitated from a demonstration: a smooth swing from the rest pose behind the
-control puck that strikes it towards the centre of the target range; :meth:`initial_params`
-returns that demonstration's ω.
+weights are fixed, imitated from a demonstration (:func:`hit_demonstration`): a minimum-jerk
+swing from rest, 0.2 m behind the control puck, that strikes it at 1.1 m/s towards the centre
+of the target range (the target then travels ≈ 0.5 m); :meth:`initial_params` returns that
+demonstration's ω. After the movement the DMP brakes (its follow-through) and the arm holds.
 
 Return (SPEC §7): ``R = −min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²`` with d_T the distance between
-the target puck's start and rest positions. The episode is simulated for ``duration`` s; the
+the target puck's start and rest positions. The episode is simulated for ``duration`` s
+(default 2.5 s = 1250 steps of 2 ms); the
 remaining free slide of each puck afterwards is added in closed form (a puck at speed v on
 Coulomb friction stops after v²/(2μg) along a straight line), and ``info["unresolved"]`` flags
 episodes where the control puck would still reach the target after the simulated window.
