@@ -50,6 +50,9 @@ _NEWTON_FEATURE_TOL = 1e-10
 _ETA_FLOOR = 1e-9  # η_k/s below this with KL_k < ε: the KL bound of step k is inactive
 _FLAT_TOL = 1e-12  # predicted decrease below this (relative): full Newton step, no line search
 _XI_FLOOR = 1e-10  # ξ_k/s below this with H_k < κ_k: ξ_k = 0, the entropy bound is inactive
+# A step may shrink η_k or ξ_k by at most half: the quadratic model of the perspective η LSE(u/η)
+# undershoots the optimal η badly from a far start, and recovering from a tiny η is slow.
+_BOUNDARY_FRACTION = 0.5
 
 
 # -- input handling ------------------------------------------------------------------------------
@@ -365,7 +368,7 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
     positive[: problem.steps + problem.free.shape[0]] = True
     return minimize_newton(
         problem.dual, x0, positive, is_done, max_iter=max_iter, hessian=problem.hessian,
-        flat_tol=_FLAT_TOL,
+        flat_tol=_FLAT_TOL, boundary_fraction=_BOUNDARY_FRACTION,
     )
 
 
@@ -524,8 +527,9 @@ def _result(
         "kn,knf->kf", p_state[:-1], phi_next)])  # fmt: skip
     gap = reached - torch.einsum("kn,knf->kf", p_state, phi)
     feature_error = torch.linalg.vector_norm(gap, dim=1)
-    feat_std = torch.where(scaling.keep, gap / scaling.sd, 0.0).abs()
-    feat_ok = (feat_std <= _FEATURE_TOL).all(1)
+    # θ-gradient of the standardised dual: the feature mismatch, plus 2ρθ with a ridge
+    feat_grad = torch.where(scaling.keep, gap / scaling.sd + 2.0 * problem.ridge * theta, 0.0)
+    feat_ok = (feat_grad.abs() <= _FEATURE_TOL).all(1)
     kl_ok = ((kl - epsilon).abs() <= KL_TOL * epsilon) | (
         (kl <= epsilon * (1 + KL_TOL)) & (eta < 10 * _ETA_FLOOR)
     )
