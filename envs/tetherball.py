@@ -320,6 +320,24 @@ class Tetherball(ContextualTask):
             np.concatenate([d["q_windup"], np.zeros(N_DOFS), [d["wait"]], d["q_hit"], d["qd_hit"]])
         )
 
+    def neutral_params(self) -> torch.Tensor:
+        """The mirror-symmetric part of the demonstration, ``(ω₀ + mirror(ω₀)) / 2`` (29).
+
+        It swings the paddle edge-on in the x–z plane and does not wind the ball (return −1);
+        ``neutral_params() ± winding_direction()`` are the two demonstrated solutions. Options
+        of HiREPS initialised at ``neutral_params() + z · winding_direction()``, z ~ N(0, 1),
+        cover both windings (about 80% of such samples are within the limits, split ≈ 2 : 3
+        between the two windings), whereas independent noise of that size is almost never
+        executable.
+        """
+        w0 = self.initial_params()
+        return 0.5 * (w0 + mirror_params(w0))
+
+    def winding_direction(self) -> torch.Tensor:
+        """The antisymmetric part ``(ω₀ − mirror(ω₀)) / 2`` of the demonstration (29)."""
+        w0 = self.initial_params()
+        return 0.5 * (w0 - mirror_params(w0))
+
     def exploration_std(self) -> torch.Tensor:
         """Initial exploration std of ω: 0.015 rad on goals, 0.05 rad/s on goal velocities,
         0.03 s on the wait (all 64 of 64 samples around :meth:`initial_params` stay within the

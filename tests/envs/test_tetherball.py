@@ -95,3 +95,14 @@ def test_waiting_time_outside_its_bounds_is_invalid(task):
     assert info["valid"].tolist() == [False, False, True]
     assert (info["return"][:2] <= -task.invalid_penalty).all()
     assert bool(info["passed"][2])
+
+
+def test_neutral_movement_does_not_wind_and_the_direction_splits_the_solutions(task):
+    neutral, direction = task.neutral_params(), task.winding_direction()
+    torch.testing.assert_close(mirror_params(neutral), neutral)
+    torch.testing.assert_close(mirror_params(direction), -direction)
+    z = torch.linspace(-1.0, 1.0, 5, dtype=torch.float64)[:, None]
+    info = task.rollout(torch.zeros(5, 0), neutral + z * direction)
+    assert info["valid"].all()
+    assert float(info["winding"][2]) == 0.0 and float(info["return"][2]) < 0.0
+    assert float(info["winding"][0]) == -float(info["winding"][4]) != 0.0
