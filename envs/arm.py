@@ -8,9 +8,13 @@ iiwa 14 R820 (SPEC §7): base at the world origin, z up, joint axes z, y, z, y, 
 Tasks build their scene on a fresh spec of this file and never copy it::
 
     spec = arm_spec()
-    stick = spec.site("tool").parent.add_body(name="stick", pos=[0, 0, 0.045])
+    stick = spec.site("tool").parent.add_body(name="stick", pos=[0, 0, 0.045], gravcomp=1)
     ...
     model = spec.compile()
+
+Give tool bodies ``gravcomp=1`` too, or the servos carry their weight. The joint torques are
+bounded like the real robot's (``actuatorfrcrange`` 320, 320, 176, 176, 110, 40, 40 N m); a
+heavy tool may need a larger bound on the wrist joints (``spec.joint("joint6")``).
 
 The same file is loaded by :class:`Kinematics` (pytorch-kinematics), so forward kinematics and
 simulation can never disagree about the geometry.
