@@ -51,7 +51,9 @@ class Args:
     device: str = "cpu"
     """torch device of the DMP-alone and FK timings"""
     torch_threads: int = 1
-    """torch intra-op threads (1: leave the cores to the rollout threads)"""
+    """torch intra-op threads during (a)-(c) (1: leave the cores to the rollout threads)"""
+    dmp_threads: int = 2
+    """torch intra-op threads for the DMP-alone and FK timings"""
     seed: int = 0
     """random seed"""
 
@@ -169,6 +171,7 @@ def main(args: Args) -> dict:
     dmp, _, _ = make_skill(h, args.steps * h)
 
     # DMP alone and FK.
+    torch.set_num_threads(args.dmp_threads)
     dev = torch.device(args.device)
     dmp_big = DMP(7, 25, duration=0.8, dt=h, horizon=(args.dmp_steps - 1) * h, device=dev)
     dmp_big.weights = dmp.weights.to(dev)
@@ -200,7 +203,8 @@ def main(args: Args) -> dict:
         "episodes": args.episodes,
         "steps": scenes["arm"]["steps"],
         "threads": args.threads,
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": args.torch_threads,
+        "dmp_threads": args.dmp_threads,
     }
     for name, r in scenes.items():
         figures.update({
@@ -220,7 +224,7 @@ def main(args: Args) -> dict:
         "device": str(dev),
     })
     print(f"{args.episodes} episodes x {scenes['arm']['steps']} steps, {args.threads} rollout "
-          f"threads, {torch.get_num_threads()} torch threads")
+          f"threads, {args.torch_threads} torch threads ({args.dmp_threads} for DMP / FK alone)")
     print(f"{'model':12s} {'path':32s} {'median s':>9s}   relative")
     for name, r in scenes.items():
         rows = [
