@@ -291,8 +291,16 @@ class Tetherball(ContextualTask):
             N_DOFS, n_basis, swing_duration, self.dt, horizon=swing_duration + max_wait
         )
         self.dmp_2 = DMP(N_DOFS, n_basis, hit_time, self.dt, horizon=hit_time + 0.5)
-        self.dmp_1.weights.copy_(self.dmp_1.imitate(torch.from_numpy(swing_demo)))
-        self.dmp_2.weights.copy_(self.dmp_2.imitate(torch.from_numpy(hit_demo)))
+        #: Imitated shape weights of the two DMPs, `7 x n_basis` each.
+        self.weights_1 = self.dmp_1.imitate(torch.from_numpy(swing_demo))
+        self.weights_2 = self.dmp_2.imitate(torch.from_numpy(hit_demo))
+        # The forced part of a DMP's response is linear in the weights and independent of the
+        # start and goal states; with the time scale fixed, the response to the imitated
+        # weights (positions, velocities `T x 7`) is computed once and scaled per episode.
+        # The DMP objects keep zero weights and produce the unforced movements.
+        zero = torch.zeros(N_DOFS, dtype=torch.float64)
+        self._forced_1 = self.dmp_1.trajectory(zero, zero, zero, zero, 1.0, self.weights_1)[:2]
+        self._forced_2 = self.dmp_2.trajectory(zero, zero, zero, zero, 1.0, self.weights_2)[:2]
         # Demonstrated amplitudes g − y(0) per joint, for the spatial scaling of the forcing term.
         self._amp_1 = torch.from_numpy(q_windup - rest)
         self._amp_2 = torch.from_numpy(q_hit - q_windup)
@@ -360,16 +368,14 @@ class Tetherball(ContextualTask):
     # ------------------------------------------------------------------ episodes
 
     @staticmethod
-    def _scaled_weights(
-        weights: torch.Tensor, amplitude: torch.Tensor, demo_amplitude: torch.Tensor
-    ) -> torch.Tensor:
-        """Spatially scaled shape weights `n x 7 x n_basis`: the demonstration's forcing term
-        times ``(g − y₀) / (g − y₀)_demo`` per joint (Ijspeert et al. 2013, Sec. 2.1.3), clipped
-        to ±2 and zero for joints the demonstration moves by less than 0.1 rad (their forcing
-        term would otherwise be amplified by small denominators)."""
+    def _forcing_scale(amplitude: torch.Tensor, demo_amplitude: torch.Tensor) -> torch.Tensor:
+        """Spatial scaling `n x 7` of the demonstration's forcing term per joint:
+        ``(g − y₀) / (g − y₀)_demo`` (Ijspeert et al. 2013, Sec. 2.1.3), clipped to ±2 and zero
+        for joints the demonstration moves by less than 0.1 rad (their forcing term would
+        otherwise be amplified by small denominators)."""
         moved = demo_amplitude.abs() > 0.1
         scale = torch.where(moved, amplitude / torch.where(moved, demo_amplitude, 1.0), 0.0)
-        return weights * scale.clamp(-2.0, 2.0)[..., None]
+        return scale.clamp(-2.0, 2.0)
 
     def desired_trajectory(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joint positions and velocities `n x (n_steps + 1) x 7` of swing-in, wait and hit.
@@ -381,19 +387,23 @@ class Tetherball(ContextualTask):
         p = self.layout.split(params)
         n = params.shape[0]
         rest = self.q_rest.expand(n, N_DOFS)
-        w1 = self._scaled_weights(self.dmp_1.weights, p["goal_1"] - rest, self._amp_1)
+        s1 = self._forcing_scale(p["goal_1"] - rest, self._amp_1)[:, None]
         q1, qd1, _ = self.dmp_1.trajectory(
-            rest, torch.zeros(n, N_DOFS, dtype=torch.float64), p["goal_1"], p["goal_vel_1"], 1.0, w1
+            rest, torch.zeros(n, N_DOFS, dtype=torch.float64), p["goal_1"], p["goal_vel_1"], 1.0
         )
+        q1 = q1 + s1 * self._forced_1[0]
+        qd1 = qd1 + s1 * self._forced_1[1]
         wait = p["wait"][:, 0].clamp(0.0, self.max_wait)
         k2 = torch.round((self.swing_duration + wait) / self.dt).long()  # hit starts, `n`
         k2 = k2.clamp(max=q1.shape[1] - 1)
         rows = torch.arange(n)
         start_2 = q1[rows, k2]
-        w2 = self._scaled_weights(self.dmp_2.weights, p["goal_2"] - start_2, self._amp_2)
+        s2 = self._forcing_scale(p["goal_2"] - start_2, self._amp_2)[:, None]
         q2, qd2, _ = self.dmp_2.trajectory(
-            start_2, qd1[rows, k2], p["goal_2"], p["goal_vel_2"], 1.0, w2
+            start_2, qd1[rows, k2], p["goal_2"], p["goal_vel_2"], 1.0
         )
+        q2 = q2 + s2 * self._forced_2[0]
+        qd2 = qd2 + s2 * self._forced_2[1]
         k = torch.arange(self.n_steps + 1)
         i1 = k.clamp(max=q1.shape[1] - 1).expand(n, -1)
         i2 = (k[None] - k2[:, None]).clamp(0, q2.shape[1] - 1)
