@@ -66,9 +66,7 @@ def test_weak_hit_gets_the_shaped_penalty(task):
     info = task.rollout(torch.zeros(1, 0), params)
     assert bool(info["valid"][0]) and not bool(info["passed"][0])
     assert -1.0 <= float(info["return"][0]) < 0.0
-    assert float(info["return"][0]) == pytest.approx(
-        -(1 - float(info["max_azimuth"][0]) / math.pi)
-    )
+    assert float(info["return"][0]) == pytest.approx(-(1 - float(info["max_azimuth"][0]) / math.pi))
 
 
 def test_joint_limit_violation_gets_a_penalty(task):
