@@ -52,7 +52,7 @@ class Args:
     """torch device of the DMP-alone and FK timings"""
     torch_threads: int = 1
     """torch intra-op threads during (a)-(c) (1: leave the cores to the rollout threads)"""
-    dmp_threads: int = 2
+    dmp_threads: int = 1
     """torch intra-op threads for the DMP-alone and FK timings"""
     seed: int = 0
     """random seed"""
@@ -64,7 +64,8 @@ def median_time(fn, repeats: int) -> float:
 
 
 def interleaved(fns: dict, repeats: int) -> dict:
-    """Median wall time of each function, calling them in turn ``repeats`` times (+ warm-up)."""
+    """Median (key ``k``) and minimum (key ``k_min``) wall time of each function, calling them
+    in turn ``repeats`` times after a warm-up call each."""
     for fn in fns.values():
         fn()
     times = {k: [] for k in fns}
@@ -73,7 +74,8 @@ def interleaved(fns: dict, repeats: int) -> dict:
             t0 = time.perf_counter()
             fn()
             times[k].append(time.perf_counter() - t0)
-    return {k: float(np.median(v)) for k, v in times.items()}
+    out = {k: float(np.median(v)) for k, v in times.items()}
+    return out | {f"{k}_min": float(np.min(v)) for k, v in times.items()}
 
 
 def make_skill(dt: float, horizon: float) -> tuple[DMP, ParamLayout, torch.Tensor]:
@@ -214,6 +216,8 @@ def main(args: Args) -> dict:
             f"{name}_c_python_loop_s": round(r["c"], 4),
             f"{name}_a_over_b": round(r["a"] / r["b"], 3),
             f"{name}_c_over_a": round(r["c"] / r["a"], 2),
+            f"{name}_a_over_b_min": round(r["a_min"] / r["b_min"], 3),
+            f"{name}_c_over_a_min": round(r["c_min"] / r["a_min"], 2),
         })
     figures.update({
         "dmp_batch": args.dmp_batch,
@@ -225,15 +229,15 @@ def main(args: Args) -> dict:
     })
     print(f"{args.episodes} episodes x {scenes['arm']['steps']} steps, {args.threads} rollout "
           f"threads, {args.torch_threads} torch threads ({args.dmp_threads} for DMP / FK alone)")
-    print(f"{'model':12s} {'path':32s} {'median s':>9s}   relative")
+    print(f"{'model':12s} {'path':32s} {'median s':>9s} {'min s':>8s}   relative (median)")
     for name, r in scenes.items():
         rows = [
-            ("(a) ω -> DMP -> Executor.run", r["a"], f"{r['a'] / r['b']:.3f} x (b)"),
-            ("(b) raw mujoco.rollout", r["b"], "1.000 x (b)"),
-            ("(c) Python mj_step loop", r["c"], f"{r['c'] / r['a']:.2f} x (a)"),
+            ("(a) ω -> DMP -> Executor.run", "a", f"{r['a'] / r['b']:.3f} x (b)"),
+            ("(b) raw mujoco.rollout", "b", "1.000 x (b)"),
+            ("(c) Python mj_step loop", "c", f"{r['c'] / r['a']:.2f} x (a)"),
         ]
-        for path, t, rel in rows:
-            print(f"{name:12s} {path:32s} {t:9.4f}   {rel}")
+        for path, key, rel in rows:
+            print(f"{name:12s} {path:32s} {r[key]:9.4f} {r[key + '_min']:8.4f}   {rel}")
         print(f"{'':12s} ({r['ok']} of {args.episodes} episodes within limits)")
     print(f"{'':12s} {f'DMP {args.dmp_batch} x {dmp_big.n_steps} x 7':32s} {t_dmp:9.4f}   {dev}")
     print(f"{'':12s} {f'FK {args.fk_configs} configurations':32s} {t_fk:9.4f}   {dev}")
