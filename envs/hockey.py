@@ -404,11 +404,16 @@ class HockeyTargetShooting(ContextualTask):
     #: Free camera for :func:`~.render.render`: (lookat, distance, azimuth, elevation).
     camera = ((1.3, 0.6, 0.0), 3.0, 120.0, -50.0)
 
+    def _safe_tau(self, tau: torch.Tensor) -> torch.Tensor:
+        """τ ≤ 0 or NaN → a tiny τ, whose movement leaves the velocity limits (→ penalty)."""
+        tiny = self.tau_range[0] * 1e-3
+        return torch.nan_to_num(tau, nan=tiny).clamp(min=tiny)
+
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""
         contexts, params = check_inputs(self, contexts, params)
         parts = self.layout.split(params)
-        tau = parts["tau"][:, 0].clamp(min=self.tau_range[0] * 1e-3)
+        tau = self._safe_tau(parts["tau"][:, 0])
         return self.shooter.execute(contexts[:, :2], parts["goal"], parts["goal_vel"], tau).qpos
 
     def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -416,7 +421,7 @@ class HockeyTargetShooting(ContextualTask):
         plus ``return`` `n`, ``min_distance`` (min_t ‖x_ctrl − b‖, m) and ``travel`` (d_T, m)."""
         contexts, params = check_inputs(self, contexts, params)
         parts = self.layout.split(params)
-        tau = parts["tau"][:, 0].clamp(min=self.tau_range[0] * 1e-3)
+        tau = self._safe_tau(parts["tau"][:, 0])
         info = self.shooter.shoot(contexts[:, :2], parts["goal"], parts["goal_vel"], tau)
         b, d_star = contexts[:, :2], contexts[:, 2]
         sim_min = (info["ctrl_path"] - b[:, None]).norm(dim=-1).amin(dim=-1)

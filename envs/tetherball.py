@@ -393,7 +393,9 @@ class Tetherball(ContextualTask):
         )
         q1 = q1 + s1 * self._forced_1[0]
         qd1 = qd1 + s1 * self._forced_1[1]
-        wait = p["wait"][:, 0].clamp(0.0, self.max_wait)
+        # Waits outside [0, max_wait] (or NaN) make the episode invalid in rollout(); the
+        # trajectory itself is built with the nearest allowed wait.
+        wait = torch.nan_to_num(p["wait"][:, 0], nan=0.0).clamp(0.0, self.max_wait)
         k2 = torch.round((self.swing_duration + wait) / self.dt).long()  # hit starts, `n`
         k2 = k2.clamp(max=q1.shape[1] - 1)
         rows = torch.arange(n)
@@ -484,6 +486,7 @@ class Tetherball(ContextualTask):
         # A waiting time outside [0, max_wait] is as invalid as a joint-limit violation.
         wait = params.detach().to("cpu", torch.float64)[:, self.layout["wait"]][:, 0]
         wait_excess = (-wait).clamp(min=0.0) + (wait - self.max_wait).clamp(min=0.0)
+        wait_excess = torch.nan_to_num(wait_excess, nan=float("inf"))
         excess = res.position_excess + res.velocity_excess + wait_excess
         ok = res.ok & (wait_excess == 0)
         penalty = -self.invalid_penalty * (1.0 + excess.clamp(max=10.0))

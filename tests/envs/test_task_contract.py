@@ -6,6 +6,8 @@ the same checks.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -120,6 +122,19 @@ def test_out_of_bounds_params_give_finite_returns(named_task):
     assert returns.shape == (2,)
     assert torch.isfinite(returns).all()
     assert (returns < _run(task, contexts, _params(task, 2, 6)).max()).all()
+
+
+def test_non_finite_params_give_finite_returns(named_task):
+    _, task = named_task
+    if task.param_bounds is None:
+        pytest.skip("unbounded task: no penalty for non-finite parameters is defined")
+    contexts = _contexts(task, task.param_dim, 10)
+    params = _params(task, task.param_dim, 11)
+    params[torch.arange(task.param_dim), torch.arange(task.param_dim)] = float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        returns = _run(task, contexts, params)
+    assert torch.isfinite(returns).all()
 
 
 def test_bad_input_raises(named_task):
