@@ -86,6 +86,10 @@ def test_contexts_shape_and_determinism(named_task):
     assert first.shape == (5, task.context_dim)
     torch.testing.assert_close(first, again)
     assert torch.isfinite(first).all()
+    if hasattr(task, "context_low"):  # the MuJoCo tasks document their context box
+        low = torch.tensor(task.context_low, dtype=first.dtype)
+        high = torch.tensor(task.context_high, dtype=first.dtype)
+        assert ((first >= low) & (first <= high)).all()
 
 
 def test_evaluate_shapes_and_determinism(named_task):
