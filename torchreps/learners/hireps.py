@@ -1,0 +1,176 @@
+"""HiREPS learner: contextual REPS with a hierarchical (gated mixture) policy (SPEC §3; Eq. 7–11).
+
+One update appends the batch to the sample set q (the last ``history`` iterations), then runs a
+few EM iterations on it:
+
+- E-step: responsibilities p̃(o | s_i, ω_i) of the current policy (Eq. 9, log space);
+- M-step: the HiREPS dual (:func:`~torchreps.duals.solve_hireps`) for p(s_i, ω_i, o) (Eq. 11),
+  then weighted ML of the gating and of every option policy, and removal of options whose prior
+  falls under the threshold.
+
+The entropy bound κ (Eq. 10) is set once per update to ``entropy_fraction`` times the expected
+entropy of the current responsibilities, so options are pushed apart at a fixed relative rate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from ..duals import responsibility_entropy, solve_hireps
+from ..features import FeatureMap, make_features
+from ..policies import HierarchicalPolicy
+from .base import Learner, SampleBuffer
+
+__all__ = ["HiREPS"]
+
+
+def check_entropy_fraction(entropy_fraction: float | None) -> float | None:
+    if entropy_fraction is None:
+        return None
+    value = float(entropy_fraction)
+    if not value > 0:
+        raise ValueError(f"entropy_fraction must be > 0 (or None for no bound), got {value}")
+    return value
+
+
+class HiREPS(Learner):
+    """Hierarchical REPS with a Gaussian gating over linear-Gaussian options.
+
+    Args:
+        context_dim: d_s.
+        param_dim: d_ω.
+        num_options: initial number of options O (randomly spread, see
+            :meth:`~torchreps.policies.HierarchicalPolicy.random`); ignored if ``policy`` is given.
+        epsilon: KL bound ε per update (Eq. 8).
+        entropy_fraction: κ = entropy_fraction × current expected responsibility entropy
+            (Eq. 10); ``None`` (or inf) disables the bound (κ = ∞).
+        features: value-function features φ(s) (a name, a FeatureMap or a callable).
+        history: H, the number of past iterations whose samples form q.
+        em_iterations: EM iterations per update (≥ 1).
+        init_mean: centre of the random option means (`d_ω`; zeros if ``None``).
+        init_spread: standard deviation of the option means around ``init_mean``.
+        init_std: initial exploration standard deviation of every option.
+        context_mean, context_std: initial gating Gaussians N(context_mean, context_std² I).
+        prune_threshold: options with prior π(o) below this are removed (SPEC §2).
+        policy: a ready :class:`~torchreps.policies.HierarchicalPolicy` (overrides the init).
+        dual_ridge: ridge ρ on θ in the dual.
+        seed: seed of the random initialisation.
+        dtype, device: of the policy and of all computations.
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        param_dim: int,
+        num_options: int = 15,
+        epsilon: float = 0.5,
+        entropy_fraction: float | None = 0.8,
+        features: str | FeatureMap | Callable[[torch.Tensor], torch.Tensor] = "linear",
+        history: int = 1,
+        em_iterations: int = 3,
+        init_mean: torch.Tensor | None = None,
+        init_spread: float | torch.Tensor = 1.0,
+        init_std: float = 1.0,
+        context_mean: torch.Tensor | None = None,
+        context_std: float = 1.0,
+        prune_threshold: float = 1e-4,
+        policy: HierarchicalPolicy | None = None,
+        dual_ridge: float = 0.0,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if not float(epsilon) > 0:
+            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if int(em_iterations) < 1:
+            raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
+        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        self.epsilon = float(epsilon)
+        self.entropy_fraction = check_entropy_fraction(entropy_fraction)
+        self.features = make_features(features)
+        self.em_iterations = int(em_iterations)
+        self.dual_ridge = float(dual_ridge)
+        if policy is None:
+            policy = HierarchicalPolicy.random(
+                self.context_dim, self.param_dim, int(num_options), mean=init_mean,
+                spread=init_spread, init_std=init_std, context_mean=context_mean,
+                context_std=context_std, generator=torch.Generator().manual_seed(int(seed)),
+                prune_threshold=prune_threshold, dtype=dtype, device=device,
+            )  # fmt: skip
+        elif (policy.context_dim, policy.param_dim) != (self.context_dim, self.param_dim):
+            raise ValueError("policy must have the learner's context_dim and param_dim")
+        self.policy = policy
+        self.buffer = SampleBuffer(history)
+        self.iteration = 0
+
+    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.policy.sample(contexts, generator=generator)[0]
+
+    def _check_batch(self, contexts, params, returns) -> tuple[torch.Tensor, ...]:
+        ref = self.policy.gating.means
+        if not isinstance(params, torch.Tensor) or params.ndim != 2 or params.shape[0] == 0 \
+                or params.shape[1] != self.param_dim:
+            raise ValueError(f"params must have shape (n, {self.param_dim}) with n >= 1")
+        n = params.shape[0]
+        if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, self.context_dim):
+            got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
+            raise ValueError(f"contexts must have shape ({n}, {self.context_dim}), got {got}")
+        returns = torch.as_tensor(returns)
+        if returns.shape != (n,) or not torch.isfinite(returns).all():
+            raise ValueError(f"returns must be finite with shape ({n},)")
+        return contexts.to(ref), params.to(ref), returns.to(ref)
+
+    def tell(
+        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
+    ) -> dict[str, float]:
+        """One HiREPS update (EM on the sample set).
+
+        Returns:
+            ``kl``, ``eta``, ``xi``, ``kappa`` (the entropy bound used, inf if none),
+            ``responsibility_entropy`` (achieved −Σ p log p̃ of the last M-step),
+            ``active_options``, ``entropy`` (Monte-Carlo entropy of the new mixture),
+            ``mean_return`` (of this batch), ``converged``, ``iterations`` and ``samples``.
+        """
+        contexts, params, returns = self._check_batch(contexts, params, returns)
+        self.buffer.add(contexts, params, returns)
+        s, omega, r = self.buffer.data()
+        phi = self.features.fit(s)(s)
+        kappa, iterations, converged = None, 0, True
+        for em in range(self.em_iterations):
+            resp = torch.exp(self.policy.log_responsibilities(s, omega))  # E-step (Eq. 9)
+            if em == 0 and self.entropy_fraction is not None:
+                kappa = self.entropy_fraction * float(responsibility_entropy(resp))
+            result = solve_hireps(r, phi, resp, self.epsilon, kappa, ridge=self.dual_ridge)
+            self.policy.fit(s, omega, result.weights)  # M-step: weighted ML + pruning
+            iterations += result.iterations
+            converged &= result.converged
+        self.iteration += 1
+        g = torch.Generator().manual_seed(self.iteration)
+        return {
+            "kl": float(result.kl),
+            "eta": float(result.eta),
+            "xi": float(result.xi),
+            "kappa": float("inf") if kappa is None else float(kappa),
+            "responsibility_entropy": float(result.entropy),
+            "active_options": float(self.policy.num_options),
+            "entropy": float(self.policy.entropy(contexts, num_samples=4, generator=g)),
+            "mean_return": float(returns.mean()),
+            "converged": float(converged),
+            "iterations": float(iterations),
+            "samples": float(len(r)),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "iteration": self.iteration,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.iteration = int(state["iteration"])

@@ -1,0 +1,313 @@
+"""Time-indexed HiREPS learner: one hierarchical policy per decision step (SPEC §3; Eq. 12–15).
+
+An episode has K steps; step k draws ω_k ~ π_k(ω | s_k) from its own hierarchical policy, the
+task returns the step reward r_k and the next context s_{k+1}, and the final reward r_F(s_{K+1})
+is paid at the end. One update solves the joint dual of all steps
+(:func:`~torchreps.duals.solve_sequential_hireps`), in which the value function of step k+1 turns
+the step reward into the advantage A_k = r_k + V_{k+1}(s') − V_k(s), and refits every step's
+policy by weighted ML, with a few EM iterations as in :class:`~torchreps.learners.HiREPS`.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from ..duals import responsibility_entropy, solve_sequential_hireps
+from ..features import FeatureMap, RBFFeatures, make_features
+from ..policies import HierarchicalPolicy
+from .base import SampleBuffer
+from .hireps import check_entropy_fraction
+
+__all__ = ["SequentialHiREPS"]
+
+
+class SequentialHiREPS:
+    """Time-indexed HiREPS with one gated mixture of linear-Gaussian options per step.
+
+    The interface follows ask/tell, per step: :meth:`ask` takes the step index; :meth:`tell`
+    takes whole episodes (per-step contexts, parameters, rewards, next contexts and the final
+    reward). :meth:`run_episodes` and :meth:`optimize` drive a
+    :class:`~torchreps.envs.SequentialTask`.
+
+    Args:
+        context_dim: d_s of every step.
+        param_dim: d_ω of every step.
+        horizon: K.
+        num_options: initial options per step (randomly spread); ignored with ``policies``.
+        epsilon: KL bound ε of every step.
+        entropy_fraction: κ_k = entropy_fraction × the step's current responsibility entropy;
+            ``None`` disables the bound.
+        features: value-function features per step (each step gets its own copy, fitted to the
+            step's samples); ``None`` gives RBF features at up to ``rbf_centers`` sample points
+            with the median bandwidth (SPEC §1).
+        rbf_centers: number of RBF centres for the default features.
+        history: H, iterations of episodes kept in the sample set.
+        em_iterations: EM iterations per update.
+        init_mean: centre of the random option means (`d_ω`, or `K x d_ω` per step).
+        init_spread: standard deviation of the option means.
+        init_std: initial exploration standard deviation.
+        context_mean: initial gating centres (`d_s`, or `K x d_s`); context_std their spread.
+        prune_threshold: options with prior below this are removed.
+        policies: K ready :class:`~torchreps.policies.HierarchicalPolicy` (overrides the init).
+        dual_ridge: ridge ρ on all θ_k (in reward units; RBF features at sample points are
+            nearly collinear, and the small default keeps the joint Newton solve well posed).
+        seed: seed of the random initialisation.
+        dtype, device: of the policies and computations.
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        param_dim: int,
+        horizon: int,
+        num_options: int = 5,
+        epsilon: float = 0.5,
+        entropy_fraction: float | None = 0.8,
+        features: str | FeatureMap | Callable[[torch.Tensor], torch.Tensor] | None = None,
+        rbf_centers: int = 30,
+        history: int = 1,
+        em_iterations: int = 2,
+        init_mean: torch.Tensor | None = None,
+        init_spread: float | torch.Tensor = 1.0,
+        init_std: float = 1.0,
+        context_mean: torch.Tensor | None = None,
+        context_std: float = 1.0,
+        prune_threshold: float = 1e-4,
+        policies: list[HierarchicalPolicy] | None = None,
+        dual_ridge: float = 1e-6,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if int(horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if not float(epsilon) > 0:
+            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if int(em_iterations) < 1:
+            raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
+        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        self.horizon = int(horizon)
+        self.epsilon = float(epsilon)
+        self.entropy_fraction = check_entropy_fraction(entropy_fraction)
+        self.em_iterations = int(em_iterations)
+        self.dual_ridge = float(dual_ridge)
+        base = RBFFeatures(n_centers=int(rbf_centers)) if features is None \
+            else make_features(features)
+        self.features = [copy.deepcopy(base) for _ in range(self.horizon)]
+        if policies is None:
+            g = torch.Generator().manual_seed(int(seed))
+            kw = {"dtype": dtype, "device": device}
+            means = self._per_step(init_mean, self.param_dim, kw)
+            c_means = self._per_step(context_mean, self.context_dim, kw)
+            policies = [
+                HierarchicalPolicy.random(
+                    self.context_dim, self.param_dim, int(num_options), mean=means[k],
+                    spread=init_spread, init_std=init_std, context_mean=c_means[k],
+                    context_std=context_std, generator=g, prune_threshold=prune_threshold, **kw,
+                )
+                for k in range(self.horizon)
+            ]
+        policies = list(policies)
+        if len(policies) != self.horizon:
+            raise ValueError(f"policies must hold one policy per step ({self.horizon})")
+        for pol in policies:
+            if (pol.context_dim, pol.param_dim) != (self.context_dim, self.param_dim):
+                raise ValueError("every policy must have the learner's context_dim and param_dim")
+        self.policies = policies
+        self.buffer = SampleBuffer(history)
+        self.iteration = 0
+
+    def _per_step(self, value, dim: int, kw) -> torch.Tensor:
+        if value is None:
+            return torch.zeros(self.horizon, dim, **kw)
+        value = torch.as_tensor(value).to(**kw)
+        if value.shape == (dim,):
+            return value.expand(self.horizon, dim)
+        if value.shape != (self.horizon, dim):
+            raise ValueError(f"per-step means must have shape ({dim},) or ({self.horizon}, {dim})")
+        return value
+
+    # -- acting ----------------------------------------------------------------------------------
+    def _step_index(self, step: int) -> int:
+        if not 0 <= int(step) < self.horizon:
+            raise ValueError(f"step must be in [0, {self.horizon}), got {step}")
+        return int(step)
+
+    def ask(
+        self, contexts: torch.Tensor, step: int, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """ω_k ~ π_k(ω | s_k) for contexts `n x d_s` of step ``step`` (0-based); `n x d_ω`."""
+        return self.policies[self._step_index(step)].sample(contexts, generator=generator)[0]
+
+    def act(self, contexts: torch.Tensor, step: int) -> torch.Tensor:
+        """Greedy parameters (mean of the most probable option) of step ``step``, `n x d_ω`."""
+        return self.policies[self._step_index(step)].mode_params(contexts)
+
+    def run_episodes(
+        self,
+        task: Any,
+        n: int,
+        generator: torch.Generator | None = None,
+        explore: bool = True,
+    ) -> dict[str, torch.Tensor]:
+        """Run ``n`` episodes of a :class:`~torchreps.envs.SequentialTask`.
+
+        Args:
+            task: the task (its ``horizon`` must equal K).
+            n: number of episodes.
+            generator: random generator for the task and the exploration.
+            explore: sample from the policies (``True``) or act greedily (:meth:`act`).
+
+        Returns:
+            ``contexts`` (`K x n x d_s`), ``params`` (`K x n x d_ω`), ``rewards`` (`K x n`),
+            ``next_contexts`` (`K x n x d_s`), ``final_rewards`` (`n`) and ``returns`` (`n`, the
+            total reward Σ_k r_k + r_F of each episode).
+        """
+        if int(task.horizon) != self.horizon:
+            raise ValueError(f"task.horizon is {task.horizon}, the learner has K = {self.horizon}")
+        s = task.reset(int(n), generator)
+        contexts, params, rewards, nexts = [], [], [], []
+        for k in range(self.horizon):
+            omega = self.ask(s, k, generator) if explore else self.act(s, k)
+            r, s_next = task.step(omega)
+            contexts.append(s)
+            params.append(omega)
+            rewards.append(torch.as_tensor(r, dtype=torch.float64))
+            nexts.append(s_next)
+            s = s_next
+        final = torch.as_tensor(task.final_reward(), dtype=torch.float64)
+        out = {
+            "contexts": torch.stack(contexts), "params": torch.stack(params),
+            "rewards": torch.stack(rewards), "next_contexts": torch.stack(nexts),
+            "final_rewards": final,
+        }  # fmt: skip
+        out["returns"] = out["rewards"].sum(0) + final
+        return out
+
+    # -- learning ------------------------------------------------------------------------------
+    def tell(
+        self,
+        contexts: torch.Tensor,
+        params: torch.Tensor,
+        rewards: torch.Tensor,
+        next_contexts: torch.Tensor,
+        final_rewards: torch.Tensor,
+    ) -> dict[str, float]:
+        """One time-indexed HiREPS update from a batch of n episodes.
+
+        Args:
+            contexts: s_k, `K x n x d_s`.
+            params: ω_k, `K x n x d_ω`.
+            rewards: r_k, `K x n`.
+            next_contexts: s'_k (s_{k+1} of the same episode), `K x n x d_s`.
+            final_rewards: r_F(s_{K+1}), `n`.
+
+        Returns:
+            ``kl`` (largest step KL), ``eta``, ``xi``, ``responsibility_entropy`` (step means),
+            ``active_options`` (summed over steps), ``mean_return`` (mean total reward of the
+            batch), ``converged``, ``iterations``, ``samples``.
+        """
+        batch = self._check_episodes(contexts, params, rewards, next_contexts, final_rewards)
+        self.buffer.add(*(t.transpose(0, 1) if t.ndim > 1 else t for t in batch))
+        s, omega, r, s_next, r_final = self.buffer.data()  # episodes first
+        s, omega, r, s_next = (t.transpose(0, 1) for t in (s, omega, r, s_next))
+        k_steps = self.horizon
+        phis = [self.features[k].fit(s[k])(s[k]) for k in range(k_steps)]
+        nxt = [self.features[k + 1](s_next[k]) for k in range(k_steps - 1)]
+        width = max(p.shape[1] for p in phis)
+        phi = torch.stack([_pad(p, width) for p in phis])
+        phi_next = torch.stack([_pad(p, width) for p in nxt]) if nxt else phi[:0]
+        kappa, iterations, converged = None, 0, True
+        for em in range(self.em_iterations):
+            resps = [torch.exp(pol.log_responsibilities(s[k], omega[k]))
+                     for k, pol in enumerate(self.policies)]  # fmt: skip
+            n_opt = max(rp.shape[1] for rp in resps)
+            resp = torch.stack([_pad(rp, n_opt) for rp in resps])
+            if em == 0 and self.entropy_fraction is not None:
+                kappa = self.entropy_fraction * torch.stack(
+                    [responsibility_entropy(rp) for rp in resps]
+                )
+            result = solve_sequential_hireps(
+                r, phi, r_final, resp, self.epsilon, kappa, next_features=phi_next,
+                ridge=self.dual_ridge,
+            )  # fmt: skip
+            for k, pol in enumerate(self.policies):
+                pol.fit(s[k], omega[k], result.weights[k][:, : resps[k].shape[1]])
+            iterations += result.iterations
+            converged &= result.converged
+        self.iteration += 1
+        returns = batch[2].sum(0) + batch[4]
+        return {
+            "kl": float(result.kl.max()),
+            "eta": float(result.eta.mean()),
+            "xi": float(result.xi.mean()),
+            "responsibility_entropy": float(result.entropy.mean()),
+            "active_options": float(sum(p.num_options for p in self.policies)),
+            "mean_return": float(returns.mean()),
+            "converged": float(converged),
+            "iterations": float(iterations),
+            "samples": float(r.shape[1]),
+        }
+
+    def _check_episodes(self, contexts, params, rewards, next_contexts, final_rewards):
+        k, ref = self.horizon, self.policies[0].gating.means
+        if not isinstance(params, torch.Tensor) or params.ndim != 3 or params.shape[0] != k \
+                or params.shape[2] != self.param_dim or params.shape[1] == 0:
+            raise ValueError(f"params must have shape ({k}, n, {self.param_dim}) with n >= 1")
+        n = params.shape[1]
+        for name, t, shape in (
+            ("contexts", contexts, (k, n, self.context_dim)),
+            ("next_contexts", next_contexts, (k, n, self.context_dim)),
+            ("rewards", rewards, (k, n)),
+            ("final_rewards", final_rewards, (n,)),
+        ):
+            if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
+                got = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+                raise ValueError(f"{name} must have shape {shape}, got {got}")
+            if not torch.isfinite(t).all():
+                raise ValueError(f"{name} contains NaN/inf values")
+        return tuple(t.to(ref) for t in (contexts, params, rewards, next_contexts, final_rewards))
+
+    def optimize(
+        self,
+        task: Any,
+        iterations: int,
+        episodes_per_iteration: int,
+        generator: torch.Generator | None = None,
+        callback: Callable[[int, dict[str, float]], None] | None = None,
+    ) -> list[dict[str, float]]:
+        """``iterations`` rounds of :meth:`run_episodes` → :meth:`tell`; returns the infos."""
+        if int(iterations) < 0 or int(episodes_per_iteration) < 1:
+            raise ValueError("iterations must be >= 0 and episodes_per_iteration >= 1")
+        history = []
+        for it in range(int(iterations)):
+            ep = self.run_episodes(task, int(episodes_per_iteration), generator)
+            info = self.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
+                             ep["final_rewards"])  # fmt: skip
+            history.append(info)
+            if callback is not None:
+                callback(it, info)
+        return history
+
+    # -- persistence -----------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "policies": [p.state_dict() for p in self.policies],
+            "buffer": self.buffer.state_dict(),
+            "iteration": self.iteration,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for pol, sd in zip(self.policies, state["policies"], strict=True):
+            pol.load_state_dict(sd)
+        self.buffer.load_state_dict(state["buffer"])
+        self.iteration = int(state["iteration"])
+
+
+def _pad(x: torch.Tensor, width: int) -> torch.Tensor:
+    """Zero columns up to ``width`` (constant features / zero responsibilities change nothing)."""
+    return torch.nn.functional.pad(x, (0, width - x.shape[1]))
