@@ -406,7 +406,8 @@ def build_hockey_model(
     Every puck body sits at the world origin, so its (x, y) slide coordinates are its world
     position on the table. Contacts: each puck–table (Coulomb, its own μ), each puck–puck and
     mallet–puck (frictionless, restitution ``restitution`` / ``stick_restitution``),
-    mallet–table (frictionless, default soft contact) so the stick cannot pass through the table.
+    mallet–table and arm links/stick shaft–table/pucks (frictionless, default soft contact), so
+    no part of the robot passes through the table or a puck.
     """
     spec = arm_spec()
     spec.option.timestep = timestep
@@ -431,7 +432,24 @@ def build_hockey_model(
                 solref=restitution_solref(restitution, contact_time, timestep),
             )
     add_contact_pair(spec, mallet, table)
+    # The rest of the arm and the stick's shaft are solid too: they rest on / push the table
+    # and the pucks like any body would (frictionless, MuJoCo's default soft contact).
+    for link in _ARM_CONTACT_GEOMS:
+        add_contact_pair(spec, link, table)
+        for puck in pucks:
+            add_contact_pair(spec, link, hit_geom(puck.name))
     return spec.compile()
+
+
+#: Arm geoms that can reach the table or a puck (the base and link 1 stand above the origin).
+_ARM_CONTACT_GEOMS = (
+    "link3_geom",
+    "link4_geom",
+    "link5_geom",
+    "link6_geom",
+    "link7_geom",
+    "stick_shaft",
+)
 
 
 def minimum_jerk_hit(
