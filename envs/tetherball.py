@@ -155,6 +155,12 @@ def build_tetherball_model(
     hc.add_contact_pair(
         spec, "pole", "ball", solref=hc.restitution_solref(pole_restitution, 0.02, timestep)
     )
+    # The rest of the robot is solid for the ball and the pole as well (frictionless, default
+    # soft contact): a forearm that sweeps into the ball pushes it, and nothing passes the pole.
+    for link in ("link4_geom", "link5_geom", "link6_geom", "link7_geom", "handle"):
+        hc.add_contact_pair(spec, link, "ball")
+        hc.add_contact_pair(spec, link, "pole")
+    hc.add_contact_pair(spec, "paddle", "pole")
     spec.add_sensor(
         name="ball_pos",
         type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
@@ -331,12 +337,13 @@ class Tetherball(ContextualTask):
     def neutral_params(self) -> torch.Tensor:
         """The mirror-symmetric part of the demonstration, ``(ω₀ + mirror(ω₀)) / 2`` (29).
 
-        It swings the paddle edge-on in the x–z plane and does not wind the ball (return −1);
-        ``neutral_params() ± winding_direction()`` are the two demonstrated solutions. Options
-        of HiREPS initialised at ``neutral_params() + z · winding_direction()``, z ~ N(0, 1),
-        cover both windings (about 80% of such samples are within the limits, split ≈ 2 : 3
-        between the two windings), whereas independent noise of that size is almost never
-        executable.
+        ``neutral_params() ± winding_direction()`` are the two demonstrated solutions. The
+        neutral movement itself swings the paddle in the robot's symmetry plane, through the
+        ball's rest position; which way the ball then goes is decided by the details of the
+        impact. Options of HiREPS initialised at ``neutral_params() + z · winding_direction()``,
+        z ~ N(0, 1), cover both windings (64 samples with half the exploration std on top: 80%
+        within the limits, 21 wind left, 30 right), whereas independent noise of that size is
+        almost never executable.
         """
         w0 = self.initial_params()
         return 0.5 * (w0 + mirror_params(w0))

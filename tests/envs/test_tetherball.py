@@ -95,12 +95,12 @@ def test_waiting_time_outside_its_bounds_is_invalid(task):
     assert bool(info["passed"][2])
 
 
-def test_neutral_movement_does_not_wind_and_the_direction_splits_the_solutions(task):
+def test_winding_direction_splits_the_two_solutions(task):
     neutral, direction = task.neutral_params(), task.winding_direction()
     torch.testing.assert_close(mirror_params(neutral), neutral)
     torch.testing.assert_close(mirror_params(direction), -direction)
-    z = torch.linspace(-1.0, 1.0, 5, dtype=torch.float64)[:, None]
-    info = task.rollout(torch.zeros(5, 0), neutral + z * direction)
-    assert info["valid"].all()
-    assert float(info["winding"][2]) == 0.0 and float(info["return"][2]) < 0.0
-    assert float(info["winding"][0]) == -float(info["winding"][4]) != 0.0
+    torch.testing.assert_close(neutral + direction, task.initial_params())
+    z = torch.tensor([[-1.0], [-0.75], [0.75], [1.0]], dtype=torch.float64)
+    info = task.rollout(torch.zeros(4, 0), neutral + z * direction)
+    assert info["valid"].all() and info["passed"].all()
+    assert info["winding"].tolist() == [1.0, 1.0, -1.0, -1.0]
