@@ -380,12 +380,10 @@ class DMP(nn.Module):
         # e_f(t) = E(t/τ), ė_f = E'(t/τ)/τ, ë_f = E''(t/τ)/τ².
         if weights is not None or bool(torch.any(v != 0)):
             k = len(parts)
-            resp = self._forced_response(t / tau_s, tau_s[..., 0], v, batch, k)  # k x *B x T x D
             full_shape = (*batch, k, self.n_steps, self.n_dofs)
             if out.shape != full_shape:  # fresh matmul output otherwise: safe to add in place
                 out = out.expand(full_shape).clone()
-            for j in range(k):
-                out[..., j, :, :] += resp[j]
+            self._add_forced_response(out.movedim(-3, 0), t / tau_s, tau_s[..., 0], v)
 
         shape = (*batch, self.n_steps, self.n_dofs)
         pos, vel = out[..., 0, :, :].expand(shape), out[..., 1, :, :].expand(shape)
@@ -431,47 +429,50 @@ class DMP(nn.Module):
         self._ds = ds
         self.register_buffer("response", table.to(self.times), persistent=False)
 
-    def _forced_response(
-        self, s: Tensor, tau_s: Tensor, v: Tensor, batch: tuple[int, ...], k: int = 3
-    ) -> Tensor:
-        """Forced error ``(e_f, ė_f, ë_f)[:k] = (E, E'/τ, E''/τ²)(s)`` for weights ``v``.
+    def _add_forced_response(self, out: Tensor, s: Tensor, tau_s: Tensor, v: Tensor) -> None:
+        """Add the forced error ``(e_f, ė_f, ë_f)[:k] = (E, E'/τ, E''/τ²)(s)`` to ``out``.
 
         Cubic Hermite interpolation of :attr:`response` between the knots ``i`` and ``i + 1``
         around ``s / Δs``, using the next derivative of each quantity as its slope; the factors
-        ``τ^{-j}`` are folded into the interpolation weights.
+        ``τ^{-j}`` are folded into the interpolation weights. Accumulates in place (fresh
+        large temporaries are expensive: each page of a new allocation faults).
 
         Args:
-            s: normalised times ``t / τ``, `*B x T`. tau_s: τ in seconds, `*B`.
-            v: weights `D x n_basis` or `*B x D x n_basis`. batch: the broadcast batch shape.
-            k: number of derivatives (2: position and velocity, 3: also acceleration).
-
-        Returns:
-            `k x *batch x T x D`.
+            out: `k x *B x T x D` (a view; k = 2 without, 3 with accelerations), updated.
+            s: normalised times ``t / τ``, `*B x T` (broadcastable). tau_s: τ in seconds, `*B`.
+            v: weights `D x n_basis` or `*B x D x n_basis`.
         """
+        k, *batch, n_t, _ = out.shape
         table = self.response  # 4 x S x n_basis
         n_knots = table.shape[1]
-        n_t = s.shape[-1]
-        pos = s.expand(*batch, n_t).reshape(-1) / self._ds  # N
+        pos = s.expand(*batch, n_t) / self._ds  # *B x T
         i = torch.clamp(pos.detach().floor(), 0, n_knots - 2).long()
         r = torch.where(pos >= n_knots - 1, torch.ones_like(pos), pos - i)  # past the end: 0
-        inv_tau = (1.0 / tau_s).expand(batch)[..., None].expand(*batch, n_t).reshape(-1)
-        scale = torch.stack([torch.ones_like(inv_tau), inv_tau, inv_tau**2][:k], dim=-1)
-        # Hermite weights times τ^{-j}: N x k x 1 each.
-        h00 = (scale * ((1 + 2 * r) * (1 - r) ** 2)[:, None])[..., None]
-        h10 = (scale * (r * (1 - r) ** 2 * self._ds)[:, None])[..., None]
-        h01 = (scale * (r * r * (3 - 2 * r))[:, None])[..., None]
-        h11 = (scale * (r * r * (r - 1) * self._ds)[:, None])[..., None]
-        # Row gathers (knot-major tables) are contiguous copies: S x (k+1) x C.
+        inv_tau = (1.0 / tau_s).expand(batch)[..., None]  # *B x 1
+        scale = torch.stack([torch.ones_like(inv_tau), inv_tau, inv_tau**2][:k])  # k x *B x 1
+        # Hermite weights times τ^{-j}: k x *B x T x 1 each.
+        h00 = (scale * ((1 + 2 * r) * (1 - r) ** 2))[..., None]
+        h10 = (scale * (r * (1 - r) ** 2 * self._ds))[..., None]
+        h01 = (scale * (r * r * (3 - 2 * r)))[..., None]
+        h11 = (scale * (r * r * (r - 1) * self._ds))[..., None]
+        # Row gathers from knot-major tables (S x (k+1) x C) are contiguous copies.
         if v.ndim == 2:  # shared weights: contract first (C = D)
-            rows = (table[: k + 1] @ v.transpose(-1, -2)).transpose(0, 1)
+            rows = (table[: k + 1] @ v.transpose(-1, -2)).transpose(0, 1).contiguous()
         else:  # per-sample weights: interpolate the basis responses (C = n_basis)
-            rows = table[: k + 1].transpose(0, 1)
-        rows = rows.contiguous()
-        g0, g1 = rows.index_select(0, i), rows.index_select(0, i + 1)  # N x (k+1) x C
-        res = g0[:, :k] * h00
-        res = res.addcmul(g1[:, :k], h01).addcmul(g0[:, 1:], h10).addcmul(g1[:, 1:], h11)
-        res = res.reshape(*batch, n_t, k, -1).movedim(-2, 0)  # k x *batch x T x C
-        return res if v.ndim == 2 else res @ v.transpose(-1, -2)
+            rows = table[: k + 1].transpose(0, 1).contiguous()
+        flat = i.reshape(-1)
+
+        def gather(index: Tensor) -> Tensor:  # -> (k+1) x *B x T x C (a view)
+            return rows.index_select(0, index).reshape(*batch, n_t, k + 1, -1).movedim(-2, 0)
+
+        g0, g1 = gather(flat), gather(flat + 1)
+        if v.ndim == 2:
+            out.addcmul_(g0[:k], h00).addcmul_(g1[:k], h01)
+            out.addcmul_(g0[1:], h10).addcmul_(g1[1:], h11)
+        else:
+            res = g0[:k] * h00
+            res.addcmul_(g1[:k], h01).addcmul_(g0[1:], h10).addcmul_(g1[1:], h11)
+            out += res @ v.transpose(-1, -2)[None]
 
     # ------------------------------------------------------------------ imitation
 
