@@ -11,7 +11,8 @@ Geometry (metres, robot base frame, z up, the floor is z = 0):
   π around the pole, string tilted by asin(0.105) = 6°);
 * a round paddle (radius 10 cm, face normal along the flange's y axis) on a 15 cm handle is
   mounted on the arm's flange; paddle–ball and pole–ball impacts are frictionless with
-  restitution 0.7 and 0.5.
+  restitution 0.7 and 0.5 (calibrated spring-damper contacts, see :mod:`._hockey_common`); the
+  forearm, wrist, handle and paddle also collide with ball and pole (default soft contacts).
 
 Movement (29 parameters, :attr:`Tetherball.layout`): a swing-in DMP from the rest pose to
 (g₁, ġ₁) (7 + 7) — the backswing that brings the paddle beside the ball —, a waiting time
