@@ -373,10 +373,12 @@ class Executor:
 
         time0 = state0[:, 0].numpy()
         expected = time0[:, None] + np.arange(t) * self.dt
-        clock_ok = np.abs(states[..., 0] - expected) <= 0.25 * m.opt.timestep
-        bad = ~clock_ok
-        if not np.isfinite(states[idx]).all():
-            bad |= ~np.isfinite(states).all(axis=-1)
+        # MuJoCo resets the data when qpos/qvel/qacc blow up, which shows as a clock jump;
+        # non-finite positions or velocities are checked directly as well.
+        bad = ~(np.abs(states[..., 0] - expected) <= 0.25 * m.opt.timestep)
+        phys = states[..., 1 : 1 + m.nq + m.nv]
+        if not np.isfinite(phys.sum()):
+            bad |= ~np.isfinite(phys).all(axis=-1)
         bad[~valid_np] = False
         diverged = bad.any(axis=1)
         diverged_at = np.where(diverged, bad.argmax(axis=1), -1)
