@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 import torch
 from torchreps.envs.hockey import CTRL_START
@@ -164,3 +165,22 @@ def test_episodic_view_matches_the_sequential_episode(task):
     torch.testing.assert_close(episodic.evaluate(contexts, flat), expected)
     lo, hi = episodic.param_bounds
     assert lo.shape == hi.shape == episodic.initial_params().shape == (42,)
+
+
+def test_gym_wrapper_pays_the_zone_at_the_last_shot(task):
+    from torchreps.envs.gym import GymWrapper
+
+    env = GymWrapper(task)
+    obs, _ = env.reset(options={"context": START})
+    np.testing.assert_allclose(obs, START)
+    total, done, k = 0.0, False, 0
+    while not done:
+        obs, reward, done, _, info = env.step(np.asarray(THREE_SHOTS[k]))
+        assert obs.shape == (2,)
+        total += reward
+        k += 1
+    assert k == 3 and info["final_reward"] == 3.0
+    expected = task.run_episodes(
+        torch.tensor([START], dtype=torch.float64), torch.tensor([THREE_SHOTS], dtype=torch.float64)
+    )["return"]
+    assert total == pytest.approx(float(expected[0]))
