@@ -4,7 +4,9 @@ Geometry and units (SI: metres, seconds, kilograms). The table top is the plane 
 robot's base frame (the arm stands at the origin at the near end of the table, z up). Each puck
 is a flat cylinder with three slide joints (x, y, z): it translates freely, rests on the table
 under gravity and does not spin, which is what an air-hockey puck on a low-friction table does
-for the purposes of these tasks.
+for the purposes of these tasks. The drawn table spans x ∈ [−0.3, 3.2], y ∈ [−1.0, 1.6]; it
+has no rails, and the plane it is drawn on is unbounded, so a puck that leaves it keeps sliding
+(and is reported where it stops).
 
 Contacts are explicit ``<pair>`` elements so that each pair has its own law:
 

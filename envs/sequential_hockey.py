@@ -230,7 +230,7 @@ class SequentialHockey(SequentialTask):
         return torch.cat([torch.from_numpy(demo.q_hit), torch.from_numpy(demo.qd_hit)])
 
     #: Free camera for :func:`~.render.render`: (lookat, distance, azimuth, elevation).
-    camera = ((1.2, 0.7, 0.0), 3.0, 90.0, -45.0)
+    camera = ((1.3, 0.6, 0.0), 3.0, 120.0, -50.0)
 
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """qpos of every physics step of whole episodes (shots one after the other),
