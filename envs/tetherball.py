@@ -45,23 +45,22 @@ import torch
 
 from torchreps.primitives import DMP, ParamLayout
 
-from . import _hockey_common as hc
-from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS, arm_spec
+from . import _physics as ph
+from ._tetherball_scene import (
+    BALL_RADIUS,
+    PADDLE_HALF_THICKNESS,
+    POLE_XY,
+    STRING_LENGTH,
+    ball_rest,
+    build_tetherball_model,
+    tether_quat,
+)
+from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
 from .base import ContextualTask
 from .execution import Execution, Executor
 
-__all__ = ["POLE_XY", "Tetherball", "mirror_params"]
+__all__ = ["POLE_XY", "STRING_LENGTH", "Tetherball", "build_tetherball_model", "mirror_params"]
 
-#: Pole position on the floor (m).
-POLE_XY = (1.0, 0.0)
-POLE_HEIGHT = 1.6
-POLE_RADIUS = 0.025
-STRING_LENGTH = 1.0
-BALL_RADIUS = 0.08
-BALL_MASS = 0.3
-PADDLE_RADIUS = 0.1
-PADDLE_HALF_THICKNESS = 0.01
-HANDLE_LENGTH = 0.15
 #: Joints about the arm's vertical-in-zero-pose axes (z); negated by the x–z mirror.
 _MIRROR_SIGN = torch.tensor([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0], dtype=torch.float64)
 
@@ -72,127 +71,6 @@ def mirror_params(params: torch.Tensor) -> torch.Tensor:
         [_MIRROR_SIGN, _MIRROR_SIGN, torch.ones(1, dtype=torch.float64), _MIRROR_SIGN, _MIRROR_SIGN]
     )
     return params * sign.to(params)
-
-
-def build_tetherball_model(
-    paddle_restitution: float = 0.7, pole_restitution: float = 0.5, timestep: float = 0.002
-) -> mujoco.MjModel:
-    """Compile arm + paddle + pole + tethered ball (ball joint ``tether`` after the arm's 7)."""
-    spec = arm_spec()
-    spec.option.timestep = timestep
-    tool = spec.site("tool")
-    paddle = tool.parent.add_body(name="paddle", pos=list(tool.pos), gravcomp=1.0)
-    paddle.add_geom(
-        name="handle",
-        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-        fromto=[0, 0, 0, 0, 0, HANDLE_LENGTH],
-        size=[0.012, 0, 0],
-        mass=0.1,
-        rgba=[0.2, 0.2, 0.2, 1],
-        contype=0,
-        conaffinity=0,
-    )
-    centre = [0.0, 0.0, HANDLE_LENGTH + PADDLE_RADIUS]
-    # Cylinder axis (its z) along the flange's y axis: the paddle's face normal. In the
-    # mirror-symmetric poses (joints 1, 3, 5, 7 at zero) the flange's y axis is the world's ±y.
-    face = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
-    paddle.add_geom(
-        name="paddle",
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        pos=centre,
-        quat=face,
-        size=[PADDLE_RADIUS, PADDLE_HALF_THICKNESS, 0],
-        mass=0.2,
-        rgba=[0.1, 0.5, 0.1, 1],
-        contype=0,
-        conaffinity=0,
-    )
-    paddle.add_site(name="paddle_center", pos=centre, quat=face, size=[0.01, 0, 0])
-
-    wb = spec.worldbody
-    wb.add_geom(
-        name="floor",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[3, 3, 0.1],
-        rgba=[0.8, 0.8, 0.8, 1],
-        contype=0,
-        conaffinity=0,
-    )
-    wb.add_geom(
-        name="pole",
-        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        pos=[*POLE_XY, 0.5 * POLE_HEIGHT],
-        size=[POLE_RADIUS, 0.5 * POLE_HEIGHT, 0],
-        rgba=[0.6, 0.6, 0.6, 1],
-        contype=0,
-        conaffinity=0,
-    )
-    tether = wb.add_body(name="tether", pos=[*POLE_XY, POLE_HEIGHT])
-    tether.add_joint(name="tether", type=mujoco.mjtJoint.mjJNT_BALL, damping=1e-3)
-    tether.add_geom(
-        name="string",
-        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-        fromto=[0, 0, 0, 0, 0, -(STRING_LENGTH - BALL_RADIUS)],
-        size=[0.004, 0, 0],
-        mass=1e-4,
-        rgba=[0.9, 0.9, 0.8, 1],
-        contype=0,
-        conaffinity=0,
-    )
-    tether.add_geom(
-        name="ball",
-        type=mujoco.mjtGeom.mjGEOM_SPHERE,
-        pos=[0, 0, -STRING_LENGTH],
-        size=[BALL_RADIUS, 0, 0],
-        mass=BALL_MASS,
-        rgba=[0.95, 0.8, 0.1, 1],
-        contype=0,
-        conaffinity=0,
-    )
-    tether.add_site(name="ball", pos=[0, 0, -STRING_LENGTH], size=[0.01, 0, 0])
-    hc.add_contact_pair(
-        spec, "paddle", "ball", solref=hc.restitution_solref(paddle_restitution, 0.02, timestep)
-    )
-    hc.add_contact_pair(
-        spec, "pole", "ball", solref=hc.restitution_solref(pole_restitution, 0.02, timestep)
-    )
-    # The rest of the robot is solid for the ball and the pole as well (frictionless, default
-    # soft contact): a forearm that sweeps into the ball pushes it, and nothing passes the pole.
-    for link in ("link4_geom", "link5_geom", "link6_geom", "link7_geom", "handle"):
-        hc.add_contact_pair(spec, link, "ball")
-        hc.add_contact_pair(spec, link, "pole")
-    hc.add_contact_pair(spec, "paddle", "pole")
-    spec.add_sensor(
-        name="ball_pos",
-        type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
-        objtype=mujoco.mjtObj.mjOBJ_SITE,
-        objname="ball",
-    )
-    spec.add_sensor(
-        name="ball_vel",
-        type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
-        objtype=mujoco.mjtObj.mjOBJ_SITE,
-        objname="ball",
-    )
-    return spec.compile()
-
-
-def _ball_rest() -> np.ndarray:
-    """Ball centre at rest, leaning against the pole on the robot's side (m)."""
-    tilt = math.asin((POLE_RADIUS + BALL_RADIUS) / STRING_LENGTH)
-    return np.array(
-        [
-            POLE_XY[0] - STRING_LENGTH * math.sin(tilt),
-            POLE_XY[1],
-            POLE_HEIGHT - STRING_LENGTH * math.cos(tilt),
-        ]
-    )
-
-
-def _tether_quat() -> np.ndarray:
-    """Ball-joint orientation of the resting ball (rotation about y by the string's tilt)."""
-    tilt = math.asin((POLE_RADIUS + BALL_RADIUS) / STRING_LENGTH)
-    return np.array([math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0])
 
 
 class Tetherball(ContextualTask):
@@ -262,7 +140,7 @@ class Tetherball(ContextualTask):
 
         # Demonstration: the "left" hit (ball pushed to +y, winding −1). Contact pose: paddle
         # face (normal +y) touching the resting ball; contact velocity hit_speed along +y.
-        ball = _ball_rest()
+        ball = ball_rest()
         contact = ball - np.array([0.0, BALL_RADIUS + PADDLE_HALF_THICKNESS, 0.0])
         # Turning the base joint alone keeps the flange's y axis horizontal and tangential to
         # the circle about the base, so the contact pose is reached with joints 3, 5, 7 at zero.
@@ -270,7 +148,7 @@ class Tetherball(ContextualTask):
         seed = self.q_rest.numpy().copy()
         seed[0] = q1
         normal = np.array([-math.sin(q1), math.cos(q1), 0.0])
-        q_hit = hc.solve_ik(self.model, "paddle_center", contact, normal, seed)
+        q_hit = ph.solve_ik(self.model, "paddle_center", contact, normal, seed)
         data = mujoco.MjData(self.model)
         data.qpos[:N_DOFS] = q_hit
         mujoco.mj_kinematics(self.model, data)
@@ -291,8 +169,8 @@ class Tetherball(ContextualTask):
         }
         rest = self.q_rest.numpy()
         zeros = np.zeros(N_DOFS)
-        swing_demo = hc.minimum_jerk_hit(rest, q_windup, zeros, swing_duration, self.dt)
-        hit_demo = hc.minimum_jerk_hit(q_windup, q_hit, qd_hit, hit_time, self.dt)
+        swing_demo = ph.minimum_jerk_hit(rest, q_windup, zeros, swing_duration, self.dt)
+        hit_demo = ph.minimum_jerk_hit(q_windup, q_hit, qd_hit, hit_time, self.dt)
         # DMP 1 covers the swing-in and the longest wait; DMP 2 the hit and its braking.
         self.dmp_1 = DMP(
             N_DOFS, n_basis, swing_duration, self.dt, horizon=swing_duration + max_wait
@@ -452,7 +330,7 @@ class Tetherball(ContextualTask):
 
     def initial_states(self, n: int) -> torch.Tensor:
         """Full-physics start states `n x nstate`: arm at rest, ball resting against the pole."""
-        quat = torch.from_numpy(_tether_quat()).expand(n, 4)
+        quat = torch.from_numpy(tether_quat()).expand(n, 4)
         return self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos={"tether": quat})
 
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
