@@ -32,15 +32,13 @@ Parameters whose DMP leaves the joint position or velocity limits are not simula
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import mujoco
 import numpy as np
 import torch
 
 from torchreps.primitives import DMP, ParamLayout
 
 from . import _hockey_common as hc
+from ._hockey_common import hit_demonstration
 from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
 from .base import ContextualTask
 from .execution import Execution, Executor
@@ -49,69 +47,6 @@ __all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
 
 #: Start of the control puck on the table (m).
 CTRL_START = (0.0, 0.7)
-# IK seed: elbow up, flange pointing down, arm turned towards +y.
-_IK_SEED = np.array([1.6, 0.3, 0.0, 1.6, 0.0, 1.2, 0.0])
-
-
-@dataclass(frozen=True)
-class HitDemo:
-    """A demonstrated hit: rest pose, contact pose and velocity, movement time, trajectory."""
-
-    q_rest: np.ndarray
-    q_hit: np.ndarray
-    qd_hit: np.ndarray
-    movement_time: float
-    positions: np.ndarray
-
-
-def hit_demonstration(
-    model: mujoco.MjModel,
-    puck_xy: tuple[float, float],
-    direction: np.ndarray,
-    speed: float,
-    puck_radius: float = 0.04,
-    backswing: float = 0.2,
-    dt: float = 0.002,
-) -> HitDemo:
-    """A swing that meets the puck at ``puck_xy`` moving along ``direction`` at ``speed`` m/s.
-
-    Contact pose q_hit: mallet centre at ``puck_xy − (r_puck + r_mallet) n̂`` (n̂ = ``direction``),
-    stick vertical (IK). Contact velocity q̇_hit: the joint velocity of least limit-weighted norm
-    that moves the mallet centre at ``speed · n̂`` (position only; the stick may tilt). The swing
-    accelerates from rest over ``T = 2 · backswing / speed`` with the minimum-jerk velocity
-    profile ``q̇(t) = q̇_hit (3 s² − 2 s³)``, ``s = t / T``, so it starts at rest in
-    ``q_rest = q_hit − q̇_hit T / 2`` (≈ ``backswing`` m behind the contact point) and never
-    moves faster than at contact.
-    """
-    n_hat = np.asarray(direction, dtype=np.float64)
-    n_hat = n_hat / np.linalg.norm(n_hat)
-    mallet_r = float(model.geom(hc.MALLET_GEOM).size[0])
-    contact = np.array(puck_xy) - (puck_radius + mallet_r) * n_hat
-    q_hit = hc.solve_ik(
-        model,
-        "mallet_center",
-        np.array([*contact, hc.MALLET_HEIGHT]),
-        np.array([0, 0, -1.0]),
-        _IK_SEED,
-    )
-    data = _data_at(model, q_hit)
-    jacp = np.zeros((3, model.nv))
-    mujoco.mj_jacSite(model, data, jacp, None, model.site("mallet_center").id)
-    w = np.diag(VELOCITY_LIMITS.numpy())
-    target_vel = speed * np.array([*n_hat, 0.0])
-    qd_hit = w @ np.linalg.lstsq(jacp[:, :N_DOFS] @ w, target_vel, rcond=None)[0]
-    movement_time = 2.0 * backswing / speed
-    q_rest = q_hit - 0.5 * movement_time * qd_hit
-    positions = hc.minimum_jerk_hit(q_rest, q_hit, qd_hit, movement_time, dt)
-    return HitDemo(q_rest, q_hit, qd_hit, movement_time, positions)
-
-
-def _data_at(model: mujoco.MjModel, q: np.ndarray) -> mujoco.MjData:
-    data = mujoco.MjData(model)
-    data.qpos[:N_DOFS] = q
-    mujoco.mj_kinematics(model, data)
-    mujoco.mj_comPos(model, data)
-    return data
 
 
 class HockeyShooter:
