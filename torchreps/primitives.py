@@ -409,6 +409,12 @@ class DMP(nn.Module):
         s_max = 1.0 + 40.0 / min(ax, slow)
         ds = min(1.0 / (40.0 * (self.n_basis - 1)), 0.02 / fast)
         n = math.ceil(s_max / ds) + 2
+        if n * self.n_basis > 20_000_000:  # > 640 MB of tables
+            raise ValueError(
+                f"beta_z, alpha_x, n_basis: response tables would need {n} x {self.n_basis} "
+                "knots (slowly decaying or very narrow responses); use beta_z closer to "
+                "alpha_z / 4, a larger alpha_x or fewer basis functions"
+            )
         kw64 = {"dtype": torch.float64, "device": "cpu"}
         s = torch.arange(n, **kw64) * ds
         centers, widths = self.centers.to(**kw64), self.widths.to(**kw64)
