@@ -1,8 +1,10 @@
 """Benchmark: contextual REPS dual (torchreps) against a plain scipy L-BFGS-B solution.
 
-For N ∈ {1e3, 1e5, 1e6} samples and F ∈ {1, 10, 50} features, both solvers get the same returns
-and features; the scipy baseline is what one would write by hand: numpy dual with its analytic
-gradient, returns divided by their spread, L-BFGS-B on (η, θ) with η ≥ 1e-10, tight tolerances.
+For N ∈ {1e3, 1e5, 1e6} samples and F ∈ {1, 10, 50} features (RBF features of 3-D contexts, as
+contextual REPS uses them, and independent Gaussian columns, the easy case for L-BFGS), both
+solvers get the same returns and features. The scipy baseline is what one would write by hand:
+numpy dual with its analytic gradient, returns divided by their spread, L-BFGS-B on (η, θ) with
+η ≥ 1e-10, tight tolerances.
 Prints wall times (best of ``--repeats``), their ratio and the achieved |KL − ε|/ε of both, then
 one JSON line.
 
@@ -25,6 +27,7 @@ from scipy.optimize import minimize
 from scipy.special import logsumexp
 
 from torchreps.duals import solve_creps
+from torchreps.features import RBFFeatures
 
 
 @dataclass
@@ -38,15 +41,24 @@ class Args:
     seed: int = 0
 
 
-def make_problem(n: int, f: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def make_problem(n: int, f: int, seed: int, kind: str = "rbf") -> tuple[torch.Tensor, torch.Tensor]:
+    """Returns of a smooth contextual objective with noise, and F features of 3-D contexts.
+
+    ``kind="rbf"``: a constant and F − 1 Gaussian RBFs centred at sample contexts with the median
+    bandwidth — what contextual REPS is used with (correlated, ill-conditioned features).
+    ``kind="gaussian"``: a constant and F − 1 independent standard-normal columns — the best case
+    for a quasi-Newton method (well-conditioned, nearly orthogonal features).
+    """
     g = torch.Generator().manual_seed(seed)
     s = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    rest = torch.randn(n, f - 1, generator=g, dtype=torch.float64) if f > 1 else s[:, :0]
-    phi = torch.cat([torch.ones(n, 1, dtype=torch.float64), rest], 1)
-    returns = -((s - 0.5) ** 2).sum(1) + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
-    if f > 1:
-        returns = returns + 0.3 * rest[:, 0]
-    return returns, phi
+    returns = -4.0 * ((s - 0.5) ** 2).sum(1) + torch.sin(6.0 * s[:, 0])
+    returns = returns + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
+    if f == 1:
+        return returns, torch.ones(n, 1, dtype=torch.float64)
+    if kind == "rbf":
+        return returns, RBFFeatures(n_centers=f - 1, seed=seed).fit(s)(s)
+    rest = torch.randn(n, f - 1, generator=g, dtype=torch.float64)
+    return returns + 0.3 * rest[:, 0], torch.cat([torch.ones(n, 1, dtype=torch.float64), rest], 1)
 
 
 def scipy_creps(returns: np.ndarray, phi: np.ndarray, epsilon: float) -> tuple[float, float]:
@@ -87,28 +99,33 @@ def best_time(fn, args: tuple, repeats: int):
 
 def main(args: Args) -> None:
     sizes = [1_000, 100_000] + ([] if args.quick else [1_000_000])
-    solve_creps(*make_problem(100, 3, 0), args.epsilon)  # warm-up (torch.func first call)
-    figures: dict[str, float] = {"bench": "duals"}
-    print(f"{'N':>9} {'F':>3} | {'torchreps s':>11} {'scipy s':>9} {'speedup':>8} | "
-          f"{'|KL-eps|/eps ours':>17} {'scipy':>9}")  # fmt: skip
-    for n in sizes:
-        for f in (1, 10, 50):
-            returns, phi = make_problem(n, f, args.seed)
-            reps = 1 if n >= 1_000_000 else args.repeats
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
-            baseline_args = (returns.numpy(), phi.numpy(), args.epsilon)
-            t_scipy, (_, kl_scipy) = best_time(scipy_creps, baseline_args, reps)
-            err_ours = abs(res.kl - args.epsilon) / args.epsilon
-            err_scipy = abs(kl_scipy - args.epsilon) / args.epsilon
-            speedup = t_scipy / t_ours
-            print(f"{n:>9} {f:>3} | {t_ours:>11.4f} {t_scipy:>9.4f} {speedup:>7.2f}x | "
-                  f"{err_ours:>17.2e} {err_scipy:>9.2e}")  # fmt: skip
-            key = f"n{n:.0e}_f{f}".replace("+0", "").replace("+", "")
-            figures[f"speedup_{key}"] = round(speedup, 3)
-            figures[f"kl_relerr_{key}"] = float(f"{err_ours:.3e}")
-            figures[f"scipy_kl_relerr_{key}"] = float(f"{err_scipy:.3e}")
+    solve_creps(*make_problem(100, 3, 0), args.epsilon)  # warm-up (first autograd call)
+    figures: dict[str, float | str] = {"bench": "duals"}
+    header = (f"{'features':>8} {'N':>9} {'F':>3} | {'torchreps s':>11} {'scipy s':>9} "
+              f"{'speedup':>8} | {'|KL-eps|/eps ours':>17} {'scipy':>9}")  # fmt: skip
+    print(f"torch threads: {torch.get_num_threads()}")
+    print(header)
+    for kind in ("rbf", "gaussian"):
+        for n in sizes:
+            for f in (1, 10, 50):
+                if kind == "gaussian" and f == 1:
+                    continue  # F = 1 is the constant feature only: identical to the rbf row
+                returns, phi = make_problem(n, f, args.seed, kind)
+                reps = 1 if n >= 1_000_000 else args.repeats
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
+                baseline_args = (returns.numpy(), phi.numpy(), args.epsilon)
+                t_scipy, (_, kl_scipy) = best_time(scipy_creps, baseline_args, reps)
+                err_ours = abs(res.kl - args.epsilon) / args.epsilon
+                err_scipy = abs(kl_scipy - args.epsilon) / args.epsilon
+                speedup = t_scipy / t_ours
+                print(f"{kind:>8} {n:>9} {f:>3} | {t_ours:>11.4f} {t_scipy:>9.4f} "
+                      f"{speedup:>7.2f}x | {err_ours:>17.2e} {err_scipy:>9.2e}")  # fmt: skip
+                key = f"{kind}_n{n:.0e}_f{f}".replace("+0", "").replace("+", "")
+                figures[f"speedup_{key}"] = round(speedup, 3)
+                figures[f"kl_relerr_{key}"] = float(f"{err_ours:.3e}")
+                figures[f"scipy_kl_relerr_{key}"] = float(f"{err_scipy:.3e}")
     print(json.dumps(figures))
 
 

@@ -61,6 +61,7 @@ def minimize_newton(
     armijo: float = 1e-4,
     hessian: Callable[[torch.Tensor], torch.Tensor] | None = None,
     flat_tol: float = 0.0,
+    derivatives: Callable[[torch.Tensor], tuple[torch.Tensor, ...]] | None = None,
 ) -> NewtonOutcome:
     """Minimise a convex ``fn`` with damped Newton steps and a backtracking line search.
 
@@ -82,6 +83,10 @@ def minimize_newton(
             compare rounding noise; the (boundary-limited) Newton step is then taken as it is,
             which keeps the quadratic convergence of the gradient near the optimum. The default
             0 never applies (the line search is always used).
+        derivatives: optional ``derivatives(x) -> (value, grad, hessian)`` computing all three in
+            one pass over the samples (sharing intermediate tensors); replaces the separate
+            gradient and ``hessian`` evaluations. The first trial point of every line search is
+            evaluated with it, so an accepted full step costs one pass.
 
     Returns:
         The last iterate, its value and gradient, the iteration count and whether ``is_done``
@@ -94,12 +99,18 @@ def minimize_newton(
             (grad,) = torch.autograd.grad(value, z)
         return value.detach(), grad
 
+    def full(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        if derivatives is not None:
+            return derivatives(z)
+        return (*value_grad(z), None)  # the Hessian is computed when a step needs it
+
     x = x0.detach().clone()
-    value, grad = value_grad(x)
+    value, grad, hess = full(x)
     for it in range(max_iter):
         if is_done(x, grad):
             return NewtonOutcome(x, value, grad, it, True)
-        hess = _value_grad_hessian(fn, x)[2] if hessian is None else hessian(x)
+        if hess is None:
+            hess = _value_grad_hessian(fn, x)[2] if hessian is None else hessian(x)
         d = _newton_direction(hess, grad)
         alpha = 1.0
         shrinking = positive & (d < 0)
@@ -108,23 +119,27 @@ def minimize_newton(
         slope = float(grad @ d)
         if slope >= 0:  # the floored Hessian can only produce this at machine precision
             return NewtonOutcome(x, value, grad, it, is_done(x, grad))
-        if -slope <= flat_tol * (1.0 + abs(float(value))):
-            cand_value, cand_grad = value_grad(x + alpha * d)
-            if torch.isfinite(cand_value) and torch.isfinite(cand_grad).all():
-                x, value, grad = x + alpha * d, cand_value, cand_grad
-                continue
+        candidate = x + alpha * d
+        cand = full(candidate)
+        finite = bool(torch.isfinite(cand[0])) and bool(torch.isfinite(cand[1]).all())
+        if finite and (
+            -slope <= flat_tol * (1.0 + abs(float(value)))
+            or cand[0] <= value + armijo * alpha * slope
+        ):
+            x, (value, grad, hess) = candidate, cand
+            continue
         accepted = False
         for _ in range(60):
+            alpha *= 0.5
             candidate = x + alpha * d
             with torch.no_grad():
                 cand_value = fn(candidate)
             if torch.isfinite(cand_value) and cand_value <= value + armijo * alpha * slope:
                 accepted = True
                 break
-            alpha *= 0.5
         if not accepted:
             # No decrease representable in float64: we are at the optimum to machine precision.
             return NewtonOutcome(x, value, grad, it, is_done(x, grad))
         x = candidate
-        value, grad = value_grad(x)
+        value, grad, hess = full(x)
     return NewtonOutcome(x, value, grad, max_iter, is_done(x, grad))

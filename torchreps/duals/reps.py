@@ -120,15 +120,40 @@ class _Problem:
             + (self.ridge * theta**2).sum()
         )
 
-    def hessian(self, x: torch.Tensor) -> torch.Tensor:
+    def derivatives(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Value and autograd gradient of g at ``x`` and its Hessian, in one pass."""
+        x = x.detach().requires_grad_(True)
+        with torch.enable_grad():
+            eta, theta = x[0], x[1:]
+            theta_e = self.embed(theta)
+            a = self.advantage(theta)
+            z = a / eta + self.log_q
+            lse = torch.logsumexp(z, 0)
+            value = (
+                eta * self.epsilon
+                + theta_e @ (self.phi_hat - self.phi_ref)
+                + eta * lse
+                + (self.ridge * theta**2).sum()
+            )
+            (grad,) = torch.autograd.grad(value, x)
+        with torch.no_grad():
+            p = torch.exp(z - lse)
+            hess = self.hessian(x.detach(), a.detach(), p)
+        return value.detach(), grad, hess
+
+    def hessian(
+        self, x: torch.Tensor, a: torch.Tensor | None = None, p: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """η·Cov_p(∂z/∂x), z_i = a_i/η + log q_i, ∂z_i/∂x = [−a_i/η², −φ'_i/η].
 
         This is the Hessian of the perspective η·LSE(z) of log-sum-exp (a weighted Gram matrix,
         one BLAS-3 pass over the samples); ``tests/duals`` checks it against torch.func.hessian.
+        The advantages ``a`` and weights ``p`` at ``x`` may be passed in when already computed.
         """
         eta, theta = x[0], x[1:]
-        a = self.advantage(theta)
-        p = torch.softmax(a / eta + self.log_q, 0)
+        if a is None or p is None:
+            a = self.advantage(theta)
+            p = torch.softmax(a / eta + self.log_q, 0)
         phi = self.phi
         gram = (phi.T * p) @ phi  # Σ p φ φᵀ, `F x F`
         m = p @ phi
@@ -218,7 +243,7 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
     positive = torch.zeros_like(x0, dtype=torch.bool)
     positive[0] = True
     return minimize_newton(
-        problem.dual, x0, positive, is_done, max_iter=max_iter, hessian=problem.hessian,
+        problem.dual, x0, positive, is_done, max_iter=max_iter, derivatives=problem.derivatives,
         flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
     )  # fmt: skip
 
