@@ -12,6 +12,12 @@ from .base import ContextualTask
 __all__ = ["ContextualRosenbrock", "LinearQuadratic"]
 
 
+def _check_n(n: int) -> int:
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"n must be a non-negative int, got {n!r}")
+    return n
+
+
 def _check_batch(task: ContextualTask, contexts: torch.Tensor, params: torch.Tensor) -> None:
     if contexts.ndim != 2 or contexts.shape[1] != task.context_dim:
         raise ValueError(
@@ -62,7 +68,7 @@ class LinearQuadratic(ContextualTask):
         self.c = torch.randn(param_dim, generator=g, dtype=torch.float64)
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        u = torch.rand(n, self.context_dim, generator=generator, dtype=torch.float64)
+        u = torch.rand(_check_n(n), self.context_dim, generator=generator, dtype=torch.float64)
         return self.low + (self.high - self.low) * u
 
     def optimal_params(self, contexts: torch.Tensor) -> torch.Tensor:
@@ -104,7 +110,8 @@ class ContextualRosenbrock(ContextualTask):
         self.B = torch.randn(param_dim, context_dim, generator=g, dtype=torch.float64) * scale
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        return 2.0 * torch.rand(n, self.context_dim, generator=generator, dtype=torch.float64) - 1
+        u = torch.rand(_check_n(n), self.context_dim, generator=generator, dtype=torch.float64)
+        return 2.0 * u - 1.0
 
     def optimal_params(self, contexts: torch.Tensor) -> torch.Tensor:
         return 1.0 + contexts.to(torch.float64) @ self.B.T

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 import tyro
 from mujoco import rollout as mj_rollout
+
 from torchreps.envs.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
 from torchreps.envs.execution import Executor
-
 from torchreps.primitives import DMP, ParamLayout
 
 

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import torch
 import tyro
-from torchreps.models import GPForwardModel, sample_trajectories
 
+from torchreps.models import GPForwardModel, sample_trajectories
 from torchreps.warnings import ConvergenceWarning, NumericalWarning
 
 

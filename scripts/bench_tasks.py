@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import tyro
 from mujoco import rollout as mj_rollout
+
 from torchreps.envs import make
 
 

@@ -9,6 +9,7 @@ resume it from its checkpoint.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,6 +27,8 @@ from torchreps.training import train
 class Args:
     task: str = "linear-quadratic"
     """task name (see torchreps.envs.registered())"""
+    task_config: str = "{}"
+    """task keyword arguments as JSON, e.g. '{"duration": 2.0}'"""
     algo: str = "creps"
     """learner: creps (contextual REPS) or reps (episodic REPS, ignores the context)"""
     iterations: int = 30
@@ -49,7 +52,10 @@ class Args:
 
 
 def main(args: Args) -> None:
-    task = envs.make(args.task)
+    config = json.loads(args.task_config)
+    if not isinstance(config, dict):
+        raise ValueError(f"--task-config must be a JSON object, got {args.task_config!r}")
+    task = envs.make(args.task, **config)
     default_dir = f"runs/{args.task}__{args.algo}__{args.seed}__{int(time.time())}"
     run_dir = Path(args.run_dir or default_dir)
     writer = SummaryWriter(str(run_dir))

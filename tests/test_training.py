@@ -8,9 +8,9 @@ from pathlib import Path
 
 import torch
 from torch.testing import assert_close
-from torchreps.envs import make
 
 import torchreps
+from torchreps.envs import make
 from torchreps.training import load_checkpoint, save_checkpoint, train
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,6 +8,7 @@ import pytest
 import pytorch_kinematics.mjcf as pk_mjcf
 import torch
 from torch.testing import assert_close
+
 from torchreps.envs import _pk_compat
 from torchreps.envs.arm import (
     JOINT_NAMES,

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 from torch.testing import assert_close
+
 from torchreps.envs.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
 from torchreps.envs.execution import Executor
-
 from torchreps.primitives import DMP
 from torchreps.warnings import NumericalWarning
 

@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+
 from torchreps.envs import _hockey_common as hc
 from torchreps.envs.hockey import CTRL_START, HockeyTargetShooting
 

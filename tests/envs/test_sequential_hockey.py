@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+
 from torchreps.envs.hockey import CTRL_START
 from torchreps.envs.sequential_hockey import (
     ZONES,

@@ -11,6 +11,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+
 from torchreps.envs import ContextualTask, SequentialTask, make, registered
 
 NAMES = registered()
@@ -149,8 +150,7 @@ def test_bad_input_raises(named_task):
     if isinstance(task, ContextualTask):
         with pytest.raises(ValueError):
             task.evaluate(contexts[:1], _params(task, 2, 9))
-        # STYLE asks for ValueError; the analytic tasks currently let torch raise RuntimeError.
-        with pytest.raises((ValueError, RuntimeError)):
+        with pytest.raises(ValueError, match="n must be"):
             task.sample_contexts(-1)
 
 

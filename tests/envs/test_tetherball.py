@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+
 from torchreps.envs.tetherball import POLE_XY, STRING_LENGTH, Tetherball, mirror_params
 
 

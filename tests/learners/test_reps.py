@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 from torch.testing import assert_close
-from torchreps.envs import make
 
 import torchreps
+from torchreps.envs import make
 
 
 def _regret(task, learner, n=2000) -> float:

@@ -7,8 +7,8 @@ import warnings
 import pytest
 import torch
 from torch.testing import assert_close
-from torchreps.models import ForwardModel, GPForwardModel
 
+from torchreps.models import ForwardModel, GPForwardModel
 from torchreps.warnings import ConvergenceWarning
 
 D_IN, D_OUT = 3, 2

@@ -9,8 +9,8 @@ import pytest
 import torch
 from scipy import stats
 from torch.testing import assert_close
-from torchreps.models import GaussianContextDensity, UniformBoxContextDensity
 
+from torchreps.models import GaussianContextDensity, UniformBoxContextDensity
 from torchreps.warnings import NumericalWarning
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 from torch.testing import assert_close
-from torchreps.models import FitResult, GPForwardModel
 
+from torchreps.models import FitResult, GPForwardModel
 from torchreps.warnings import ConvergenceWarning, NumericalWarning
 
 

@@ -6,6 +6,7 @@ import gpytorch
 import pytest
 import torch
 from torch.testing import assert_close
+
 from torchreps.models import GPForwardModel
 from torchreps.models._mll import _GaussianNLL, negative_mll
 
@@ -52,9 +53,9 @@ def test_gaussian_nll_gradcheck():
 
 
 def test_failed_factorisation_restores_best_hyperparameters(monkeypatch):
-    import torchreps.models._mll as mll_module
     from linear_operator.utils.errors import NotPSDError
 
+    import torchreps.models._mll as mll_module
     from torchreps.warnings import ConvergenceWarning
 
     g = torch.Generator().manual_seed(2)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 from torch.testing import assert_close
+
 from torchreps.models import GPForwardModel, GPRewardModel
 
 

@@ -7,8 +7,8 @@ import warnings
 import pytest
 import torch
 from torch.testing import assert_close
-from torchreps.models import ForwardModel, GPForwardModel, sample_trajectories
 
+from torchreps.models import ForwardModel, GPForwardModel, sample_trajectories
 from torchreps.warnings import ConvergenceWarning
 
 A = torch.tensor([[0.9, 0.2], [-0.1, 0.8]], dtype=torch.float64)
