@@ -194,7 +194,12 @@ def test_closed_form_hessian_matches_autograd(free):
     eta, theta = _least_squares_start(problem)
     xi = torch.full((3,), 0.3, dtype=F64)
     x = problem.pack(eta, xi, theta + 0.1)
-    assert_close(problem.hessian(x), torch.func.hessian(problem.dual)(x), atol=1e-9, rtol=1e-7)
+    exact = torch.func.hessian(problem.dual)(x)
+    assert_close(problem.hessian(x, exact=True), exact, atol=1e-9, rtol=1e-7)
+    # the Newton Hessian floors only the log η curvature term η ∂g/∂η at 0
+    diff = (problem.hessian(x) - exact)[:3, :3]
+    assert_close(diff - torch.diag(diff.diagonal()), torch.zeros(3, 3, dtype=F64))
+    assert (diff.diagonal() >= -1e-12).all()
 
 
 def test_padding_options_with_zeros_changes_nothing():

@@ -33,10 +33,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
+from torch.func import grad_and_value
 
 from ..warnings import ConvergenceWarning
 from ._checks import check_epsilon
-from ._newton import minimize_newton
+from ._newton import NewtonOutcome, _newton_direction
 from .reps import KL_TOL
 from .result import DualResult
 
@@ -47,12 +48,15 @@ _FEATURE_TOL = 1e-6  # feature mismatch in standardised units, for `converged`
 _NEWTON_KL_TOL = 1e-7
 _NEWTON_ENTROPY_TOL = 1e-7
 _NEWTON_FEATURE_TOL = 1e-10
-_ETA_FLOOR = 1e-9  # η_k/s below this with KL_k < ε: the KL bound of step k is inactive
+# η_k/s is kept ≥ _ETA_MIN; held there with KL_k < ε, the KL bound of step k is inactive (the
+# weights are then the η_min-tempered solution, i.e. of the primal with −η_min KL_k added).
+_ETA_MIN = 1e-5
 _FLAT_TOL = 1e-12  # predicted decrease below this (relative): full Newton step, no line search
 _XI_FLOOR = 1e-10  # ξ_k/s below this with H_k < κ_k: ξ_k = 0, the entropy bound is inactive
-# A step may shrink η_k or ξ_k by at most half: the quadratic model of the perspective η LSE(u/η)
-# undershoots the optimal η badly from a far start, and recovering from a tiny η is slow.
-_BOUNDARY_FRACTION = 0.5
+# Step limits: the quadratic model of the perspective η LSE(u/η) undershoots the optimal η badly
+# from a far start, and recovering from a tiny η is slow.
+_BOUNDARY_FRACTION = 0.5  # for ξ
+_LOG_ETA_STEP = 1.0  # largest change of log η_k in one Newton step
 
 
 # -- input handling ------------------------------------------------------------------------------
@@ -188,15 +192,15 @@ class _Problem:
         return self.phi.shape[2]
 
     def unpack(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """x = [η (K), ξ_free (m), θ (K·F)] → η `K`, ξ `K` (0 off the free set), θ `K x F`."""
+        """x = [log η (K), ξ_free (m), θ (K·F)] → η `K`, ξ `K` (0 off the free set), θ `K x F`."""
         k, m = self.steps, self.free.shape[0]
-        eta = x[:k]
+        eta = torch.exp(x[:k])
         xi = x.new_zeros(k).index_put((self.free,), x[k : k + m])
         theta = x[k + m :].reshape(k, self.n_features)
         return eta, xi, theta
 
     def pack(self, eta: torch.Tensor, xi: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
-        return torch.cat([eta, xi[self.free], theta.reshape(-1)])
+        return torch.cat([torch.log(eta), xi[self.free], theta.reshape(-1)])
 
     def advantage(self, theta: torch.Tensor) -> torch.Tensor:
         """A'_k(i) = r'_k + V'_{k+1}(s'_k) − V'_k(s_k), `K x N`."""
@@ -227,9 +231,13 @@ class _Problem:
         _, z = self.exponent(x)
         return torch.log_softmax(z.reshape(self.steps, -1), 1).reshape(z.shape)
 
-    def hessian(self, x: torch.Tensor) -> torch.Tensor:
+    def hessian(self, x: torch.Tensor, exact: bool = False) -> torch.Tensor:
         """Closed form: step k's term η_k LSE(w + u/η_k), u affine in (ξ_k, θ_k, θ_{k+1}), has the
-        Hessian (1/η_k) Cov_{p_k}(v) with v_io = [−u_io/η_k, log p̃_io, −φ_k(s_i), φ_{k+1}(s'_i)].
+        Hessian (1/η_k) Cov_{p_k}(v) with v_io = [−u_io/η_k, log p̃_io, −φ_k(s_i), φ_{k+1}(s'_i)]
+        in (η_k, ξ_k, θ_k, θ_{k+1}). In the unknown log η_k it becomes D H D + diag(η_k ∂g/∂η_k)
+        (D = diag(η) on the log η entries), which is indefinite while KL_k > ε; unless ``exact``,
+        the last term is floored at 0 (a Gauss–Newton-type modification that vanishes at the
+        optimum, where ∂g/∂η_k = 0, so the convergence stays quadratic).
 
         The moments reduce over options first, so the cost is one pass over `K x N x O` plus
         `K x N x F²` for the feature block. ``tests/duals`` checks it against torch.func.hessian.
@@ -264,6 +272,11 @@ class _Problem:
             ]).to(x.device)  # fmt: skip
             hess[idx[:, None], idx[None, :]] += local
         hess = hess[:size, :size]
+        scale = torch.cat([eta, eta.new_ones(size - k_steps)])  # ∂η/∂log η = η
+        hess = hess * scale[:, None] * scale[None, :]
+        lse = torch.logsumexp(z.reshape(k_steps, -1), 1)
+        curvature = eta * (self.epsilon + lse - U.sum(1) / eta)  # η ∂g/∂η = ∂g/∂log η
+        hess[:k_steps, :k_steps] += torch.diag(curvature if exact else curvature.clamp_min(0.0))
         hess[2 * k_steps :, 2 * k_steps :] += torch.diag(2.0 * self.ridge.reshape(-1))
         keep = torch.cat([
             torch.arange(k_steps), k_steps + self.free.cpu(),
@@ -346,7 +359,8 @@ def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, torch.Tensor]
 def _step_gaps(problem: _Problem, x: torch.Tensor, grad: torch.Tensor):
     """Per-step KL gaps ε − KL_k, entropy gaps κ_k − H_k (free steps) and feature gaps."""
     k, m = problem.steps, problem.free.shape[0]
-    return grad[:k], grad[k : k + m], grad[k + m :].reshape(k, problem.n_features)
+    kl_gap = grad[:k] / torch.exp(x[:k])  # ∂g/∂log η = η (ε − KL)
+    return kl_gap, grad[k : k + m], grad[k + m :].reshape(k, problem.n_features)
 
 
 def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
@@ -359,17 +373,65 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
         eta, xi, _ = problem.unpack(x)
         if feat_gap.numel() and float(feat_gap.abs().max()) > _NEWTON_FEATURE_TOL:
             return False
-        kl_ok = (kl_gap.abs() <= _NEWTON_KL_TOL * eps) | ((eta < _ETA_FLOOR) & (kl_gap > 0))
+        at_min = eta <= _ETA_MIN * (1 + 1e-9)
+        kl_ok = (kl_gap.abs() <= _NEWTON_KL_TOL * eps) | (at_min & (kl_gap > 0))
         xi_free = xi[problem.free]
         ent_ok = (ent_gap.abs() <= ent_tol) | ((xi_free < _XI_FLOOR) & (ent_gap > 0))
         return bool(kl_ok.all()) and bool(ent_ok.all())
 
-    positive = torch.zeros_like(x0, dtype=torch.bool)
-    positive[: problem.steps + problem.free.shape[0]] = True
-    return minimize_newton(
-        problem.dual, x0, positive, is_done, max_iter=max_iter, hessian=problem.hessian,
-        flat_tol=_FLAT_TOL, boundary_fraction=_BOUNDARY_FRACTION,
-    )
+    return _minimize(problem, x0, is_done, max_iter)
+
+
+def _minimize(problem: _Problem, x0: torch.Tensor, is_done, max_iter: int) -> NewtonOutcome:
+    """Projected damped Newton on x = [log η, ξ_free, θ] with the closed-form (PSD) Hessian.
+
+    As :func:`~torchreps.duals._newton.minimize_newton` (eigenvalue-floored direction, Armijo
+    backtracking, full steps once the predicted decrease is below float64 resolution), plus:
+    |Δ log η_k| ≤ 1 per step and ξ_k may shrink by at most half (both keep the iterates out of the
+    flat η → 0 region of the perspective η LSE(u/η), from which Newton returns only slowly), and
+    the bound η_k ≥ η_min (:data:`_ETA_MIN`, in units of the return spread): an η_k on the bound
+    whose gradient pushes it further down (KL_k < ε, the bound of step k is inactive) is held
+    there and the Newton system is solved for the other unknowns (projected Newton).
+    """
+    k, m = problem.steps, problem.free.shape[0]
+    lower = math.log(_ETA_MIN)
+    x = x0.clone()
+    x[:k] = x[:k].clamp_min(lower)
+    grad, value = grad_and_value(problem.dual)(x)
+    for it in range(max_iter):
+        if is_done(x, grad):
+            return NewtonOutcome(x, value, grad, it, True)
+        held = torch.zeros_like(x, dtype=torch.bool)
+        held[:k] = (x[:k] <= lower + 1e-12) & (grad[:k] > 0)
+        move = ~held
+        d = torch.zeros_like(x)
+        d[move] = _newton_direction(problem.hessian(x)[move][:, move], grad[move])
+        alpha = min(1.0, _LOG_ETA_STEP / max(float(d[:k].abs().max()), 1e-300))
+        xi, d_xi = x[k : k + m], d[k : k + m]
+        shrink = d_xi < 0
+        if shrink.any():
+            alpha = min(alpha, _BOUNDARY_FRACTION * float((-xi[shrink] / d_xi[shrink]).min()))
+        if float(grad @ d) >= 0:
+            break
+        accepted = False
+        for _ in range(60):
+            cand = x + alpha * d
+            cand[:k] = cand[:k].clamp_min(lower)  # projection onto η ≥ η_min
+            step = cand - x
+            slope = float(grad @ step)
+            flat = -slope <= _FLAT_TOL * (1.0 + abs(float(value)))
+            cand_grad, cand_value = grad_and_value(problem.dual)(cand)
+            finite = bool(torch.isfinite(cand_value)) and bool(torch.isfinite(cand_grad).all())
+            if finite and (flat or float(cand_value) <= float(value) + 1e-4 * slope):
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            break  # no decrease representable in float64
+        x, value, grad = cand, cand_value, cand_grad
+    else:
+        it = max_iter
+    return NewtonOutcome(x, value, grad, it, is_done(x, grad))
 
 
 def _solve_active_set(
@@ -514,8 +576,8 @@ def _result(
 ) -> DualResult:  # fmt: skip
     """Weights, achieved constraints and multipliers in original units."""
     epsilon, k_steps = problem.epsilon, problem.steps
-    x = torch.cat([eta, xi, theta.reshape(-1)])
     full = dataclasses.replace(problem, free=torch.arange(k_steps))
+    x = full.pack(eta, xi, theta)
     log_p = full.weights(x)
     p = torch.exp(log_p)
     log_ref = problem.log_w  # log(q p̃)
@@ -531,7 +593,7 @@ def _result(
     feat_grad = torch.where(scaling.keep, gap / scaling.sd + 2.0 * problem.ridge * theta, 0.0)
     feat_ok = (feat_grad.abs() <= _FEATURE_TOL).all(1)
     kl_ok = ((kl - epsilon).abs() <= KL_TOL * epsilon) | (
-        (kl <= epsilon * (1 + KL_TOL)) & (eta < 10 * _ETA_FLOOR)
+        (kl <= epsilon * (1 + KL_TOL)) & (eta <= _ETA_MIN * (1 + 1e-9))
     )
     kap = problem.kappa
     ent_ok = entropy <= kap * (1 + ENTROPY_TOL) + 1e-12
