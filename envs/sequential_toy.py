@@ -1,13 +1,13 @@
 """An analytic sequential task whose optimum needs coordination across steps (time-indexed HiREPS).
 
-A puck on a line is pushed K times. The far zone pays most but only at the end of the episode and
-cannot be reached with one push; the near zone is reachable with one. Pushes cost effort, so a
-learner that optimises each step's own reward never pushes, and one that optimises each push for
-the best zone it can reach on its own settles for the near zone. The transitions are noisy, so an
-open-loop plan (one parameter vector for all K steps, episodic REPS) cannot correct the drift that
-a per-step policy π_k(ω | s_k) corrects (the sequential robot hockey task of the seed paper, in
-one dimension). :meth:`SequentialPush.optimal_value` computes the optimal expected total reward by
-dynamic programming, as an independent reference for tests.
+A puck on a line is pushed K times. The zones pay only at the end of the episode; the far zone
+pays most and cannot be reached with one push, the near zone can. A learner that scores each push
+by its own reward (no value of the next state) has nothing to go on before the last step, whose
+push alone reaches the near zone only. The transitions are noisy, so an open-loop plan (one
+parameter vector for all K steps, episodic REPS) cannot correct the drift that a per-step policy
+π_k(ω | s_k) corrects (the sequential robot hockey task of the seed paper, in one dimension).
+:meth:`SequentialPush.optimal_value` computes the optimal expected total reward by dynamic
+programming, as an independent reference for tests.
 """
 
 from __future__ import annotations
@@ -23,9 +23,10 @@ __all__ = ["OpenLoopTask", "SequentialPush"]
 class SequentialPush(SequentialTask):
     """x_{k+1} = x_k + u_k + σ ν_k with u_k = u_max tanh(ω_k), ν_k ~ N(0, 1), for k = 1..K.
 
-    Step reward r_k = −c u_k²; final reward r_F(x) = Σ_z h_z exp(−(x − m_z)² / 2w²) with the near
-    zone (m = 1, h = 1) and the far zone (m = 3, h = 3) for the defaults. The context is the
-    puck position x_k (d_s = 1), the parameter the push ω_k (d_ω = 1), x_1 ~ U[−a, a].
+    Step reward r_k = −c u_k² (c = 0 by default: only the zones pay); final reward
+    r_F(x) = Σ_z h_z exp(−(x − m_z)² / 2w²) with the near zone (m = 1, h = 1) and the far zone
+    (m = 3, h = 3) for the defaults. The context is the puck position x_k (d_s = 1), the
+    parameter the push ω_k (d_ω = 1), x_1 ~ U[−a, a].
 
     Args:
         horizon: K (≥ 1).
@@ -45,9 +46,9 @@ class SequentialPush(SequentialTask):
         horizon: int = 3,
         max_push: float = 1.5,
         noise_std: float = 0.15,
-        effort: float = 0.05,
+        effort: float = 0.0,
         zones: tuple[tuple[float, float], ...] = ((1.0, 1.0), (3.0, 3.0)),
-        zone_width: float = 0.25,
+        zone_width: float = 0.3,
         start_spread: float = 0.2,
     ) -> None:
         if int(horizon) < 1:
