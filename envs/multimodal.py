@@ -27,7 +27,8 @@ class Bimodal(ContextualTask):
         context_dim: d_s (≥ 0).
         param_dim: d_ω (≥ 1).
         separation: distance between the two optima (> 0).
-        seed: seed of the random shared part M (entries N(0, 0.25/d_s)) and c (N(0, 0.25)).
+        seed: seed of the random shared part M (entries N(0, 0.25/d_s)) and c (N(0, 0.25), with
+            c_1 = 0 so that the optima lie symmetrically about ω_1 = 0 at s = 0).
     """
 
     def __init__(
@@ -46,6 +47,7 @@ class Bimodal(ContextualTask):
         self.M = scale * torch.randn(self.param_dim, self.context_dim, generator=g,
                                      dtype=torch.float64)  # fmt: skip
         self.c = 0.5 * torch.randn(self.param_dim, generator=g, dtype=torch.float64)
+        self.c[0] = 0.0  # the optima are symmetric about ω_1 = (M s)_1
         self.offset = torch.zeros(self.param_dim, dtype=torch.float64)
         self.offset[0] = 0.5 * self.separation
 

@@ -1,0 +1,139 @@
+"""HiREPS learner: ask/tell contract and the multimodal learning properties of issue 3."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from torchreps import ContextualREPS, HiREPS
+from torchreps.envs import Bimodal, LinearQuadratic
+from torchreps.policies import HierarchicalPolicy
+
+F64 = torch.float64
+TASK = Bimodal()  # optima ±2 e_1 + M s + c, return 0 on both
+# one budget for every learner: 30 updates of 100 episodes, the last 3 iterations reused as q
+BUDGET = {"iterations": 30, "samples_per_iteration": 100}
+SETTINGS = {"epsilon": 0.2, "history": 3}
+
+
+def _hireps(seed: int, entropy_fraction: float | None = 0.8) -> HiREPS:
+    return HiREPS(1, 2, num_options=15, entropy_fraction=entropy_fraction, init_spread=2.0,
+                  init_std=1.0, seed=seed, **SETTINGS)  # fmt: skip
+
+
+def _run(learner, seed: int):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # every dual solve must converge
+        return learner.optimize(TASK, generator=torch.Generator().manual_seed(seed), **BUDGET)
+
+
+def _modes_covered(policy: HierarchicalPolicy) -> list[bool]:
+    """Whether some option with prior > 0.02 stays within 0.3 of optimum j at every context."""
+    s = torch.linspace(-1, 1, 11, dtype=F64)[:, None]
+    dist = (policy.option_means(s)[None] - TASK.optimal_params(s)[:, :, None]).norm(dim=-1)
+    worst = dist.amax(1)  # `2 x O`
+    alive = policy.gating.prior > 0.02
+    return [bool(((worst[j] < 0.3) & alive).any()) for j in range(2)]
+
+
+def _overlap(policy: HierarchicalPolicy) -> float:
+    """Expected entropy of the responsibilities p̃(o | s, ω) on the policy's own samples (the
+    quantity Eq. 10 bounds): 0 for options that never share a sample, log 2 for two identical."""
+    g = torch.Generator().manual_seed(99)
+    s = TASK.sample_contexts(2000, g)
+    omega, _ = policy.sample(s, g)
+    resp = policy.responsibilities(s, omega)
+    return float(-(resp * torch.log(resp.clamp_min(1e-300))).sum(1).mean())
+
+
+def _reps_mass_near_each_optimum(learner: ContextualREPS) -> list[float]:
+    g = torch.Generator().manual_seed(98)
+    s = TASK.sample_contexts(2000, g)
+    near = TASK.distances(s, learner.ask(s, g)) < 1.0
+    return [float(near[:, j].to(F64).mean()) for j in range(2)]
+
+
+def test_tell_reports_options_entropy_and_xi():
+    learner = _hireps(seed=0)
+    g = torch.Generator().manual_seed(0)
+    s = TASK.sample_contexts(100, g)
+    omega = learner.ask(s, g)
+    assert omega.shape == (100, 2)
+    info = learner.tell(s, omega, TASK.evaluate(s, omega))
+    for key in ("kl", "eta", "xi", "kappa", "responsibility_entropy", "active_options",
+                "entropy", "mean_return", "converged"):  # fmt: skip
+        assert key in info
+    assert info["kl"] == pytest.approx(0.2, rel=1e-3)
+    assert info["responsibility_entropy"] <= info["kappa"] * (1 + 1e-3)
+    assert 1 <= info["active_options"] <= 15
+
+
+def test_improves_a_unimodal_task():
+    task = LinearQuadratic(context_dim=1, param_dim=2)
+    learner = HiREPS(1, 2, num_options=5, epsilon=0.5, init_std=1.0, seed=1)
+    hist = learner.optimize(task, 15, 60, generator=torch.Generator().manual_seed(1))
+    assert hist[-1]["mean_return"] > 0.1 * hist[0]["mean_return"]  # returns are ≤ 0
+
+
+def test_state_dict_round_trip_resumes_identically():
+    a = _hireps(seed=2)
+    a.optimize(TASK, 3, 50, generator=torch.Generator().manual_seed(2))
+    b = _hireps(seed=3)
+    b.load_state_dict(a.state_dict())
+    s = TASK.sample_contexts(20, torch.Generator().manual_seed(4))
+    omega = a.ask(s, torch.Generator().manual_seed(5))
+    assert torch.equal(b.ask(s, torch.Generator().manual_seed(5)), omega)
+    r = TASK.evaluate(s, omega)
+    assert a.tell(s, omega, r)["kl"] == pytest.approx(b.tell(s, omega, r)["kl"])
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="entropy_fraction"):
+        HiREPS(1, 2, entropy_fraction=0.0)
+    with pytest.raises(ValueError, match="em_iterations"):
+        HiREPS(1, 2, em_iterations=0)
+    learner = HiREPS(1, 2, num_options=2)
+    with pytest.raises(ValueError, match="returns"):
+        learner.tell(torch.zeros(3, 1, dtype=F64), torch.zeros(3, 2, dtype=F64), torch.zeros(2))
+
+
+def _both_optima_and_overlap(seeds):
+    covered, overlap_bound, overlap_free = [], [], []
+    for seed in seeds:
+        bounded, free = _hireps(seed), _hireps(seed, entropy_fraction=None)
+        _run(bounded, seed)
+        _run(free, seed)
+        covered.append(all(_modes_covered(bounded.policy)))
+        overlap_bound.append(_overlap(bounded.policy))
+        overlap_free.append(_overlap(free.policy))
+    return covered, overlap_bound, overlap_free
+
+
+def test_options_on_both_optima_fast():
+    """Default-suite version of the issue's property on 3 seeds (the slow test runs 10)."""
+    covered, _, _ = _both_optima_and_overlap([0, 1, 2])
+    assert sum(covered) >= 2
+
+
+def test_contextual_reps_collapses_to_one_optimum():
+    for seed in (0, 1):
+        reps = ContextualREPS(1, 2, init_std=2.0, **SETTINGS)
+        _run(reps, seed)
+        mass = _reps_mass_near_each_optimum(reps)
+        assert max(mass) > 0.95 and min(mass) < 0.01, mass
+
+
+@pytest.mark.slow
+def test_options_on_both_optima_in_8_of_10_seeds_and_bound_reduces_overlap():
+    covered, overlap_bound, overlap_free = _both_optima_and_overlap(range(10))
+    assert sum(covered) >= 8, covered
+    mean_bound = sum(overlap_bound) / 10
+    mean_free = sum(overlap_free) / 10
+    assert mean_bound < 0.6 * mean_free, (overlap_bound, overlap_free)
+    # and REPS with one Gaussian ends on a single optimum in every seed
+    for seed in range(10):
+        reps = ContextualREPS(1, 2, init_std=2.0, **SETTINGS)
+        _run(reps, seed)
+        assert min(_reps_mass_near_each_optimum(reps)) < 0.01

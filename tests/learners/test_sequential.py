@@ -1,0 +1,109 @@
+"""Time-indexed HiREPS on the sequential push toy against its DP optimum and episodic REPS."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from torchreps import ContextualREPS, SequentialHiREPS
+from torchreps.envs import OpenLoopTask, SequentialPush
+
+F64 = torch.float64
+TASK = SequentialPush()  # 3 pushes, zones at 1 (pays 1) and 3 (pays 3), noisy transitions
+# one budget for both learners: 30 updates of 50 episodes, the last 2 iterations reused as q
+ITERATIONS, EPISODES, HISTORY, EPSILON = 30, 50, 2, 0.5
+
+
+def _sequential(seed: int) -> SequentialHiREPS:
+    return SequentialHiREPS(1, 1, TASK.horizon, num_options=3, epsilon=EPSILON, history=HISTORY,
+                            init_spread=0.5, rbf_centers=10, seed=seed)  # fmt: skip
+
+
+def _greedy_return(learner: SequentialHiREPS) -> float:
+    """Mean total reward of the learned policies executed greedily (no exploration)."""
+    ep = learner.run_episodes(TASK, 4000, torch.Generator().manual_seed(123), explore=False)
+    return float(ep["returns"].mean())
+
+
+def _episodic_return(seed: int) -> float:
+    """Episodic contextual REPS (one 3-D vector for all pushes, chosen at s_1), same budget."""
+    task = OpenLoopTask(TASK)
+    learner = ContextualREPS(1, TASK.horizon, epsilon=EPSILON, history=HISTORY, init_std=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        learner.optimize(task, ITERATIONS, EPISODES, generator=torch.Generator().manual_seed(seed))
+    s = task.sample_contexts(4000, torch.Generator().manual_seed(123))
+    return float(task.evaluate(s, learner.policy.mean(s)).mean())
+
+
+def test_optimal_value_is_an_upper_bound_of_simple_strategies():
+    opt = TASK.optimal_value()
+    assert 2.0 < opt < 3.0  # the far zone pays 3, minus the noise of the last push
+    task = OpenLoopTask(TASK)
+    s = task.sample_contexts(20000, torch.Generator().manual_seed(0))
+    omega = torch.full((20000, 3), float(torch.atanh(torch.tensor(1.0 / TASK.max_push))), dtype=F64)
+    assert float(task.evaluate(s, omega).mean()) < opt  # three unit pushes, open loop
+    no_noise = SequentialPush(noise_std=0.0, start_spread=0.0)
+    assert no_noise.optimal_value() == pytest.approx(3.0, abs=2e-3)
+
+
+def test_run_episodes_shapes_and_tell_info():
+    learner = _sequential(seed=0)
+    ep = learner.run_episodes(TASK, 20, torch.Generator().manual_seed(0))
+    assert ep["contexts"].shape == (3, 20, 1) and ep["params"].shape == (3, 20, 1)
+    assert ep["rewards"].shape == (3, 20) and ep["final_rewards"].shape == (20,)
+    assert torch.equal(ep["next_contexts"][:-1], ep["contexts"][1:])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        info = learner.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
+                            ep["final_rewards"])  # fmt: skip
+    assert info["kl"] <= EPSILON * (1 + 1e-3)
+    for key in ("eta", "xi", "responsibility_entropy", "active_options", "mean_return"):
+        assert key in info
+    assert info["mean_return"] == pytest.approx(float(ep["returns"].mean()))
+
+
+def test_state_dict_round_trip():
+    a = _sequential(seed=1)
+    a.optimize(TASK, 2, 30, generator=torch.Generator().manual_seed(1))
+    b = _sequential(seed=2)
+    b.load_state_dict(a.state_dict())
+    s = torch.zeros(5, 1, dtype=F64)
+    for k in range(3):
+        assert torch.equal(a.act(s, k), b.act(s, k))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="horizon"):
+        SequentialHiREPS(1, 1, 0)
+    learner = _sequential(seed=0)
+    with pytest.raises(ValueError, match="step"):
+        learner.ask(torch.zeros(2, 1, dtype=F64), 3)
+    with pytest.raises(ValueError, match="final_rewards"):
+        learner.tell(torch.zeros(3, 4, 1), torch.zeros(3, 4, 1), torch.zeros(3, 4),
+                     torch.zeros(3, 4, 1), torch.zeros(5))  # fmt: skip
+
+
+def _sequential_return(seed: int) -> float:
+    learner = _sequential(seed)
+    learner.optimize(TASK, ITERATIONS, EPISODES, generator=torch.Generator().manual_seed(seed))
+    return _greedy_return(learner)
+
+
+def test_time_indexed_hireps_reaches_90_percent_and_beats_episodic():
+    """Default-suite version (one seed) of the slow test below."""
+    opt = TASK.optimal_value()
+    seq, epi = _sequential_return(0), _episodic_return(0)
+    assert seq >= 0.9 * opt, (seq, opt)
+    assert epi < seq - 0.1 * opt, (epi, seq)
+
+
+@pytest.mark.slow
+def test_time_indexed_hireps_reaches_90_percent_on_every_seed():
+    opt = TASK.optimal_value()
+    seq = [_sequential_return(seed) for seed in range(1, 5)]
+    epi = [_episodic_return(seed) for seed in range(1, 5)]
+    assert min(seq) >= 0.9 * opt, (seq, opt)
+    assert sum(epi) / 4 < sum(seq) / 4 - 0.1 * opt, (epi, seq)
