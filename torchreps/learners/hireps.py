@@ -70,7 +70,7 @@ class HiREPS(Learner):
         entropy_fraction: float | None = 0.8,
         features: str | FeatureMap | Callable[[torch.Tensor], torch.Tensor] = "linear",
         history: int = 1,
-        em_iterations: int = 3,
+        em_iterations: int = 2,
         init_mean: torch.Tensor | None = None,
         init_spread: float | torch.Tensor = 1.0,
         init_std: float = 1.0,
