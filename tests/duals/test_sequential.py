@@ -19,7 +19,7 @@ from torchreps.duals import (
     solve_hireps,
     solve_sequential_hireps,
 )
-from torchreps.duals.sequential import _least_squares_start, _standardise
+from torchreps.duals._sequential_core import _least_squares_start, _standardise
 
 F64 = torch.float64
 

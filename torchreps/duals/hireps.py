@@ -24,15 +24,9 @@ import math
 import torch
 
 from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
+from ._sequential_core import _least_squares_start, _solve_active_set, _standardise
 from .result import DualResult
-from .sequential import (
-    _kappa_vector,
-    _least_squares_start,
-    _result,
-    _solve_active_set,
-    _standardise,
-    log_responsibilities,
-)
+from .sequential import _kappa_vector, _result, log_responsibilities
 
 __all__ = ["hireps_dual", "responsibility_entropy", "solve_hireps"]
 
