@@ -38,6 +38,8 @@ class Args:
     """timing repeats per configuration (best is reported); 1 for N = 1e6"""
     quick: bool = False
     """skip N = 1e6"""
+    scipy_budget: float = 120.0
+    """wall-time budget of one scipy solve (s); a capped solve reports the KL it reached"""
     seed: int = 0
 
 
@@ -61,8 +63,10 @@ def make_problem(n: int, f: int, seed: int, kind: str = "rbf") -> tuple[torch.Te
     return returns + 0.3 * rest[:, 0], torch.cat([torch.ones(n, 1, dtype=torch.float64), rest], 1)
 
 
-def scipy_creps(returns: np.ndarray, phi: np.ndarray, epsilon: float) -> tuple[float, float]:
-    """Plain numpy/scipy solution; returns (η, achieved KL)."""
+def scipy_creps(
+    returns: np.ndarray, phi: np.ndarray, epsilon: float, time_budget: float = 120.0
+) -> tuple[float, float]:
+    """Plain numpy/scipy solution; returns (η, achieved KL). Stops after ``time_budget`` s."""
     n = len(returns)
     r = (returns - returns.max()) / (returns.std() or 1.0)
     phi_hat = phi.mean(0)
@@ -79,8 +83,14 @@ def scipy_creps(returns: np.ndarray, phi: np.ndarray, epsilon: float) -> tuple[f
 
     x0 = np.concatenate([[1.0], np.zeros(phi.shape[1])])
     bounds = [(1e-10, None)] + [(None, None)] * phi.shape[1]
-    res = minimize(dual, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 10_000})  # fmt: skip
+    start = time.perf_counter()
+
+    def budget(intermediate_result):  # stop (and report the KL reached) after time_budget s
+        if time.perf_counter() - start > time_budget:
+            raise StopIteration
+
+    res = minimize(dual, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=budget,
+                   options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 100_000})  # fmt: skip
     eta, theta = res.x[0], res.x[1:]
     z = (r - phi @ theta) / eta
     log_p = z - logsumexp(z)
@@ -115,7 +125,7 @@ def main(args: Args) -> None:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
-                baseline_args = (returns.numpy(), phi.numpy(), args.epsilon)
+                baseline_args = (returns.numpy(), phi.numpy(), args.epsilon, args.scipy_budget)
                 t_scipy, (_, kl_scipy) = best_time(scipy_creps, baseline_args, reps)
                 err_ours = abs(res.kl - args.epsilon) / args.epsilon
                 err_scipy = abs(kl_scipy - args.epsilon) / args.epsilon

@@ -154,21 +154,23 @@ class _Problem:
         if a is None or p is None:
             a = self.advantage(theta)
             p = torch.softmax(a / eta + self.log_q, 0)
+        pa = p * a
+        var_a = pa @ a - pa.sum() ** 2
+        if self.sd.numel() == 0:  # episodic REPS, or only constant features: η is the unknown
+            return (var_a / eta**3).reshape(1, 1)
         phi = self.phi
         gram = (phi.T * p) @ phi  # Σ p φ φᵀ, `F x F`
         m = p @ phi
-        pa = p * a
         cross = pa @ phi - m * pa.sum()  # Cov_p(a, φ)
         cov_phi = (gram - torch.outer(m, m))[self.keep][:, self.keep] / torch.outer(
             self.sd, self.sd
         )
-        var_a = p @ a**2 - pa.sum() ** 2
         cross = cross[self.keep] / self.sd
         top = torch.cat([(var_a / eta**3)[None], cross / eta**2])
         hess = torch.cat([top[None], torch.cat([(cross / eta**2)[:, None], cov_phi / eta], 1)])
         return hess + torch.diag(torch.cat([self.ridge.new_zeros(1), 2.0 * self.ridge]))
 
-    def subsample(self, index: torch.Tensor) -> _Problem:
+    def subsample(self, index: slice) -> _Problem:
         log_q = self.log_q[index]
         log_q = log_q - torch.logsumexp(log_q, 0)
         phi = self.phi[index]
@@ -180,7 +182,7 @@ class _Problem:
 
 def _standardise(
     returns: torch.Tensor, features: torch.Tensor, log_q: torch.Tensor, epsilon: float,
-    ridge: float, stats_index: torch.Tensor | None,
+    ridge: float, stats_index: slice | None,
 ) -> tuple[_Problem, float]:  # fmt: skip
     """Build the standardised problem; returns it and the return scale s.
 
@@ -262,8 +264,9 @@ def solve_creps(
     """Solve the contextual REPS dual (Eq. 5) for η and θ and return the new sample weights.
 
     For N > 80,000 the Newton iteration on all samples starts from the exact solution of the same
-    dual on a fixed random subset of 20,000 samples, which leaves one or two full-size Newton steps
-    (quadratic convergence from a point a few per cent off). The answer is the full problem's.
+    dual on an evenly strided subset of about 20,000 samples, which leaves one or two full-size
+    Newton steps (quadratic convergence from a point a few per cent off). The answer is the full
+    problem's.
 
     Args:
         returns: R_i, `N` (any float dtype; float64 inside).
@@ -294,8 +297,9 @@ def solve_creps(
     log_q = log_sample_weights(sample_weights, n, r64.device)
     index = None
     if n > 4 * _SUBSAMPLE:
-        g = torch.Generator(device="cpu").manual_seed(0)
-        index = torch.randperm(n, generator=g)[:_SUBSAMPLE].to(r64.device)
+        # every (n // 20,000)-th sample: deterministic, free (a view), and it covers the whole
+        # buffer evenly when samples are ordered by iteration
+        index = slice(None, None, n // _SUBSAMPLE)
     problem, scale = _standardise(r64, phi64, log_q, epsilon, ridge, index)
 
     start = problem if index is None else problem.subsample(index)
@@ -327,8 +331,8 @@ def _result(problem, scale, x, r64, phi64, ridge, iterations, done, out_dtype) -
     else:
         log_p = torch.log_softmax(problem.advantage(theta_std) / eta_std + problem.log_q, 0)
         p = torch.exp(log_p)
-        support = p > 0
-        kl = float((p[support] * (log_p[support] - problem.log_q[support])).sum())
+        # Σ p (log p − log q) with 0·log 0 = 0 where p underflows
+        kl = float(torch.where(p > 0, p * (log_p - problem.log_q), 0.0).sum())
     theta = scale * problem.embed(theta_std)
     feat_err = float(torch.linalg.vector_norm(problem.phi_hat - p @ phi64))
     # optimality of θ in standardised units: (φ̂ − Σ p φ + 2ρθ)_j / sd_j (= feature error if ρ = 0)
