@@ -147,3 +147,23 @@ def test_options_on_both_optima_in_8_of_10_seeds_and_bound_reduces_overlap():
         reps = ContextualREPS(1, 2, init_std=1.0, **SETTINGS)
         _run(reps, seed)
         assert _keeps_one_solution_at_most(reps), (seed, _single_gaussian_outcome(reps))
+
+
+def test_infeasible_entropy_bound_is_dropped_and_reported():
+    from torchreps.duals import solve_hireps
+    from torchreps.learners.hireps import relaxing_entropy_bound
+
+    g = torch.Generator().manual_seed(7)
+    returns = torch.randn(40, generator=g, dtype=F64)
+    phi = torch.ones(40, 1, dtype=F64)
+    resp = torch.softmax(torch.randn(40, 4, generator=g, dtype=F64), 1)  # no hard assignments
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the failed first attempt does not warn
+        result, dropped = relaxing_entropy_bound(
+            lambda kap: solve_hireps(returns, phi, resp, 0.05, kap, max_iter=20), 1e-3
+        )
+    assert dropped and result.converged and result.xi == 0.0
+    result, dropped = relaxing_entropy_bound(
+        lambda kap: solve_hireps(returns, phi, resp, 0.5, kap), 10.0
+    )
+    assert not dropped and result.converged

@@ -14,6 +14,7 @@ entropy of the current responsibilities, so options are pushed apart at a fixed 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -22,9 +23,32 @@ import torch
 from ..duals import responsibility_entropy, solve_hireps
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
+from ..warnings import ConvergenceWarning
 from .base import Learner, SampleBuffer
 
 __all__ = ["HiREPS"]
+
+
+def relaxing_entropy_bound(solve: Callable[[Any], Any], kappa) -> tuple[Any, bool]:
+    """``solve(kappa)``; if that does not converge, ``solve(None)`` (no entropy bound) instead.
+    Returns the result and whether the bound was dropped.
+
+    With few samples the entropy bound κ can be infeasible together with the KL bound and the
+    feature constraints (the dual then diverges, η, ξ → ∞, and warns). The M-step then falls back
+    to the problem without the bound, whose solution always exists; the learner reports it in
+    its info as ``entropy_bound_relaxed``. The warning of the first attempt is not repeated; one
+    of the relaxed solve is.
+    """
+    if kappa is None:
+        return solve(None), False
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        result = solve(kappa)
+    if result.converged:
+        for w in caught:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        return result, False
+    return solve(None), True
 
 
 def check_entropy_fraction(entropy_fraction: float | None) -> float | None:
@@ -132,18 +156,25 @@ class HiREPS(Learner):
             ``kl``, ``eta``, ``xi``, ``kappa`` (the entropy bound used, inf if none),
             ``responsibility_entropy`` (achieved −Σ p log p̃ of the last M-step),
             ``active_options``, ``entropy`` (Monte-Carlo entropy of the new mixture),
+            ``entropy_bound_relaxed`` (1 if an infeasible bound was dropped, see
+            :func:`relaxing_entropy_bound`),
             ``mean_return`` (of this batch), ``converged``, ``iterations`` and ``samples``.
         """
         contexts, params, returns = self._check_batch(contexts, params, returns)
         self.buffer.add(contexts, params, returns)
         s, omega, r = self.buffer.data()
         phi = self.features.fit(s)(s)
-        kappa, iterations, converged = None, 0, True
+        kappa, iterations, converged, relaxed = None, 0, True, False
         for em in range(self.em_iterations):
             resp = torch.exp(self.policy.log_responsibilities(s, omega))  # E-step (Eq. 9)
             if em == 0 and self.entropy_fraction is not None:
                 kappa = self.entropy_fraction * float(responsibility_entropy(resp))
-            result = solve_hireps(r, phi, resp, self.epsilon, kappa, ridge=self.dual_ridge)
+            result, dropped = relaxing_entropy_bound(
+                lambda kap, resp=resp: solve_hireps(r, phi, resp, self.epsilon, kap,
+                                                    ridge=self.dual_ridge),
+                kappa,
+            )
+            relaxed |= dropped
             self.policy.fit(s, omega, result.weights)  # M-step: weighted ML + pruning
             iterations += result.iterations
             converged &= result.converged
@@ -159,6 +190,7 @@ class HiREPS(Learner):
             "entropy": float(self.policy.entropy(contexts, num_samples=4, generator=g)),
             "mean_return": float(returns.mean()),
             "converged": float(converged),
+            "entropy_bound_relaxed": float(relaxed),
             "iterations": float(iterations),
             "samples": float(len(r)),
         }

@@ -20,7 +20,7 @@ from ..duals import responsibility_entropy, solve_sequential_hireps
 from ..features import FeatureMap, RBFFeatures, make_features
 from ..policies import HierarchicalPolicy
 from .base import SampleBuffer
-from .hireps import check_entropy_fraction
+from .hireps import check_entropy_fraction, relaxing_entropy_bound
 
 __all__ = ["SequentialHiREPS"]
 
@@ -209,7 +209,10 @@ class SequentialHiREPS:
         Returns:
             ``kl`` (largest step KL), ``eta``, ``xi``, ``responsibility_entropy`` (step means),
             ``active_options`` (summed over steps), ``mean_return`` (mean total reward of the
-            batch), ``converged``, ``iterations``, ``samples``.
+            batch), ``converged``, ``entropy_bound_relaxed`` (1 if an infeasible entropy bound
+            was dropped in an M-step, see
+            :func:`~torchreps.learners.hireps.relaxing_entropy_bound`),
+            ``iterations``, ``samples``.
         """
         batch = self._check_episodes(contexts, params, rewards, next_contexts, final_rewards)
         self.buffer.add(*(t.transpose(0, 1) if t.ndim > 1 else t for t in batch))
@@ -221,7 +224,7 @@ class SequentialHiREPS:
         width = max(p.shape[1] for p in phis)
         phi = torch.stack([_pad(p, width) for p in phis])
         phi_next = torch.stack([_pad(p, width) for p in nxt]) if nxt else phi[:0]
-        kappa, iterations, converged = None, 0, True
+        kappa, iterations, converged, relaxed = None, 0, True, False
         for em in range(self.em_iterations):
             resps = [torch.exp(pol.log_responsibilities(s[k], omega[k]))
                      for k, pol in enumerate(self.policies)]  # fmt: skip
@@ -231,10 +234,14 @@ class SequentialHiREPS:
                 kappa = self.entropy_fraction * torch.stack(
                     [responsibility_entropy(rp) for rp in resps]
                 )
-            result = solve_sequential_hireps(
-                r, phi, r_final, resp, self.epsilon, kappa, next_features=phi_next,
-                ridge=self.dual_ridge,
+            result, dropped = relaxing_entropy_bound(
+                lambda kap, resp=resp: solve_sequential_hireps(
+                    r, phi, r_final, resp, self.epsilon, kap, next_features=phi_next,
+                    ridge=self.dual_ridge,
+                ),
+                kappa,
             )  # fmt: skip
+            relaxed |= dropped
             for k, pol in enumerate(self.policies):
                 pol.fit(s[k], omega[k], result.weights[k][:, : resps[k].shape[1]])
             iterations += result.iterations
@@ -249,6 +256,7 @@ class SequentialHiREPS:
             "active_options": float(sum(p.num_options for p in self.policies)),
             "mean_return": float(returns.mean()),
             "converged": float(converged),
+            "entropy_bound_relaxed": float(relaxed),
             "iterations": float(iterations),
             "samples": float(r.shape[1]),
         }
