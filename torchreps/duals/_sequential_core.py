@@ -332,3 +332,25 @@ def _solve_active_set(
         xi = torch.where(violated, 0.1 * eta, xi)
         done = False
     return eta, xi, theta, iterations, done
+
+
+def _solve(
+    problem: _Problem, max_iter: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int, bool]:
+    """Solve from the backward least-squares start; if that fails, from the flat start η' = 1,
+    θ = 0 (with near-inactive KL bounds of early steps the least-squares start can leave Newton
+    in the flat η → 0 region), keeping the converged (or else the lower) of the two."""
+    eta, theta = _least_squares_start(problem)
+    xi = torch.zeros_like(eta)
+    first = _solve_active_set(problem, eta, xi, theta, max_iter)
+    if first[4]:
+        return first
+    second = _solve_active_set(problem, torch.ones_like(eta), xi, torch.zeros_like(theta), max_iter)
+    iterations = first[3] + second[3]
+    if not second[4]:
+        bounded = torch.nonzero(torch.isfinite(problem.kappa))[:, 0]
+        full = dataclasses.replace(problem, free=bounded)
+        values = [float(full.dual(full.pack(*out[:3]))) for out in (first, second)]
+        best = first if values[0] <= values[1] else second
+        return (*best[:3], iterations, False)
+    return (*second[:3], iterations, True)

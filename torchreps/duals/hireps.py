@@ -24,7 +24,7 @@ import math
 import torch
 
 from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
-from ._sequential_core import _least_squares_start, _solve_active_set, _standardise
+from ._sequential_core import _solve, _standardise
 from .result import DualResult
 from .sequential import _kappa_vector, _result, log_responsibilities
 
@@ -162,9 +162,7 @@ def solve_hireps(
     )  # fmt: skip
     # ξ = 0 first (contextual REPS on the option-marginal); ξ joins the unknowns only if the
     # entropy bound is then violated, and the joint (η, ξ, θ) Newton starts from that solution.
-    eta0, theta0 = _least_squares_start(problem)
-    xi0 = torch.zeros_like(eta0)
-    eta, xi, theta, iterations, done = _solve_active_set(problem, eta0, xi0, theta0, max_iter)
+    eta, xi, theta, iterations, done = _solve(problem, max_iter)
     res = _result(
         problem, scaling, eta, xi, theta, phi64[None], phi64[None][:0], log_q[None],
         iterations, done, out_dtype, label="HiREPS",

@@ -37,8 +37,7 @@ from ..warnings import ConvergenceWarning
 from ._checks import check_epsilon
 from ._sequential_core import (
     _ETA_MIN,
-    _least_squares_start,
-    _solve_active_set,
+    _solve,
     _standardise,
 )
 from .reps import KL_TOL
@@ -235,9 +234,7 @@ def solve_sequential_hireps(
     log_q = _log_sample_weights(sample_weights, k_steps, n)
 
     problem, scaling = _standardise(r64, phi, phi_next, final, log_q, log_resp, epsilon, kap, ridge)
-    eta, theta = _least_squares_start(problem)
-    xi = torch.zeros_like(eta)
-    eta, xi, theta, iterations, done = _solve_active_set(problem, eta, xi, theta, max_iter)
+    eta, xi, theta, iterations, done = _solve(problem, max_iter)
     return _result(problem, scaling, eta, xi, theta, phi, phi_next, log_q, iterations, done,
                    out_dtype)  # fmt: skip
 
