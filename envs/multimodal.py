@@ -52,6 +52,8 @@ class Bimodal(ContextualTask):
         self.offset[0] = 0.5 * self.separation
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"n must be a non-negative int, got {n!r}")
         u = torch.rand(n, self.context_dim, generator=generator, dtype=torch.float64)
         return 2.0 * u - 1.0
 

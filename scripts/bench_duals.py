@@ -10,6 +10,7 @@ one JSON line.
 
     python scripts/bench_duals.py            # full grid
     python scripts/bench_duals.py --quick    # N ≤ 1e5
+    python scripts/bench_duals.py --no-hireps  # only the contextual REPS dual
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ class Args:
     """timing repeats per configuration (best is reported); 1 for N = 1e6"""
     quick: bool = False
     """skip N = 1e6"""
+    hireps: bool = True
+    """also run scripts/bench_hireps.py (HiREPS N = 1e4, O ∈ {1, 15}; sequential K = 3)"""
     scipy_budget: float = 120.0
     """wall-time budget of one scipy solve (s); a capped solve reports the KL it reached"""
     seed: int = 0
@@ -136,6 +139,14 @@ def main(args: Args) -> None:
                 figures[f"speedup_{key}"] = round(speedup, 3)
                 figures[f"kl_relerr_{key}"] = float(f"{err_ours:.3e}")
                 figures[f"scipy_kl_relerr_{key}"] = float(f"{err_scipy:.3e}")
+    if args.hireps:
+        import bench_hireps  # the sibling script (scripts/ is on sys.path when run as a script)
+
+        print()
+        threads = torch.get_num_threads()
+        hireps = bench_hireps.run(bench_hireps.Args(threads=threads, seed=args.seed))
+        torch.set_num_threads(threads)
+        figures.update({k: v for k, v in hireps.items() if k != "bench"})
     print(json.dumps(figures))
 
 

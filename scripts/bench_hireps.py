@@ -162,7 +162,8 @@ def timed(fn, repeats: int):
     return statistics.median(times), out
 
 
-def main(args: Args) -> None:
+def run(args: Args) -> dict:
+    """Run the benchmark, print its table and return its figures."""
     torch.set_num_threads(args.threads)
     g = torch.Generator().manual_seed(args.seed)
     rows, figures = [], {"bench": "hireps", "n": args.n}
@@ -224,7 +225,11 @@ def main(args: Args) -> None:
         print(f"{name:<22}{t1:>12.3f}{t2:>10.3f}{t2 / t1:>9.1f}{a['kl_rel_err']:>11.1e}"
               f"{b['kl_rel_err']:>10.1e}{fmt(a['entropy_excess']):>10}{fmt(b['entropy_excess']):>10}"
               f"{a['feature_err']:>10.1e}{b['feature_err']:>10.1e}{it:>7}  {xi}")  # fmt: skip
-    print(json.dumps(figures))
+    return figures
+
+
+def main(args: Args) -> None:
+    print(json.dumps(run(args)))
 
 
 if __name__ == "__main__":
