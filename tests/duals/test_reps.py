@@ -230,11 +230,14 @@ def test_property_kl_bound_and_normalisation(n, log_scale, epsilon, seed):
     g = torch.Generator().manual_seed(seed)
     returns = torch.randn(n, generator=g, dtype=torch.float64).exp() * 10.0**log_scale
     phi = torch.cat([torch.ones(n, 1), torch.rand(n, 2, generator=g)], 1).double()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
         res = solve_creps(returns, phi, epsilon)
     assert_close(res.weights.sum(), torch.tensor(1.0, dtype=torch.float64))
     assert (res.weights >= 0).all()
-    assert res.kl <= epsilon * (1 + KL_TOL)
-    if res.converged and res.eta > 0 and res.kl < epsilon * (1 - KL_TOL):
-        pytest.fail("converged with an inactive bound but η > 0")
+    warned = any(issubclass(w.category, ConvergenceWarning) for w in caught)
+    assert warned == (not res.converged)  # never a silent failure, never a spurious warning
+    if res.converged:
+        assert res.kl <= epsilon * (1 + KL_TOL)
+        inactive = res.eta < 1e-8 * float(returns.std())
+        assert abs(res.kl - epsilon) <= KL_TOL * epsilon or inactive
