@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from .base import ContextualTask
+from .base import ContextualTask, check_batch
 
 __all__ = ["ContextualRosenbrock", "LinearQuadratic"]
 
@@ -16,20 +16,6 @@ def _check_n(n: int) -> int:
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ValueError(f"n must be a non-negative int, got {n!r}")
     return n
-
-
-def _check_batch(task: ContextualTask, contexts: torch.Tensor, params: torch.Tensor) -> None:
-    if contexts.ndim != 2 or contexts.shape[1] != task.context_dim:
-        raise ValueError(
-            f"contexts must have shape (n, {task.context_dim}), got {tuple(contexts.shape)}"
-        )
-    if params.ndim != 2 or params.shape[1] != task.param_dim:
-        raise ValueError(f"params must have shape (n, {task.param_dim}), got {tuple(params.shape)}")
-    if contexts.shape[0] != params.shape[0]:
-        raise ValueError(
-            f"contexts and params must have the same batch size, got {contexts.shape[0]} "
-            f"and {params.shape[0]}"
-        )
 
 
 class LinearQuadratic(ContextualTask):
@@ -77,7 +63,7 @@ class LinearQuadratic(ContextualTask):
         return contexts @ self.M.T + self.c
 
     def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        _check_batch(self, contexts, params)
+        check_batch(self, contexts, params)
         diff = params.to(torch.float64) - self.optimal_params(contexts)
         return -(diff**2).sum(-1)
 
@@ -117,7 +103,7 @@ class ContextualRosenbrock(ContextualTask):
         return 1.0 + contexts.to(torch.float64) @ self.B.T
 
     def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        _check_batch(self, contexts, params)
+        check_batch(self, contexts, params)
         y = params.to(torch.float64) - contexts.to(torch.float64) @ self.B.T
         valley = 100.0 * (y[:, 1:] - y[:, :-1] ** 2) ** 2 + (1.0 - y[:, :-1]) ** 2
         return -valley.sum(-1)

@@ -13,7 +13,25 @@ from abc import ABC, abstractmethod
 
 import torch
 
-__all__ = ["ContextualTask", "SequentialTask"]
+__all__ = ["ContextualTask", "SequentialTask", "check_batch"]
+
+
+def check_batch(task: ContextualTask, contexts: torch.Tensor, params: torch.Tensor) -> None:
+    """Raise ``TypeError``/``ValueError`` unless contexts are `n x context_dim` and params
+    `n x param_dim` tensors with the same n."""
+    if not isinstance(contexts, torch.Tensor) or not isinstance(params, torch.Tensor):
+        raise TypeError("contexts and params must be torch.Tensor")
+    if contexts.ndim != 2 or contexts.shape[1] != task.context_dim:
+        raise ValueError(
+            f"contexts must have shape (n, {task.context_dim}), got {tuple(contexts.shape)}"
+        )
+    if params.ndim != 2 or params.shape[1] != task.param_dim:
+        raise ValueError(f"params must have shape (n, {task.param_dim}), got {tuple(params.shape)}")
+    if contexts.shape[0] != params.shape[0]:
+        raise ValueError(
+            "contexts and params must have the same batch size, got "
+            f"{contexts.shape[0]} and {params.shape[0]}"
+        )
 
 
 class ContextualTask(ABC):

@@ -40,7 +40,7 @@ from torchreps.primitives import DMP, ParamLayout
 from . import _hockey_common as hc
 from ._hockey_common import hit_demonstration
 from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
-from .base import ContextualTask
+from .base import ContextualTask, check_batch
 from .execution import Execution, Executor
 
 __all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
@@ -208,19 +208,7 @@ def check_inputs(
     task: ContextualTask, contexts: torch.Tensor, params: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Validate a batch (shapes, finiteness) and return float64 CPU copies."""
-    if not isinstance(contexts, torch.Tensor) or not isinstance(params, torch.Tensor):
-        raise TypeError("contexts and params must be torch.Tensor")
-    if contexts.ndim != 2 or contexts.shape[1] != task.context_dim:
-        raise ValueError(
-            f"contexts must have shape (n, {task.context_dim}), got {tuple(contexts.shape)}"
-        )
-    if params.ndim != 2 or params.shape[1] != task.param_dim:
-        raise ValueError(f"params must have shape (n, {task.param_dim}), got {tuple(params.shape)}")
-    if contexts.shape[0] != params.shape[0]:
-        raise ValueError(
-            "contexts and params must have the same batch size, got "
-            f"{contexts.shape[0]} and {params.shape[0]}"
-        )
+    check_batch(task, contexts, params)
     contexts = contexts.detach().to("cpu", torch.float64)
     params = params.detach().to("cpu", torch.float64)
     if not torch.isfinite(contexts).all():

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from .analytic import _check_batch
-from .base import ContextualTask
+from .base import ContextualTask, check_batch
 
 __all__ = ["Bimodal"]
 
@@ -64,7 +63,7 @@ class Bimodal(ContextualTask):
 
     def distances(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """‖ω − ω*_j(s)‖ to both optima, `n x 2`."""
-        _check_batch(self, contexts, params)
+        check_batch(self, contexts, params)
         diff = params.to(torch.float64)[None] - self.optimal_params(contexts)
         return torch.linalg.vector_norm(diff, dim=-1).T
 

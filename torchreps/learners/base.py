@@ -67,11 +67,18 @@ class Learner(ABC):
         """Update from one batch of episodes; returns diagnostics."""
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume (policy, sample buffer, counters)."""
-        raise TypeError(f"{type(self).__name__} does not support checkpointing")
+        """Everything needed to resume: the ``policy`` module, the sample ``buffer`` and the
+        ``iteration`` counter (learners with more state extend this)."""
+        return {
+            "policy": self.policy.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "iteration": self.iteration,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        raise TypeError(f"{type(self).__name__} does not support checkpointing")
+        self.policy.load_state_dict(state["policy"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.iteration = int(state["iteration"])
 
     def optimize(
         self,

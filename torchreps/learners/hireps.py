@@ -195,14 +195,3 @@ class HiREPS(Learner):
             "samples": float(len(r)),
         }
 
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "policy": self.policy.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "iteration": self.iteration,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.policy.load_state_dict(state["policy"])
-        self.buffer.load_state_dict(state["buffer"])
-        self.iteration = int(state["iteration"])

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from typing import Any
 
 import torch
 
@@ -127,17 +126,6 @@ class ContextualREPS(Learner):
             "samples": float(len(r)),
         }
 
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "policy": self.policy.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "iteration": self.iteration,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.policy.load_state_dict(state["policy"])
-        self.buffer.load_state_dict(state["buffer"])
-        self.iteration = int(state["iteration"])
 
 
 class REPS(ContextualREPS):
