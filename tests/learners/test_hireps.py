@@ -128,11 +128,28 @@ def test_options_on_both_optima_and_less_overlap_fast():
     assert sum(overlap_bound) < 0.6 * sum(overlap_free), (overlap_bound, overlap_free)
 
 
+def _random_start_reps(seed: int) -> ContextualREPS:
+    """One Gaussian started, as a user would, at a random mean (spread 2, like the options)."""
+    g = torch.Generator().manual_seed(1000 + seed)
+    init = 2.0 * torch.randn(2, generator=g, dtype=F64)
+    return ContextualREPS(1, 2, init_std=1.0, init_mean=init, **SETTINGS)
+
+
+def _collapsed_onto_one(learner: ContextualREPS) -> bool:
+    """All mass near one optimum, none near the other, and that optimum's return."""
+    mass, mean_return = _single_gaussian_outcome(learner)
+    return min(mass) < 0.01 and max(mass) > 0.95 and mean_return > -0.1
+
+
 def test_contextual_reps_keeps_one_solution_at_most():
     for seed in (0, 1, 2):
         reps = ContextualREPS(1, 2, init_std=1.0, **SETTINGS)
         _run(reps, seed)
         assert _keeps_one_solution_at_most(reps), _single_gaussian_outcome(reps)
+        # from a random start off the symmetry plane it collapses onto one of the two optima
+        reps = _random_start_reps(seed)
+        _run(reps, seed)
+        assert _collapsed_onto_one(reps), (seed, _single_gaussian_outcome(reps))
 
 
 @pytest.mark.slow
@@ -143,10 +160,18 @@ def test_options_on_both_optima_in_8_of_10_seeds_and_bound_reduces_overlap():
     mean_free = sum(overlap_free) / 10
     assert mean_bound < 0.6 * mean_free, (overlap_bound, overlap_free)
     # and REPS with one Gaussian never keeps both solutions, in any seed
+    collapsed = 0
     for seed in range(10):
         reps = ContextualREPS(1, 2, init_std=1.0, **SETTINGS)
         _run(reps, seed)
         assert _keeps_one_solution_at_most(reps), (seed, _single_gaussian_outcome(reps))
+        reps = _random_start_reps(seed)
+        _run(reps, seed)
+        assert _keeps_one_solution_at_most(reps), (seed, _single_gaussian_outcome(reps))
+        collapsed += _collapsed_onto_one(reps)
+    # started at random means, one Gaussian collapses onto a single optimum in most seeds (the
+    # others start near the symmetry plane ω_1 = 0 and stall between the optima)
+    assert collapsed >= 6, collapsed
 
 
 def test_infeasible_entropy_bound_is_dropped_and_reported():
