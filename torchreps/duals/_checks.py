@@ -6,7 +6,47 @@ import math
 
 import torch
 
-__all__ = ["check_epsilon", "check_features", "check_returns", "log_sample_weights"]
+__all__ = [
+    "check_epsilon",
+    "check_features",
+    "check_features_with_range",
+    "check_returns",
+    "column_range_of",
+    "column_sums",
+    "log_sample_weights",
+]
+
+_BLOCK = 1024  # rows per block of the column reductions below
+
+
+def _blocks(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """`N x F` as whole blocks `B x 1024 x F` (a view) and the remaining rows.
+
+    Torch reduces a tall row-major matrix along its rows several times slower than along a short
+    middle dimension, so the column reductions here reduce within blocks first.
+    """
+    m = x.shape[0] // _BLOCK * _BLOCK
+    return x[:m].view(m // _BLOCK, _BLOCK, x.shape[1]), x[m:]
+
+
+def column_range_of(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Column minima and maxima of an `N x F` matrix (`F` each; NaN propagates)."""
+    if x.shape[0] < 8 * _BLOCK or x.shape[1] == 0:
+        return torch.aminmax(x, dim=0)
+    blocks, rest = _blocks(x)
+    lo, hi = torch.aminmax(blocks, dim=1)
+    lo, hi = lo.amin(0), hi.amax(0)
+    if rest.shape[0]:
+        lo, hi = torch.minimum(lo, rest.amin(0)), torch.maximum(hi, rest.amax(0))
+    return lo, hi
+
+
+def column_sums(x: torch.Tensor) -> torch.Tensor:
+    """Column sums of an `N x F` matrix (`F`)."""
+    if x.shape[0] < 8 * _BLOCK or x.shape[1] == 0:
+        return x.sum(0)
+    blocks, rest = _blocks(x)
+    return blocks.sum(1).sum(0) + rest.sum(0)
 
 
 def check_returns(returns: torch.Tensor, name: str = "returns") -> torch.Tensor:
@@ -33,6 +73,13 @@ def check_epsilon(epsilon: float, name: str = "epsilon") -> float:
 
 def check_features(features: torch.Tensor, n: int, name: str = "features") -> torch.Tensor:
     """Features as a float64 `N x F` matrix with N matching the returns."""
+    return check_features_with_range(features, n, name)[0]
+
+
+def check_features_with_range(
+    features: torch.Tensor, n: int, name: str = "features"
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`check_features` and the column minima and maxima (`F` each), from one pass."""
     if not isinstance(features, torch.Tensor):
         features = torch.as_tensor(features)
     if features.ndim == 1:
@@ -44,9 +91,10 @@ def check_features(features: torch.Tensor, n: int, name: str = "features") -> to
             f"{name} has {features.shape[0]} rows but returns has {n} entries; they must match"
         )
     features = features.to(torch.float64)
-    if not torch.isfinite(features).all():
+    lo, hi = column_range_of(features)  # NaN and ±inf propagate into the extremes
+    if not (torch.isfinite(lo).all() and torch.isfinite(hi).all()):
         raise ValueError(f"{name} contains NaN/inf values")
-    return features
+    return features, lo, hi
 
 
 def log_sample_weights(

@@ -8,6 +8,7 @@ vectorised over the 1 + F tangents, so the Hessian costs one batched pass over t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -44,6 +45,9 @@ def _newton_direction(hess: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     regularisation that only acts on directions in which the dual is flat, e.g. collinear
     features), so the direction is always defined and a descent direction.
     """
+    if hess.shape[0] == 1:  # one unknown: the same floor without a decomposition
+        h = hess[0]
+        return -grad / torch.maximum(h, (h.abs() * 1e-12).clamp_min(1e-150))
     hess = 0.5 * (hess + hess.T)
     evals, evecs = torch.linalg.eigh(hess)
     floor = (evals.abs().max() * 1e-12).clamp_min(1e-150)  # keeps d finite
@@ -62,6 +66,7 @@ def minimize_newton(
     hessian: Callable[[torch.Tensor], torch.Tensor] | None = None,
     flat_tol: float = 0.0,
     derivatives: Callable[[torch.Tensor], tuple[torch.Tensor, ...]] | None = None,
+    stall_ratio: float | None = None,
 ) -> NewtonOutcome:
     """Minimise a convex ``fn`` with damped Newton steps and a backtracking line search.
 
@@ -87,6 +92,9 @@ def minimize_newton(
             one pass over the samples (sharing intermediate tensors); replaces the separate
             gradient and ``hessian`` evaluations. The first trial point of every line search is
             evaluated with it, so an accepted full step costs one pass.
+        stall_ratio: stop early (``done=False``) when an iteration shrinks max |grad| by less than
+            this factor — for callers whose ``derivatives`` use an approximate Hessian and who
+            switch to the exact one when its linear convergence is too slow.
 
     Returns:
         The last iterate, its value and gradient, the iteration count and whether ``is_done``
@@ -121,12 +129,16 @@ def minimize_newton(
             return NewtonOutcome(x, value, grad, it, is_done(x, grad))
         candidate = x + alpha * d
         cand = full(candidate)
-        finite = bool(torch.isfinite(cand[0])) and bool(torch.isfinite(cand[1]).all())
+        finite = math.isfinite(float(cand[0])) and math.isfinite(float(cand[1].sum()))
         if finite and (
             -slope <= flat_tol * (1.0 + abs(float(value)))
             or cand[0] <= value + armijo * alpha * slope
         ):
+            previous = grad
             x, (value, grad, hess) = candidate, cand
+            if stall_ratio is not None and not is_done(x, grad):
+                if float(grad.abs().max()) > stall_ratio * float(previous.abs().max()):
+                    return NewtonOutcome(x, value, grad, it + 1, False)
             continue
         accepted = False
         for _ in range(60):

@@ -19,12 +19,19 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
 from ..warnings import ConvergenceWarning
-from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
+from ._checks import (
+    check_epsilon,
+    check_features_with_range,
+    check_returns,
+    column_range_of,
+    column_sums,
+    log_sample_weights,
+)
 from ._newton import minimize_newton
 from .result import DualResult
 
@@ -82,156 +89,187 @@ def reps_dual(
 
 @dataclass(frozen=True)
 class _Problem:
-    """An exactly equivalent, well-scaled contextual REPS problem, without copying the features.
+    """An exactly equivalent, well-scaled contextual REPS problem on one data matrix.
 
-    Returns are shifted and divided by their spread s; θ is expressed in units of the column
-    spreads (θ_j = s θ'_j / sd_j) and V is centred by the constant φ̂ᵀθ (which leaves g unchanged).
-    Constant feature columns are left out of the unknowns: their multiplier is arbitrary.
+    With r = (R − c)/s (c = E_q[R], s the spread of R) and the kept (non-constant) feature columns
+    centred at φ̂ and scaled by their spreads, Φ' = (φ − φ̂)/sd, the dual of the original problem
+    is g(η, θ) = s·g'(η', θ') + c with η = s η', θ_j = s θ'_j / sd_j and
+
+        g'(η', θ') = η' ε + η' log Σ_i q_i exp((r_i − Φ'_i θ') / η') + Σ_j ρ'_j θ'_j²
+
+    (centring V at φ̂ absorbs the θᵀφ̂ term exactly; constant columns drop out, their multiplier is
+    arbitrary). ``data`` holds [r, Φ'] as one `N x (1 + F')` matrix, so that every iteration is
+    one product for the advantages a = [r, Φ'] c (c = [1, −θ']) and one for the moments.
     """
 
-    r: torch.Tensor  # standardised returns, `N`
-    phi: torch.Tensor  # original features (float64), `N x F`
-    log_q: torch.Tensor  # log sample weights, `N`
-    phi_ref: torch.Tensor  # centring point φ̂ of the full problem, `F`
-    phi_hat: torch.Tensor  # Σ q φ of this (sub)problem, `F`
-    keep: torch.Tensor  # non-constant columns, `F`
-    sd: torch.Tensor  # column spreads of the kept columns, `F'`
-    ridge: torch.Tensor  # ridge in standardised units, `F'`
+    data: torch.Tensor  # [r, Φ'], `N x (1 + F')`
+    log_q: torch.Tensor  # log q_i, `N`
+    uniform: bool  # q uniform: log q_i = −log N is added to log-sum-exp, not to every sample
     epsilon: float
-    embedding: torch.Tensor  # θ' → θ_e, `F x F'` (rows of constant columns are zero)
+    ridge: torch.Tensor  # ρ' in standardised units, `F'`
+    hessian_rows: slice | None = None  # estimate the Hessian on these rows only (large N) ...
+    hessian_data: torch.Tensor | None = None  # ... whose data are these (a contiguous copy)
 
-    def embed(self, theta: torch.Tensor) -> torch.Tensor:
-        """θ' (`F'`, standardised) → θ_e (`F`) with θ_e · s = θ in original units."""
-        return self.embedding @ theta
+    @property
+    def n_free(self) -> int:
+        return self.data.shape[1] - 1
+
+    def _coefficients(self, theta: torch.Tensor) -> torch.Tensor:
+        return torch.cat([theta.new_ones(1), -theta])
 
     def advantage(self, theta: torch.Tensor) -> torch.Tensor:
-        """a_i = r_i − V'(s_i), V' centred at φ̂, `N`."""
-        theta_e = self.embed(theta)
-        return self.r - (self.phi @ theta_e - self.phi_ref @ theta_e)
+        """a_i = r_i − Φ'_i θ', `N`."""
+        return self.data @ self._coefficients(theta)
 
     def dual(self, x: torch.Tensor) -> torch.Tensor:
+        """g'(x) with x = (η', θ'); differentiable (the reference for :meth:`derivatives`)."""
         eta, theta = x[0], x[1:]
-        theta_e = self.embed(theta)
-        adv = self.advantage(theta) / eta + self.log_q
-        return (
-            eta * self.epsilon
-            + theta_e @ (self.phi_hat - self.phi_ref)
-            + eta * torch.logsumexp(adv, 0)
-            + (self.ridge * theta**2).sum()
-        )
+        z = self.advantage(theta) / eta + self.log_q
+        return eta * self.epsilon + eta * torch.logsumexp(z, 0) + (self.ridge * theta**2).sum()
 
     def derivatives(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Value and autograd gradient of g at ``x`` and its Hessian, in one pass."""
-        x = x.detach().requires_grad_(True)
-        with torch.enable_grad():
-            eta, theta = x[0], x[1:]
-            theta_e = self.embed(theta)
-            a = self.advantage(theta)
-            z = a / eta + self.log_q
-            lse = torch.logsumexp(z, 0)
-            value = (
-                eta * self.epsilon
-                + theta_e @ (self.phi_hat - self.phi_ref)
-                + eta * lse
-                + (self.ridge * theta**2).sum()
-            )
-            (grad,) = torch.autograd.grad(value, x)
-        with torch.no_grad():
-            p = torch.exp(z - lse)
-            hess = self.hessian(x.detach(), a.detach(), p)
-        return value.detach(), grad, hess
+        """Value, gradient and Hessian of g' at ``x`` from two products with ``data``.
 
-    def hessian(
-        self, x: torch.Tensor, a: torch.Tensor | None = None, p: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """η·Cov_p(∂z/∂x), z_i = a_i/η + log q_i, ∂z_i/∂x = [−a_i/η², −φ'_i/η].
-
-        This is the Hessian of the perspective η·LSE(z) of log-sum-exp (a weighted Gram matrix,
-        one BLAS-3 pass over the samples); ``tests/duals`` checks it against torch.func.hessian.
-        The advantages ``a`` and weights ``p`` at ``x`` may be passed in when already computed.
+        With p = softmax(a/η + log q) and m = E_p[[r, Φ']]:
+        ∂g'/∂η = ε + LSE − E_p[a]/η (= ε − KL(p‖q)), ∂g'/∂θ' = −E_p[Φ'] + 2ρ'θ' (the feature
+        mismatch), and the Hessian is that of the perspective η·LSE(z): η·Cov_p(∂z/∂x), where
+        ∂z/∂x = −[r, Φ'] M with M = [c/η², [0; I]/η], i.e. η·Mᵀ Cov_p([r, Φ']) M + diag(0, 2ρ').
+        ``tests/duals`` checks all three against autograd of :meth:`dual`.
         """
         eta, theta = x[0], x[1:]
-        if a is None or p is None:
-            a = self.advantage(theta)
-            p = torch.softmax(a / eta + self.log_q, 0)
-        pa = p * a
-        var_a = pa @ a - pa.sum() ** 2
-        if self.sd.numel() == 0:  # episodic REPS, or only constant features: η is the unknown
-            return (var_a / eta**3).reshape(1, 1)
-        phi = self.phi
-        gram = (phi.T * p) @ phi  # Σ p φ φᵀ, `F x F`
-        m = p @ phi
-        cross = pa @ phi - m * pa.sum()  # Cov_p(a, φ)
-        cov_phi = (gram - torch.outer(m, m))[self.keep][:, self.keep] / torch.outer(
-            self.sd, self.sd
-        )
-        cross = cross[self.keep] / self.sd
-        top = torch.cat([(var_a / eta**3)[None], cross / eta**2])
-        hess = torch.cat([top[None], torch.cat([(cross / eta**2)[:, None], cov_phi / eta], 1)])
-        return hess + torch.diag(torch.cat([self.ridge.new_zeros(1), 2.0 * self.ridge]))
+        episodic = self.n_free == 0
+        c = None if episodic else self._coefficients(theta)
+        a = self.data[:, 0] if episodic else self.data @ c
+        z = a / eta
+        if not self.uniform:
+            z += self.log_q
+        z_max = z.max()
+        p = z.sub_(z_max).exp_()  # unnormalised weights, in place
+        total = p.sum()
+        p /= total
+        lse = z_max + torch.log(total)
+        if self.uniform:
+            lse = lse + self.log_q[0]
+        if episodic:  # one unknown: ∂²g'/∂η² = Var_p(r)/η³
+            mean = p @ a
+            variance = p @ (a * a) - mean**2
+            value = eta * (self.epsilon + lse)
+            grad = (self.epsilon + lse - mean / eta).reshape(1)
+            return value, grad, (variance / eta**3).reshape(1, 1)
+        m = p @ self.data
+        value = eta * (self.epsilon + lse) + (self.ridge * theta**2).sum()
+        grad_eta = self.epsilon + lse - (m @ c) / eta
+        grad = torch.cat([grad_eta[None], 2.0 * self.ridge * theta - m[1:]])
+        if self.hessian_rows is not None:  # subsampled Newton: p renormalised on the subset
+            p = p[self.hessian_rows]
+            p = p / p.sum()
+            data = self.hessian_data
+            m = p @ data
+        else:
+            data = self.data
+        cov = _weighted_gram(data, p) - torch.outer(m, m)  # Cov_p([r, Φ'])
+        jac = torch.eye(self.n_free + 1, dtype=x.dtype, device=x.device) / eta
+        jac[:, 0] = c / eta**2
+        hess = eta * (jac.T @ cov @ jac)
+        hess.diagonal()[1:] += 2.0 * self.ridge
+        return value, grad, hess
+
+    def hessian(self, x: torch.Tensor) -> torch.Tensor:
+        """The exact Hessian of g' at ``x`` (see :meth:`derivatives`)."""
+        return _Problem.derivatives(replace(self, hessian_rows=None), x)[2]
 
     def subsample(self, index: slice) -> _Problem:
+        """The dual of the rows ``index`` alone (q renormalised and Φ' re-centred there; the
+        scaling of the full problem is kept, so its solution is a warm start for it)."""
         log_q = self.log_q[index]
         log_q = log_q - torch.logsumexp(log_q, 0)
-        phi = self.phi[index]
-        return _Problem(
-            self.r[index], phi, log_q, self.phi_ref, torch.exp(log_q) @ phi,
-            self.keep, self.sd, self.ridge, self.epsilon, self.embedding,
-        )  # fmt: skip
+        data = self.data[index].contiguous()
+        data -= torch.exp(log_q) @ data  # centred on the subset: its own context constraint
+        return _Problem(data, log_q, self.uniform, self.epsilon, self.ridge)
+
+
+def _weighted_gram(data: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Σ_i p_i d_i d_iᵀ (`D x D`). For long inputs the sum runs as a batch of 1024-row blocks:
+    BLAS parallelises a single (D x N)(N x D) product poorly along the long dimension."""
+    n, d = data.shape
+    weighted = data * p[:, None]
+    blocks = n // 1024
+    if blocks < 8:
+        return data.T @ weighted
+    m = blocks * 1024
+    gram = torch.bmm(
+        data[:m].view(blocks, 1024, d).transpose(1, 2), weighted[:m].view(blocks, 1024, d)
+    ).sum(0)
+    return gram + data[m:].T @ weighted[m:]
+
+
+@dataclass(frozen=True)
+class _Units:
+    """How the standardised problem maps back: R = s r + c, kept columns and their spreads."""
+
+    scale: float
+    shift: float
+    keep: torch.Tensor  # `F` bool
+    sd: torch.Tensor  # `F'`
+
+    def theta(self, theta_std: torch.Tensor) -> torch.Tensor:
+        theta = theta_std.new_zeros(self.keep.shape[0])
+        theta[self.keep] = self.scale * theta_std / self.sd
+        return theta
 
 
 def _standardise(
     returns: torch.Tensor, features: torch.Tensor, log_q: torch.Tensor, epsilon: float,
-    ridge: float, stats_index: slice | None,
-) -> tuple[_Problem, float]:  # fmt: skip
-    """Build the standardised problem; returns it and the return scale s.
+    ridge: float, stats_index: slice | None, column_range: tuple | None = None,
+) -> tuple[_Problem, _Units]:  # fmt: skip
+    """Build the standardised problem and its units.
 
     The spreads used for scaling only condition the problem, so for large N they are estimated on
     ``stats_index``; the centring point φ̂ and the constant-column test use all samples.
+    ``column_range`` are the column minima and maxima when already known.
     """
+    uniform = bool((log_q == log_q[0]).all())
     q = torch.exp(log_q)
-    phi_hat = q @ features
-    col_range = features.amax(0) - features.amin(0)
-    keep = col_range > 1e-12 * features.abs().amax(0)  # constant columns leave g unchanged
+    lo, hi = column_range_of(features) if column_range is None else column_range
+    keep = hi - lo > 1e-12 * torch.maximum(hi.abs(), lo.abs())  # constant columns: g unchanged
+    kept = features if bool(keep.all()) else features[:, keep]
+    phi_hat = column_sums(kept) / kept.shape[0] if uniform else q @ kept
     sub = slice(None) if stats_index is None else stats_index
     q_sub = q[sub] / q[sub].sum()
-    phi_sub = features[sub]
-    sd = torch.sqrt(q_sub @ (phi_sub - q_sub @ phi_sub) ** 2)[keep].clamp_min(1e-300)
-    r = returns - returns.max()
+    sd = torch.sqrt(q_sub @ (kept[sub] - q_sub @ kept[sub]) ** 2)
+    width = (hi - lo)[keep]
+    sd = torch.where(sd > 1e-6 * width, sd, width)  # a column constant on the subset only
+    r_max = float(returns.max())
+    r = returns - r_max
     r_mean = q @ r
     scale = float(torch.sqrt(q @ (r - r_mean) ** 2))
     if scale == 0.0 or not math.isfinite(scale):
         scale = 1.0
-    r = (r - r_mean) / scale
-    # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² in the standardised problem.
-    ridge_std = ridge * scale / sd**2
-    embedding = features.new_zeros(features.shape[1], int(keep.sum()))
-    embedding[keep] = torch.diag(1.0 / sd)
-    problem = _Problem(
-        r, features, log_q, phi_hat, phi_hat, keep, sd, ridge_std, epsilon, embedding
-    )
-    return problem, scale
+    data = returns.new_empty(returns.shape[0], 1 + kept.shape[1])
+    torch.sub(r, r_mean, out=data[:, 0]).div_(scale)
+    torch.addcmul(-phi_hat / sd, kept, 1.0 / sd, out=data[:, 1:])  # (φ − φ̂)/sd in one pass
+    # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² = s·Σ_j ρ'_j θ'_j² with ρ' = ρ s / sd².
+    problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd**2)
+    return problem, _Units(scale, r_max + float(r_mean), keep, sd)
 
 
 def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, float]:
-    """θ from weighted least squares of r on φ' (the small-ε limit of the dual) and the spread of
+    """θ' from weighted least squares of r on Φ' (the small-ε limit of the dual) and the spread of
     the residual (KL ≈ Var(R − V) / 2η² for small ε)."""
     q = torch.exp(problem.log_q)
-    n_free = int(problem.keep.sum())
-    if n_free > 0:
-        phi = (problem.phi[:, problem.keep] - problem.phi_hat[problem.keep]) / problem.sd
-        wphi = phi * q[:, None]
-        gram = wphi.T @ phi + torch.diag(problem.ridge)
+    gram = _weighted_gram(problem.data, q)  # r and Φ' are centred under q
+    if problem.n_free > 0:
         # least squares on the (possibly rank-deficient, e.g. collinear) Gram matrix
-        theta0 = torch.linalg.pinv(gram, hermitian=True) @ (wphi.T @ problem.r)
+        normal = gram[1:, 1:] + torch.diag(problem.ridge)
+        theta0 = torch.linalg.pinv(normal, hermitian=True) @ gram[1:, 0]
     else:
-        theta0 = problem.r.new_zeros(0)
-    residual = problem.advantage(theta0)
+        theta0 = gram.new_zeros(0)
+    residual = problem.advantage(theta0)  # explicitly: the Gram form cancels near zero
     spread = float(torch.sqrt(q @ (residual - q @ residual) ** 2))
     return theta0, spread
 
 
-def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
+def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, stall_ratio=None):
     epsilon = problem.epsilon
 
     def is_done(x: torch.Tensor, grad: torch.Tensor) -> bool:
@@ -247,10 +285,12 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
     return minimize_newton(
         problem.dual, x0, positive, is_done, max_iter=max_iter, derivatives=problem.derivatives,
         flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
+        stall_ratio=stall_ratio,
     )  # fmt: skip
 
 
 _SUBSAMPLE = 20_000  # warm-start size for large N
+_SUBSAMPLED_HESSIAN_ESS = 2_000  # effective sample size on the subset for a subsampled Hessian
 
 
 def solve_creps(
@@ -289,7 +329,8 @@ def solve_creps(
     out_dtype = returns.dtype if returns.is_floating_point() else torch.float64
     r64 = check_returns(returns)
     epsilon = check_epsilon(epsilon)
-    phi64 = check_features(features, r64.shape[0]).to(r64.device)
+    phi64, lo, hi = check_features_with_range(features, r64.shape[0])
+    phi64, lo, hi = phi64.to(r64.device), lo.to(r64.device), hi.to(r64.device)
     ridge = float(ridge)
     if not math.isfinite(ridge) or ridge < 0:
         raise ValueError(f"ridge must be finite and >= 0, got {ridge}")
@@ -300,70 +341,72 @@ def solve_creps(
         # every (n // 20,000)-th sample: deterministic, free (a view), and it covers the whole
         # buffer evenly when samples are ordered by iteration
         index = slice(None, None, n // _SUBSAMPLE)
-    problem, scale = _standardise(r64, phi64, log_q, epsilon, ridge, index)
+    problem, units = _standardise(r64, phi64, log_q, epsilon, ridge, index, (lo, hi))
 
     start = problem if index is None else problem.subsample(index)
     theta0, spread = _least_squares_start(start)
-    iterations = 0
+    iterations, outcome = 0, None
     if index is None and spread <= 1e-12 and ridge == 0.0:
         # Returns equal, or explained exactly by V(s): every distribution with the right context
         # marginal has the same expected return, so p = q (KL = 0) and the bound is inactive.
         x = torch.cat([r64.new_zeros(1), theta0])
-        done = True
     else:
         x = torch.cat([r64.new_tensor([max(spread / math.sqrt(2.0 * epsilon), 1e-6)]), theta0])
         if index is not None:
             warm = _newton(start, x, max_iter)
             x, iterations = warm.x, warm.iterations
             x[0] = x[0].clamp_min(1e-6)
-        outcome = _newton(problem, x, max_iter)
-        x, done = outcome.x, outcome.done
-        iterations += outcome.iterations
-    return _result(problem, scale, x, r64, phi64, ridge, iterations, done, out_dtype)
+            p_sub = torch.softmax(start.advantage(x[1:]) / x[0] + start.log_q, 0)
+            if problem.n_free > 0 and float(1.0 / (p_sub @ p_sub)) >= _SUBSAMPLED_HESSIAN_ESS:
+                # Subsampled Newton: exact gradient on all samples, Hessian on the subset, at a
+                # fraction of the cost of the full weighted Gram matrix. Its relative error
+                # ~ (F/ESS)^1/2 makes convergence linear; exact Newton takes over as soon as an
+                # iteration shrinks the gradient by less than 10x.
+                fast = replace(problem, hessian_rows=index, hessian_data=start.data)
+                outcome = _newton(fast, x, max_iter, stall_ratio=0.1)
+                x, iterations = outcome.x, iterations + outcome.iterations
+        if outcome is None or not outcome.done:
+            outcome = _newton(problem, x, max_iter)
+            x, iterations = outcome.x, iterations + outcome.iterations
+    return _result(problem, units, x, outcome, r64, phi64, ridge, iterations, out_dtype)
 
 
-def _result(problem, scale, x, r64, phi64, ridge, iterations, done, out_dtype) -> DualResult:
+def _result(problem, units, x, outcome, r64, phi64, ridge, iterations, out_dtype) -> DualResult:
+    """Weights, KL and feature error at the standardised solution ``x``, in original units."""
     epsilon = problem.epsilon
     eta_std, theta_std = float(x[0]), x[1:]
-    q = torch.exp(problem.log_q)
-    if eta_std == 0.0:
-        p, kl = q.clone(), 0.0
+    theta = units.theta(theta_std)
+    if outcome is None:  # the bound is inactive (ρ = 0): p = q, g is its η → 0 limit
+        p, kl = torch.exp(problem.log_q), 0.0
+        feat_err_std = torch.zeros_like(theta_std)  # E_q[Φ'] = 0 by construction
+        dual_value = float((r64 - phi64 @ theta)[p > 0].max()) + float(theta @ (p @ phi64))
     else:
         log_p = torch.log_softmax(problem.advantage(theta_std) / eta_std + problem.log_q, 0)
         p = torch.exp(log_p)
         # Σ p (log p − log q) with 0·log 0 = 0 where p underflows
         kl = float(torch.where(p > 0, p * (log_p - problem.log_q), 0.0).sum())
-    theta = scale * problem.embed(theta_std)
-    feat_err = float(torch.linalg.vector_norm(problem.phi_hat - p @ phi64))
-    # optimality of θ in standardised units: (φ̂ − Σ p φ + 2ρθ)_j / sd_j (= feature error if ρ = 0)
-    theta_residual = problem.phi_hat - p @ phi64 + 2.0 * ridge * theta
-    feat_err_std = (
-        float((theta_residual[problem.keep] / problem.sd).abs().max())
-        if bool(problem.keep.any())
-        else 0.0
-    )
+        # Newton's last gradient in θ' is the optimality residual −E_p[Φ'] + 2ρ'θ' of the
+        # feature constraints, in units of the column spreads
+        feat_err_std = outcome.grad[1:]
+        dual_value = units.scale * float(outcome.value) + units.shift  # g = s·g' + c
+    mean_std = 2.0 * problem.ridge * theta_std - feat_err_std  # E_p[Φ']: (E_p[φ] − φ̂) / sd
+    feat_err = float(torch.linalg.vector_norm(units.sd * mean_std))
+    feat_err_max = float(feat_err_std.abs().max()) if problem.n_free else 0.0
     inactive = kl <= epsilon * (1 + KL_TOL) and eta_std < _ETA_FLOOR * 10
     converged = (abs(kl - epsilon) <= KL_TOL * epsilon or inactive) and (
-        feat_err_std <= _FEATURE_TOL
+        feat_err_max <= _FEATURE_TOL
     )
     if not converged:
+        done = outcome is not None and outcome.done
         warnings.warn(
             f"REPS dual did not converge: KL = {kl:.6g} for epsilon = {epsilon:.6g}, feature "
             f"error = {feat_err:.3g} after {iterations} iterations (done={done})",
             ConvergenceWarning,
             stacklevel=3,
         )
-    eta = eta_std * scale
-    v = phi64 @ theta
-    if eta > 0:
-        lse = float(torch.logsumexp((r64 - v) / eta + problem.log_q, 0))
-        dual_value = eta * epsilon + float(theta @ problem.phi_hat) + eta * lse
-    else:  # η → 0 limit of the dual: max over the support of q
-        dual_value = float(theta @ problem.phi_hat) + float((r64 - v)[q > 0].max())
-    dual_value += ridge * float(theta @ theta)
     return DualResult(
         weights=p.to(out_dtype),
-        eta=eta,
+        eta=eta_std * units.scale,
         theta=theta,
         kl=kl,
         feature_error=feat_err,
