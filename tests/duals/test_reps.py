@@ -16,7 +16,9 @@ from torch.testing import assert_close
 
 from torchreps import ConvergenceWarning
 from torchreps.duals import KL_TOL, creps_dual, reps_dual, solve_creps, solve_reps
-from torchreps.duals.reps import _standardise
+from torchreps.duals import reps as reps_module
+from torchreps.duals._checks import column_range_of, column_sums
+from torchreps.duals.reps import _Problem, _standardise
 
 
 def _problem(n: int, n_features: int, seed: int):
@@ -170,6 +172,84 @@ def test_closed_form_hessian_equals_autograd_hessian():
     assert_close(problem.hessian(x), torch.func.hessian(problem.dual)(x), rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("n_features", [0, 1, 4])  # none (episodic), a constant only, contextual
+def test_fused_derivatives_equal_autograd_of_the_dual(weighted, n_features):
+    returns, phi = _problem(300, max(n_features, 1), seed=11)
+    phi = phi[:, :n_features]
+    g = torch.Generator().manual_seed(12)
+    log_q = (
+        torch.log_softmax(torch.randn(300, generator=g, dtype=torch.float64), 0)
+        if weighted
+        else torch.full((300,), -math.log(300), dtype=torch.float64)
+    )
+    problem, _ = _standardise(returns, phi, log_q, 0.4, 0.01, None)
+    assert problem.uniform == (not weighted)
+    x = torch.cat([torch.tensor([0.6]), 0.3 * torch.randn(problem.n_free, generator=g)]).double()
+    value, grad, hess = problem.derivatives(x)
+    assert_close(value, problem.dual(x), rtol=1e-13, atol=1e-13)
+    assert_close(grad, torch.func.grad(problem.dual)(x), rtol=1e-11, atol=1e-13)
+    assert_close(hess, torch.func.hessian(problem.dual)(x), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("n", [1_000, 100_000])
+def test_autograd_and_fused_derivatives_reach_the_same_solution(n):
+    returns, phi = _problem(n, 4, seed=13)
+    fused = solve_creps(returns, phi, 0.3)
+    reference = solve_creps(returns, phi, 0.3, derivatives="autograd")
+    assert fused.converged and reference.converged
+    assert abs(fused.eta - reference.eta) <= 1e-10 * reference.eta
+    assert_close(fused.weights, reference.weights, rtol=1e-9, atol=1e-15)
+    assert_close(fused.theta, reference.theta, rtol=1e-8, atol=1e-10)
+
+
+def test_subsampled_newton_reaches_the_exact_newton_solution(monkeypatch):
+    returns, phi = _problem(200_000, 4, seed=14)
+    subsampled_calls = []
+    derivatives = _Problem.derivatives
+
+    def spy(self, x):
+        subsampled_calls.append(self.hessian_rows is not None)
+        return derivatives(self, x)
+
+    monkeypatch.setattr(_Problem, "derivatives", spy)
+    fast = solve_creps(returns, phi, 0.5)
+    assert any(subsampled_calls)  # the subsampled path ran
+    monkeypatch.setattr(reps_module, "_SUBSAMPLED_HESSIAN_ESS", math.inf)
+    subsampled_calls.clear()
+    exact = solve_creps(returns, phi, 0.5)
+    assert not any(subsampled_calls)
+    assert fast.converged and exact.converged
+    assert abs(fast.eta - exact.eta) <= 1e-9 * exact.eta
+    assert_close(fast.weights, exact.weights, rtol=1e-8, atol=1e-16)
+
+
+def test_feature_seen_only_outside_the_warm_start_subset():
+    """A column that is zero on every strided warm-start row still gets its constraint met."""
+    n = 100_000
+    returns, phi = _problem(n, 3, seed=15)
+    rare = torch.zeros(n, 1, dtype=torch.float64)
+    rare[1:400:5] = 1.0  # rows 1, 6, 11, ...: never on the stride-5 subset 0, 5, 10, ...
+    phi = torch.cat([phi, rare], 1)
+    returns = returns + 0.5 * rare[:, 0]
+    res = solve_creps(returns, phi, 0.5)
+    assert res.converged and abs(res.kl - 0.5) <= KL_TOL * 0.5
+    assert_close(res.weights @ phi, phi.mean(0), atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("shape", [(5, 3), (8191, 2), (8192, 3), (100_003, 4), (20_000, 0)])
+def test_blocked_column_reductions_equal_torch(shape):
+    x = torch.randn(*shape, dtype=torch.float64, generator=torch.Generator().manual_seed(16))
+    lo, hi = column_range_of(x)
+    assert torch.equal(lo, x.amin(0)) and torch.equal(hi, x.amax(0))
+    assert_close(column_sums(x), x.sum(0), rtol=1e-12, atol=1e-9)
+    if shape[1]:
+        for row in (0, shape[0] - 1):  # in a block and in the remainder rows
+            y = x.clone()
+            y[row, -1] = float("nan")
+            assert torch.isnan(column_range_of(y)[1][-1]) and torch.isnan(column_range_of(y)[0][-1])
+
+
 def test_float32_inputs_give_float32_weights():
     returns, phi = _problem(100, 3, seed=6)
     res = solve_creps(returns.float(), phi.float(), 0.5)
@@ -203,6 +283,7 @@ def test_ridge_shrinks_theta():
         ({"sample_weights": torch.tensor([1.0, -1.0, 1.0])}, "sample_weights"),
         ({"sample_weights": torch.ones(2)}, "sample_weights"),
         ({"ridge": -1.0}, "ridge"),
+        ({"derivatives": "numeric"}, "derivatives"),
     ],
 )
 def test_bad_input_names_the_argument(kwargs, match):

@@ -109,6 +109,7 @@ class _Problem:
     ridge: torch.Tensor  # ρ' in standardised units, `F'`
     hessian_rows: slice | None = None  # estimate the Hessian on these rows only (large N) ...
     hessian_data: torch.Tensor | None = None  # ... whose data are these (a contiguous copy)
+    autograd: bool = False  # gradient by torch.autograd of :meth:`dual` (the reference path)
 
     @property
     def n_free(self) -> int:
@@ -136,6 +137,8 @@ class _Problem:
         ∂z/∂x = −[r, Φ'] M with M = [c/η², [0; I]/η], i.e. η·Mᵀ Cov_p([r, Φ']) M + diag(0, 2ρ').
         ``tests/duals`` checks all three against autograd of :meth:`dual`.
         """
+        if self.autograd:
+            return self._autograd_derivatives(x)
         eta, theta = x[0], x[1:]
         episodic = self.n_free == 0
         c = None if episodic else self._coefficients(theta)
@@ -174,9 +177,18 @@ class _Problem:
         hess.diagonal()[1:] += 2.0 * self.ridge
         return value, grad, hess
 
+    def _autograd_derivatives(self, x: torch.Tensor):
+        """Value and gradient by reverse-mode autograd of :meth:`dual`; the closed-form Hessian."""
+        z = x.detach().requires_grad_(True)
+        with torch.enable_grad():
+            value = self.dual(z)
+            (grad,) = torch.autograd.grad(value, z)
+        hess = replace(self, autograd=False).derivatives(x)[2]
+        return value.detach(), grad, hess
+
     def hessian(self, x: torch.Tensor) -> torch.Tensor:
         """The exact Hessian of g' at ``x`` (see :meth:`derivatives`)."""
-        return _Problem.derivatives(replace(self, hessian_rows=None), x)[2]
+        return replace(self, hessian_rows=None, autograd=False).derivatives(x)[2]
 
     def subsample(self, index: slice) -> _Problem:
         """The dual of the rows ``index`` alone (q renormalised and Φ' re-centred there; the
@@ -185,7 +197,7 @@ class _Problem:
         log_q = log_q - torch.logsumexp(log_q, 0)
         data = self.data[index].contiguous()
         data -= torch.exp(log_q) @ data  # centred on the subset: its own context constraint
-        return _Problem(data, log_q, self.uniform, self.epsilon, self.ridge)
+        return _Problem(data, log_q, self.uniform, self.epsilon, self.ridge, autograd=self.autograd)
 
 
 def _weighted_gram(data: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
@@ -300,13 +312,16 @@ def solve_creps(
     sample_weights: torch.Tensor | None = None,
     ridge: float = 0.0,
     max_iter: int = 100,
+    derivatives: str = "fused",
 ) -> DualResult:
     """Solve the contextual REPS dual (Eq. 5) for η and θ and return the new sample weights.
 
-    For N > 80,000 the Newton iteration on all samples starts from the exact solution of the same
-    dual on an evenly strided subset of about 20,000 samples, which leaves one or two full-size
-    Newton steps (quadratic convergence from a point a few per cent off). The answer is the full
-    problem's.
+    Damped Newton with a line search on the standardised dual; each iteration costs one product
+    of the `N x (1 + F)` standardised data with a vector, one vector-matrix product and one
+    weighted Gram matrix. For N > 80,000 it starts from the exact solution of the same dual on
+    an evenly strided subset of about 20,000 samples, and then takes subsampled Newton steps
+    (exact gradient on all samples, Hessian on the subset) while they shrink the gradient at
+    least tenfold, exact Newton steps after that. The answer is always the full problem's.
 
     Args:
         returns: R_i, `N` (any float dtype; float64 inside).
@@ -315,6 +330,10 @@ def solve_creps(
         sample_weights: q_i ≥ 0, `N`; uniform when ``None``.
         ridge: ρ ≥ 0 of an optional penalty ρ‖θ‖² for ill-conditioned features.
         max_iter: Newton iteration limit.
+        derivatives: ``"fused"`` (value, gradient and Hessian in closed form from the same two
+            passes over the samples) or ``"autograd"`` (value and gradient by reverse-mode
+            autograd of the dual, closed-form Hessian): the reference path, slower by a few
+            passes per iteration; both reach the same solution (tested to 1e-10).
 
     Returns:
         :class:`DualResult` with ``weights`` p_i (`N`, in the dtype of ``returns``), ``eta``,
@@ -324,8 +343,11 @@ def solve_creps(
         explained exactly by V(s)) the weights equal q, KL = 0, η = 0 and ``converged`` is true.
 
     Raises:
-        ValueError: on NaN/inf returns or features, ε ≤ 0, mismatched shapes or N = 0.
+        ValueError: on NaN/inf returns or features, ε ≤ 0, mismatched shapes, N = 0 or an
+            unknown ``derivatives``.
     """
+    if derivatives not in ("fused", "autograd"):
+        raise ValueError(f"derivatives must be 'fused' or 'autograd', got {derivatives!r}")
     out_dtype = returns.dtype if returns.is_floating_point() else torch.float64
     r64 = check_returns(returns)
     epsilon = check_epsilon(epsilon)
@@ -342,6 +364,7 @@ def solve_creps(
         # buffer evenly when samples are ordered by iteration
         index = slice(None, None, n // _SUBSAMPLE)
     problem, units = _standardise(r64, phi64, log_q, epsilon, ridge, index, (lo, hi))
+    problem = replace(problem, autograd=derivatives == "autograd")
 
     start = problem if index is None else problem.subsample(index)
     theta0, spread = _least_squares_start(start)
@@ -421,6 +444,7 @@ def solve_reps(
     epsilon: float,
     sample_weights: torch.Tensor | None = None,
     max_iter: int = 100,
+    derivatives: str = "fused",
 ) -> DualResult:
     """Solve the episodic REPS dual g(η) = η ε + η log Σ_i q_i exp(R_i / η).
 
@@ -430,4 +454,7 @@ def solve_reps(
     features = torch.zeros(r.shape[0] if r.ndim == 1 else 0, 0, dtype=torch.float64)
     if r.ndim != 1:
         check_returns(r)  # raises the shape error
-    return solve_creps(r, features.to(r.device), epsilon, sample_weights, max_iter=max_iter)
+    return solve_creps(
+        r, features.to(r.device), epsilon, sample_weights, max_iter=max_iter,
+        derivatives=derivatives,
+    )  # fmt: skip
