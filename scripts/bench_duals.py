@@ -101,12 +101,16 @@ def scipy_creps(
     return float(eta), kl
 
 
-def best_time(fn, args: tuple, repeats: int):
+def best_time(fn, args: tuple, repeats: int, budget: float = math.inf):
+    """Best wall time of ``repeats`` calls and the last output; a call that takes longer than
+    ``budget`` seconds (a capped baseline) is not repeated."""
     best, out = math.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
         out = fn(*args)
         best = min(best, time.perf_counter() - t0)
+        if best >= budget:
+            break
     return best, out
 
 
@@ -129,7 +133,9 @@ def main(args: Args) -> None:
                     warnings.simplefilter("ignore")
                     t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
                 baseline_args = (returns.numpy(), phi.numpy(), args.epsilon, args.scipy_budget)
-                t_scipy, (_, kl_scipy) = best_time(scipy_creps, baseline_args, reps)
+                t_scipy, (_, kl_scipy) = best_time(
+                    scipy_creps, baseline_args, reps, budget=args.scipy_budget
+                )
                 err_ours = abs(res.kl - args.epsilon) / args.epsilon
                 err_scipy = abs(kl_scipy - args.epsilon) / args.epsilon
                 speedup = t_scipy / t_ours

@@ -204,7 +204,7 @@ def test_autograd_and_fused_derivatives_reach_the_same_solution(n):
 
 
 def test_subsampled_newton_reaches_the_exact_newton_solution(monkeypatch):
-    returns, phi = _problem(200_000, 4, seed=14)
+    returns, phi = _problem(400_000, 4, seed=14)
     subsampled_calls = []
     derivatives = _Problem.derivatives
 

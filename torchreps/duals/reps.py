@@ -9,10 +9,13 @@ whose gradient is exactly the constraint violation: ∂g/∂η = ε − KL(p || 
 ∂g/∂θ = φ̂ − Σ_i p_i φ(s_i), with p_i ∝ q_i exp((R_i − θᵀφ(s_i)) / η). Episodic REPS is the
 special case without features.
 
-The solver works on an exactly equivalent, well-scaled problem: returns are shifted and divided by
-their spread s (g scales with s, η and θ with s, and g is invariant to shifts of R), and features
-are centred and scaled column-wise (a constant added to V = θᵀφ leaves g unchanged). It then runs
-damped Newton (:func:`~torchreps.duals._newton.minimize_newton`) to a KL gap of 1e-7·ε.
+The solver works on an exactly equivalent, well-scaled problem (:class:`_Problem`): returns are
+shifted by their mean and divided by their spread s (g shifts with R, and η, θ and g − E_q[R]
+scale with s), feature columns are centred at φ̂ and divided by their spreads, constant columns
+are dropped. It then runs damped Newton (:func:`~torchreps.duals._newton.minimize_newton`) to a KL
+gap of 1e-7·ε, with value, gradient and Hessian of each iterate from two passes over one
+standardised data matrix (``derivatives="autograd"`` takes the gradient from torch.autograd
+instead, the reference the closed forms are tested against).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import torch
 
@@ -140,42 +144,62 @@ class _Problem:
         if self.autograd:
             return self._autograd_derivatives(x)
         eta, theta = x[0], x[1:]
-        episodic = self.n_free == 0
-        c = None if episodic else self._coefficients(theta)
-        a = self.data[:, 0] if episodic else self.data @ c
-        z = a / eta
+        if self.n_free == 0:
+            return self._episodic_derivatives(eta)
+        c = self._coefficients(theta)
+        z = self.data @ (c / eta)  # a/η
         if not self.uniform:
             z += self.log_q
         z_max = z.max()
-        p = z.sub_(z_max).exp_()  # unnormalised weights, in place
-        total = p.sum()
-        p /= total
+        e = z.sub_(z_max).exp_()  # unnormalised weights, in place
+        total = e.sum()
         lse = z_max + torch.log(total)
         if self.uniform:
             lse = lse + self.log_q[0]
-        if episodic:  # one unknown: ∂²g'/∂η² = Var_p(r)/η³
-            mean = p @ a
-            variance = p @ (a * a) - mean**2
-            value = eta * (self.epsilon + lse)
-            grad = (self.epsilon + lse - mean / eta).reshape(1)
-            return value, grad, (variance / eta**3).reshape(1, 1)
-        m = p @ self.data
+        m = (e @ self.data) / total  # E_p[[r, Φ']]
         value = eta * (self.epsilon + lse) + (self.ridge * theta**2).sum()
         grad_eta = self.epsilon + lse - (m @ c) / eta
         grad = torch.cat([grad_eta[None], 2.0 * self.ridge * theta - m[1:]])
-        if self.hessian_rows is not None:  # subsampled Newton: p renormalised on the subset
-            p = p[self.hessian_rows]
-            p = p / p.sum()
-            data = self.hessian_data
-            m = p @ data
-        else:
-            data = self.data
-        cov = _weighted_gram(data, p) - torch.outer(m, m)  # Cov_p([r, Φ'])
+        if self.hessian_rows is None:
+            cov = _weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
+        else:  # subsampled Newton: p renormalised on the subset
+            e = e[self.hessian_rows]
+            total = e.sum()
+            m = (e @ self.hessian_data) / total
+            cov = _weighted_gram(self.hessian_data, e) / total - torch.outer(m, m)
         jac = torch.eye(self.n_free + 1, dtype=x.dtype, device=x.device) / eta
         jac[:, 0] = c / eta**2
         hess = eta * (jac.T @ cov @ jac)
         hess.diagonal()[1:] += 2.0 * self.ridge
         return value, grad, hess
+
+    def _episodic_derivatives(self, eta: torch.Tensor):
+        """One unknown: ∂g'/∂η = ε + LSE − E_p[r]/η and ∂²g'/∂η² = Var_p(r)/η³."""
+        r = self.data[:, 0]
+        if self.uniform:  # max_i r_i/η is known: shift and scale in one pass
+            z_max = self.r_max / eta
+            e = torch.addcmul(-z_max, r, 1.0 / eta).exp_()
+        else:
+            z = r / eta + self.log_q
+            z_max = z.max()
+            e = z.sub_(z_max).exp_()
+        total = e.sum()
+        lse = z_max + torch.log(total)
+        if self.uniform:
+            lse = lse + self.log_q[0]
+        mean = (e @ r) / total
+        variance = (e @ self.r_squared) / total - mean**2
+        value = eta * (self.epsilon + lse)
+        grad = (self.epsilon + lse - mean / eta).reshape(1)
+        return value, grad, (variance / eta**3).reshape(1, 1)
+
+    @cached_property
+    def r_max(self) -> torch.Tensor:
+        return self.data[:, 0].max()
+
+    @cached_property
+    def r_squared(self) -> torch.Tensor:
+        return self.data[:, 0] ** 2
 
     def _autograd_derivatives(self, x: torch.Tensor):
         """Value and gradient by reverse-mode autograd of :meth:`dual`; the closed-form Hessian."""
@@ -302,7 +326,8 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, stall_ratio=None
 
 
 _SUBSAMPLE = 20_000  # warm-start size for large N
-_SUBSAMPLED_HESSIAN_ESS = 2_000  # effective sample size on the subset for a subsampled Hessian
+_HESSIAN_ROWS = 100_000  # rows of the subsampled Hessian (for N ≥ 200,000)
+_SUBSAMPLED_HESSIAN_ESS = 2_000  # least effective sample size of p on the warm-start subset
 
 
 def solve_creps(
@@ -319,9 +344,10 @@ def solve_creps(
     Damped Newton with a line search on the standardised dual; each iteration costs one product
     of the `N x (1 + F)` standardised data with a vector, one vector-matrix product and one
     weighted Gram matrix. For N > 80,000 it starts from the exact solution of the same dual on
-    an evenly strided subset of about 20,000 samples, and then takes subsampled Newton steps
-    (exact gradient on all samples, Hessian on the subset) while they shrink the gradient at
-    least tenfold, exact Newton steps after that. The answer is always the full problem's.
+    an evenly strided subset of about 20,000 samples; for N ≥ 200,000 it then takes subsampled
+    Newton steps (exact gradient on all samples, Hessian on a strided 100,000) while they shrink
+    the gradient at least tenfold, exact Newton steps after that. The answer is always the full
+    problem's.
 
     Args:
         returns: R_i, `N` (any float dtype; float64 inside).
@@ -380,12 +406,15 @@ def solve_creps(
             x, iterations = warm.x, warm.iterations
             x[0] = x[0].clamp_min(1e-6)
             p_sub = torch.softmax(start.advantage(x[1:]) / x[0] + start.log_q, 0)
-            if problem.n_free > 0 and float(1.0 / (p_sub @ p_sub)) >= _SUBSAMPLED_HESSIAN_ESS:
+            ess = float(1.0 / (p_sub @ p_sub))
+            if problem.n_free > 0 and n >= 2 * _HESSIAN_ROWS and ess >= _SUBSAMPLED_HESSIAN_ESS:
                 # Subsampled Newton: exact gradient on all samples, Hessian on the subset, at a
                 # fraction of the cost of the full weighted Gram matrix. Its relative error
                 # ~ (F/ESS)^1/2 makes convergence linear; exact Newton takes over as soon as an
                 # iteration shrinks the gradient by less than 10x.
-                fast = replace(problem, hessian_rows=index, hessian_data=start.data)
+                rows = slice(None, None, n // _HESSIAN_ROWS)
+                sub = problem.data[rows].contiguous()
+                fast = replace(problem, hessian_rows=rows, hessian_data=sub)
                 outcome = _newton(fast, x, max_iter, stall_ratio=0.1)
                 x, iterations = outcome.x, iterations + outcome.iterations
         if outcome is None or not outcome.done:
