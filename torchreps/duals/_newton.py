@@ -43,12 +43,19 @@ def _newton_direction(hess: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
 
     Eigenvalues below 1e-12 of the largest are raised to that floor (a Levenberg-type
     regularisation that only acts on directions in which the dual is flat, e.g. collinear
-    features), so the direction is always defined and a descent direction.
+    features), so the direction is always defined and a descent direction. A well-conditioned H
+    (Cholesky pivots within 1e-10 of each other, so no eigenvalue is near the floor) is solved
+    by its Cholesky factor, several times cheaper than the eigendecomposition.
     """
     if hess.shape[0] == 1:  # one unknown: the same floor without a decomposition
         h = hess[0]
         return -grad / torch.maximum(h, (h.abs() * 1e-12).clamp_min(1e-150))
     hess = 0.5 * (hess + hess.T)
+    factor, info = torch.linalg.cholesky_ex(hess)
+    if int(info) == 0:
+        pivots = factor.diagonal() ** 2
+        if float(pivots.min()) > 1e-10 * float(pivots.max()):
+            return -torch.cholesky_solve(grad[:, None], factor)[:, 0]
     evals, evecs = torch.linalg.eigh(hess)
     floor = (evals.abs().max() * 1e-12).clamp_min(1e-150)  # keeps d finite
     evals = evals.clamp_min(floor)

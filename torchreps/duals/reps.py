@@ -119,6 +119,14 @@ class _Problem:
     def n_free(self) -> int:
         return self.data.shape[1] - 1
 
+    @cached_property
+    def _log_q0(self) -> float:
+        return float(self.log_q[0])  # the constant log q_i of a uniform problem
+
+    @cached_property
+    def _ridged(self) -> bool:
+        return bool((self.ridge != 0).any())
+
     def _coefficients(self, theta: torch.Tensor) -> torch.Tensor:
         return torch.cat([theta.new_ones(1), -theta])
 
@@ -155,11 +163,14 @@ class _Problem:
         total = e.sum()
         lse = z_max + torch.log(total)
         if self.uniform:
-            lse = lse + self.log_q[0]
+            lse = lse + self._log_q0
         m = (e @ self.data) / total  # E_p[[r, Φ']]
-        value = eta * (self.epsilon + lse) + (self.ridge * theta**2).sum()
+        value = eta * (self.epsilon + lse)
         grad_eta = self.epsilon + lse - (m @ c) / eta
-        grad = torch.cat([grad_eta[None], 2.0 * self.ridge * theta - m[1:]])
+        grad = torch.cat([grad_eta[None], -m[1:]])
+        if self._ridged:
+            value = value + (self.ridge * theta**2).sum()
+            grad[1:] += 2.0 * self.ridge * theta
         if self.hessian_rows is None:
             cov = _weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
         else:  # subsampled Newton: p renormalised on the subset
@@ -170,7 +181,8 @@ class _Problem:
         jac = torch.eye(self.n_free + 1, dtype=x.dtype, device=x.device) / eta
         jac[:, 0] = c / eta**2
         hess = eta * (jac.T @ cov @ jac)
-        hess.diagonal()[1:] += 2.0 * self.ridge
+        if self._ridged:
+            hess.diagonal()[1:] += 2.0 * self.ridge
         return value, grad, hess
 
     def _episodic_derivatives(self, eta: torch.Tensor):
@@ -186,7 +198,7 @@ class _Problem:
         total = e.sum()
         lse = z_max + torch.log(total)
         if self.uniform:
-            lse = lse + self.log_q[0]
+            lse = lse + self._log_q0
         mean = (e @ r) / total
         variance = (e @ self.r_squared) / total - mean**2
         value = eta * (self.epsilon + lse)
@@ -295,9 +307,13 @@ def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, float]:
     q = torch.exp(problem.log_q)
     gram = _weighted_gram(problem.data, q)  # r and Φ' are centred under q
     if problem.n_free > 0:
-        # least squares on the (possibly rank-deficient, e.g. collinear) Gram matrix
         normal = gram[1:, 1:] + torch.diag(problem.ridge)
-        theta0 = torch.linalg.pinv(normal, hermitian=True) @ gram[1:, 0]
+        factor, info = torch.linalg.cholesky_ex(normal)
+        pivots = factor.diagonal() ** 2
+        if int(info) == 0 and float(pivots.min()) > 1e-10 * float(pivots.max()):
+            theta0 = torch.cholesky_solve(gram[1:, :1], factor)[:, 0]
+        else:  # rank-deficient (e.g. collinear features): minimum-norm least squares
+            theta0 = torch.linalg.pinv(normal, hermitian=True) @ gram[1:, 0]
     else:
         theta0 = gram.new_zeros(0)
     residual = problem.advantage(theta0)  # explicitly: the Gram form cancels near zero
