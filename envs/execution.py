@@ -114,6 +114,9 @@ class Executor:
         check_limits: check position / velocity limits before simulating.
         limit_tol: tolerance of the limit checks (rad, rad/s).
         arm_prefix: name prefix of the arm's actuators (``MjSpec.attach(..., prefix=...)``).
+        state_limit: an episode whose ``|qpos|``, ``|qvel|`` or ``|act|`` exceeds this
+            (or is not finite) counts as diverged (MuJoCo itself only resets above
+            ``mjMAXVAL`` = 1e10, and only at the start of a step).
 
     Attributes:
         arm_ctrl_idx: the 14 ``ctrl`` indices of ``[q_des, qd_des]``.
@@ -130,6 +133,7 @@ class Executor:
         check_limits: bool = True,
         limit_tol: float = 1e-9,
         arm_prefix: str = "",
+        state_limit: float = 1e6,
     ):
         if not isinstance(model, mujoco.MjModel):
             raise TypeError(f"model: expected a mujoco.MjModel, got {type(model).__name__}")
@@ -139,10 +143,15 @@ class Executor:
             raise ValueError(f"substeps: expected an int >= 1, got {substeps!r}")
         if limit_tol < 0:
             raise ValueError(f"limit_tol: expected >= 0, got {limit_tol!r}")
+        if not 0 < state_limit <= mujoco.mjMAXVAL:
+            raise ValueError(
+                f"state_limit: expected 0 < state_limit <= mjMAXVAL (1e10), got {state_limit!r}"
+            )
         self.model = model
         self.substeps = substeps
         self.check_limits = check_limits
         self.limit_tol = float(limit_tol)
+        self.state_limit = float(state_limit)
         self.dt = substeps * float(model.opt.timestep)
         self.arm_ctrl_idx = _arm_actuators(model, arm_prefix)
         self.extra_ctrl_idx = np.setdiff1d(np.arange(model.nu), self.arm_ctrl_idx)
@@ -162,6 +171,12 @@ class Executor:
         d = mujoco.MjData(model)
         self._default_state = np.empty(self.nstate)
         mujoco.mj_getState(model, d, self._default_state, _FULL)
+        # What a reset in the first physics step leaves behind: MuJoCo's instability check
+        # (mj_checkPos/Vel/Acc) calls mj_resetData (model defaults, ctrl = 0) and finishes
+        # the step from there. Its clock reads h, like a healthy first step from t = 0.
+        mujoco.mj_step(model, d)
+        self._reset_successor = np.empty(self.nstate)
+        mujoco.mj_getState(model, d, self._reset_successor, _FULL)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -240,10 +255,10 @@ class Executor:
         Non-finite desired values count as an infinite violation.
         """
         lo, hi = self.position_limits[:, 0], self.position_limits[:, 1]
-        q_max, q_min = q_des.amax(dim=-2), q_des.amin(dim=-2)  # B x 7 (NaN propagates)
-        qd_max = qd_des.abs().amax(dim=-2)
+        q_min, q_max = torch.aminmax(q_des, dim=-2)  # B x 7 (NaN propagates)
+        qd_min, qd_max = torch.aminmax(qd_des, dim=-2)
         pos_excess = torch.maximum(lo - q_min, q_max - hi).clamp(min=0.0)
-        vel_excess = (qd_max - self.velocity_limits).clamp(min=0.0)
+        vel_excess = (torch.maximum(-qd_min, qd_max) - self.velocity_limits).clamp(min=0.0)
         pos_excess = pos_excess.nan_to_num(nan=float("inf")).amax(dim=-1)
         vel_excess = vel_excess.nan_to_num(nan=float("inf")).amax(dim=-1)
         return pos_excess, vel_excess
@@ -256,34 +271,45 @@ class Executor:
         ``nstep = (T − 1) substeps + 1``; step ``i`` targets the desired state at its end time
         ``(i + 1) h`` (linear interpolation; the last sample is held for the extra step).
         """
+        q_des, qd_des = _as_f64(q_des, "q_des"), _as_f64(qd_des, "qd_des")
         b, t, _ = q_des.shape
         s = self.substeps
         nstep = (t - 1) * s + 1
-        ctrl = np.zeros((b, nstep, self.model.nu))
+        n_extra = self.extra_ctrl_idx.size
+        ctrl = np.empty((b, nstep, self.model.nu))
+        ctrl_t = torch.from_numpy(ctrl)  # torch copies into the numpy buffer: strided, fast
         for part, cols in (
             (q_des, self.arm_ctrl_idx[:_N_ARM]),
             (qd_des, self.arm_ctrl_idx[_N_ARM:]),
         ):
-            x = part.numpy()
-            if s == 1:
-                target = np.concatenate([x[:, 1:], x[:, -1:]], axis=1)
-            else:
-                frac = (np.arange(1, s + 1) / s)[None, None, :, None]
-                lo, hi = x[:, :-1, None], x[:, 1:, None]
-                target = (lo + (hi - lo) * frac).reshape(b, (t - 1) * s, _N_ARM)
-                target = np.concatenate([target, x[:, -1:]], axis=1)
             if np.array_equal(cols, np.arange(cols[0], cols[0] + _N_ARM)):
-                ctrl[..., cols[0] : cols[0] + _N_ARM] = target  # contiguous: a plain slice
+                dst = ctrl_t[..., cols[0] : cols[0] + _N_ARM]  # contiguous: a plain slice
             else:
-                ctrl[..., cols] = target
-        if extra_ctrl is not None:
-            extra = _as_f64(extra_ctrl, "extra_ctrl").numpy()
-            n_extra = self.extra_ctrl_idx.size
-            if extra.shape[-1:] != (n_extra,):
-                raise ValueError(
-                    f"extra_ctrl: expected last dimension {n_extra}, got shape {extra.shape}"
-                )
-            ctrl[..., self.extra_ctrl_idx] = extra
+                dst = None
+            if s == 1:
+                target = part[:, 1:]
+            else:
+                frac = (torch.arange(1, s + 1, dtype=torch.float64) / s)[None, None, :, None]
+                lo, hi = part[:, :-1, None], part[:, 1:, None]
+                target = (lo + (hi - lo) * frac).reshape(b, (t - 1) * s, _N_ARM)
+            if dst is not None:
+                dst[:, :-1] = target
+                dst[:, -1] = part[:, -1]
+            else:
+                ctrl_t[:, :-1, torch.from_numpy(cols)] = target
+                ctrl_t[:, -1, torch.from_numpy(cols)] = part[:, -1]
+        if n_extra:
+            cols = torch.from_numpy(self.extra_ctrl_idx)
+            if extra_ctrl is None:
+                ctrl_t[..., cols] = 0.0
+            else:
+                extra = _as_f64(extra_ctrl, "extra_ctrl")
+                if extra.shape[-1:] != (n_extra,):
+                    raise ValueError(
+                        f"extra_ctrl: expected last dimension {n_extra}, got shape "
+                        f"{tuple(extra.shape)}"
+                    )
+                ctrl_t[..., cols] = extra
         return ctrl
 
     # ------------------------------------------------------------------ run
@@ -351,41 +377,51 @@ class Executor:
         m = self.model
         valid_np = valid.numpy()
         idx = np.flatnonzero(valid_np)
-        states = np.empty((b, t, self.nstate))
-        sensors = np.empty((b, t, m.nsensordata))
-        if idx.size < b:
-            states[~valid_np] = np.nan
-            sensors[~valid_np] = np.nan
-        if idx.size:
-            sub = slice(None) if idx.size == b else idx
-            ctrl = self.controls(q_des[sub], qd_des[sub], _take(extra_ctrl, idx, b))
-            init = np.ascontiguousarray(state0[sub].numpy())
-            st, sd = self._rollout.rollout(m, self._datas, init, ctrl)
-            s = self.substeps
-            states[sub, 0] = init
-            if s == 1:
-                states[sub, 1:] = st[:, : t - 1]
-                # sensordata[i] belongs to the state *before* step i (see module docstring).
-                sensors[sub] = sd
-            else:
-                states[sub, 1:] = st[:, s - 1 : (t - 1) * s : s]
-                sensors[sub] = sd[:, :: s]
+        s = self.substeps
+        init_all = np.ascontiguousarray(state0.numpy())
+        if idx.size == b and s == 1:
+            # Fast path: rollout writes straight into the result. Its state[i] (after step i)
+            # is our row i + 1, so it gets the buffer shifted by one row; the row it writes
+            # after the last step lands on the next episode's row 0, which is overwritten with
+            # the initial states afterwards (the very last one goes to a spare row).
+            ctrl = self.controls(q_des, qd_des, extra_ctrl)
+            flat = np.empty((b * t + 1) * self.nstate)
+            states = flat[: b * t * self.nstate].reshape(b, t, self.nstate)
+            sensors = np.empty((b, t, m.nsensordata))
+            self._rollout.rollout(
+                [m] * b, self._datas, init_all, ctrl, skip_checks=True, nstep=t,
+                state=flat[self.nstate :].reshape(b, t, self.nstate), sensordata=sensors,
+            )  # sensordata[i] belongs to the state before step i: our row i (no shift)
+            states[:, 0] = init_all
+        else:
+            states = np.empty((b, t, self.nstate))
+            sensors = np.empty((b, t, m.nsensordata))
+            if idx.size < b:
+                states[~valid_np] = np.nan
+                sensors[~valid_np] = np.nan
+            if idx.size:
+                sub = slice(None) if idx.size == b else idx
+                ctrl = self.controls(q_des[sub], qd_des[sub], _take(extra_ctrl, idx, b))
+                init = init_all[sub]
+                st, sd = self._rollout.rollout(m, self._datas, init, ctrl)
+                states[sub, 0] = init
+                if s == 1:
+                    states[sub, 1:] = st[:, : t - 1]
+                    sensors[sub] = sd
+                else:
+                    states[sub, 1:] = st[:, s - 1 : (t - 1) * s : s]
+                    sensors[sub] = sd[:, ::s]
 
-        time0 = state0[:, 0].numpy()
+        time0 = init_all[:, 0]
         expected = time0[:, None] + np.arange(t) * self.dt
-        # MuJoCo resets the data when qpos/qvel/qacc blow up, which shows as a clock jump;
-        # non-finite positions or velocities are checked directly as well.
-        bad = ~(np.abs(states[..., 0] - expected) <= 0.25 * m.opt.timestep)
-        phys = states[..., 1 : 1 + m.nq + m.nv]
-        if not np.isfinite(phys.sum()):
-            bad |= ~np.isfinite(phys).all(axis=-1)
+        bad = self._divergence(states, expected)
         bad[~valid_np] = False
         diverged = bad.any(axis=1)
         diverged_at = np.where(diverged, bad.argmax(axis=1), -1)
         if diverged.any():
             warnings.warn(
                 f"{int(diverged.sum())} of {b} episodes diverged (MuJoCo instability); see "
-                "Execution.diverged",
+                "Execution.diverged and Execution.report()",
                 NumericalWarning,
                 stacklevel=2,
             )
@@ -402,14 +438,44 @@ class Executor:
             qpos=qpos_t,
             qvel=qvel_t,
             sensordata=to(sensors),
-            arm_q=qpos_t[..., torch.from_numpy(self.arm_qpos_adr).to(device)],
-            arm_qd=qvel_t[..., torch.from_numpy(self.arm_qvel_adr).to(device)],
+            arm_q=_columns(qpos_t, self.arm_qpos_adr),
+            arm_qd=_columns(qvel_t, self.arm_qvel_adr),
             valid=valid.to(device),
             diverged=to(diverged),
             position_excess=pos_excess.to(device),
             velocity_excess=vel_excess.to(device),
             diverged_at=to(diverged_at.astype(np.int64)),
         )
+
+    def _divergence(self, states: np.ndarray, expected: np.ndarray) -> np.ndarray:
+        """`B x T` bool: rows that show MuJoCo's reaction to an instability, or blow-up.
+
+        MuJoCo's per-step check (``Nan, Inf or huge value in QPOS/QVEL/QACC``, above
+        ``mjMAXVAL``) resets the data to the model defaults (time 0, ctrl 0) and
+        ``mujoco.rollout`` then stops the episode and repeats its last state in the remaining
+        rows. Both show in the clock, which the full physics state includes: a row whose
+        time is not ``t_0 + k dt`` is flagged. The one reset the clock cannot show is one in
+        the very first physics step of an episode starting at t = 0 (its time is h either
+        way); row 1 is flagged when it equals, bit for bit, what such a reset produces.
+        Independently, non-finite or huge (``> state_limit``) positions, velocities or
+        activations are flagged (with ``mjDSBL_AUTORESET`` MuJoCo leaves them in place, and
+        it never checks the state after the last step).
+        """
+        m = self.model
+        bad = ~(np.abs(states[..., 0] - expected) <= 0.25 * m.opt.timestep)
+        if states.shape[1] > 1 and self.substeps == 1:
+            first = states[:, 1]
+            reset = np.all(first == self._reset_successor, axis=-1)
+            # A healthy first step can only land there from the default state itself.
+            reset &= ~np.all(states[:, 0] == self._default_state, axis=-1)
+            bad[:, 1] |= reset
+        phys = states[..., 1 : 1 + m.nq + m.nv + m.na]
+        # One pass over the whole (contiguous) array first; NaN propagates to both.
+        lo, hi = float(states.min()), float(states.max())
+        if not (-self.state_limit <= lo and hi <= self.state_limit):
+            with np.errstate(invalid="ignore"):
+                bad |= ~(np.abs(phys) <= self.state_limit).all(axis=-1)
+        return bad
 
 
 def _arm_actuators(model: mujoco.MjModel, prefix: str) -> np.ndarray:
@@ -435,6 +501,13 @@ def _arm_joints(model: mujoco.MjModel, ctrl_idx: np.ndarray) -> np.ndarray:
     if np.any(model.jnt_type[joints[:_N_ARM]] != int(mujoco.mjtJoint.mjJNT_HINGE)):
         raise ValueError("model: the arm joints must be hinges")
     return np.asarray(joints[:_N_ARM])
+
+
+def _columns(x: Tensor, adr: np.ndarray) -> Tensor:
+    """``x[..., adr]``: a view when the addresses are consecutive (the usual case)."""
+    if np.array_equal(adr, np.arange(adr[0], adr[0] + adr.size)):
+        return x[..., int(adr[0]) : int(adr[0]) + adr.size]
+    return x[..., torch.from_numpy(adr).to(x.device)]
 
 
 def _qpos_size(jnt_type: int) -> int:

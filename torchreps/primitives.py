@@ -155,6 +155,7 @@ class DMP(nn.Module):
             weights = self._check_weights(torch.as_tensor(weights, **kw), "weights")
         self.register_buffer("weights", weights)
         self._build_response_tables()
+        self.register_buffer("unforced_map", self._unforced_map().to(**kw), persistent=False)
 
     def extra_repr(self) -> str:
         return (
@@ -213,10 +214,6 @@ class DMP(nn.Module):
         """``log ψ_j(x) = −h_j (x − c_j)²``; `*S x n_basis`."""
         return (x[..., None] - self.centers).square_().mul_(-self.widths)
 
-    def _kernels(self, t: Tensor, tau_s: Tensor) -> tuple[Tensor, Tensor]:
-        """:func:`_transition` with this DMP's gains."""
-        return _transition(t, self.alpha_z, self.beta_z, tau_s, self._omega_bar_sq)
-
     # ------------------------------------------------------------------ rollout
 
     def trajectory(
@@ -244,6 +241,9 @@ class DMP(nn.Module):
         Returns:
             ``(pos, vel, acc)``, each `*B x T x D` with ``T = n_steps`` (``acc`` is ``None``
             when ``acceleration=False``). Leading dimensions of all arguments are broadcast.
+            The three are views of one `*B x T x k x D` tensor (k = 3, or 2 without
+            accelerations): position and velocity of a time step lie next to each other in
+            memory, as a controller's targets ``[q_des, qd_des]`` do.
         """
         y0 = self._as(start_pos, "start_pos")
         yd0 = self._as(start_vel, "start_vel")
@@ -260,58 +260,143 @@ class DMP(nn.Module):
         batch = torch.broadcast_shapes(
             y0.shape[:-1], yd0.shape[:-1], g.shape[:-1], gd.shape[:-1], tau.shape, v.shape[:-2]
         )
+        k = 3 if acceleration else 2
+        n_t, n_d = self.n_steps, self.n_dofs
 
-        tau_s = (tau * self.duration)[..., None]  # τ in seconds; *B x 1
-        K = self.alpha_z * self.beta_z / tau_s**2
-        D = self.alpha_z / tau_s
-        t = self.times  # T
+        # Everything is computed in normalised time s = t/τ (τ in seconds), where the system
+        # Y'' = −K̄ (Y − r) − D̄ (Y' − r') + f, K̄ = α_z β_z, D̄ = α_z, does not depend on τ;
+        # derivative j is scaled by τ^{-j} at the end. Per sample, the state vectors
+        # X = [g, Δ = y0 − g, V = τ ẏ0, G = τ ġ] (*B x 4 x D) enter linearly.
+        tau_s = tau * self.duration  # *Bτ
+        s = self.times / tau_s[..., None]  # *Bτ x T
+        y0, yd0, g, gd = torch.broadcast_tensors(y0, yd0, g, gd)
+        ts = tau_s[..., None]
+        x_state = torch.stack([g, y0 - g, ts * yd0, ts * gd], dim=-2)
+        # Unforced part = Φ(s) @ Z with the τ-free features Φ (*Bτ x T x 7, see
+        # _unforced_features) and Z = map ⊗ X: *B x 7 x kD (orders k, joints D).
+        phi = self._unforced_features(s)
+        z = torch.einsum("fjm,...md->...fjd", self.unforced_map[:, :k], x_state)
+        z = z.reshape(*z.shape[:-2], k * n_d)
 
-        # --- exact unforced part, as time-dependent coefficients (*B x T) of the start state
-        # and goal. e = y − r, r = g − ġ (T − t) while t <= T (phase 1), r = g after (phase 2).
-        # Phase 1: e = c0 e0 + c1 ė0, ė = −K c1 e0 + (c0 − D c1) ė0 with e0 = y0 − g + ġ T,
-        # ė0 = ẏ0 − ġ. Phase 2 restarts from (e(T), ė(T) + ġ) with the same system.
-        c0, c1 = self._kernels(torch.minimum(t, tau_s), tau_s)
-        c0T, c1T = self._kernels(tau_s, tau_s)
-        c0b, c1b = self._kernels(torch.clamp(t - tau_s, min=0.0), tau_s)
-        moving = t <= tau_s
-        # (e, ė) = Σ coefficient x (e0, ė0, ġ) in each phase.
-        e_e0 = torch.where(moving, c0, c0b * c0T - c1b * K * c1T)
-        e_ed0 = torch.where(moving, c1, c0b * c1T + c1b * (c0T - D * c1T))
-        e_gd = torch.where(moving, torch.zeros_like(c1b), c1b)
-        ed_e0 = torch.where(moving, -K * c1, -K * c1b * c0T + (c0b - D * c1b) * (-K * c1T))
-        ed_ed0 = torch.where(
-            moving, c0 - D * c1, -K * c1b * c1T + (c0b - D * c1b) * (c0T - D * c1T)
-        )
-        ed_gd = torch.where(moving, torch.zeros_like(c1b), c0b - D * c1b)
-        r_gd = torch.where(moving, t - tau_s, torch.zeros_like(c1b))  # r = g + r_gd ġ
-        rd_gd = moving.to(self.dtype).expand_as(c1b)  # ṙ = rd_gd ġ
-        # Substitute e0, ė0: y = r + e = coefficients of (y0, ẏ0, g, ġ).
-        pos_c = torch.stack(
-            [e_e0, e_ed0, 1.0 - e_e0, r_gd + e_e0 * tau_s - e_ed0 + e_gd], dim=-1
-        )
-        e_c = torch.stack([e_e0, e_ed0, -e_e0, e_e0 * tau_s - e_ed0 + e_gd], dim=-1)
-        ed_c = torch.stack([ed_e0, ed_ed0, -ed_e0, ed_e0 * tau_s - ed_ed0 + ed_gd], dim=-1)
-        vel_c = ed_c + torch.stack([torch.zeros_like(rd_gd)] * 3 + [rd_gd], dim=-1)
-        parts = [pos_c, vel_c]
-        if acceleration:
-            parts.append(-K[..., None] * e_c - D[..., None] * ed_c)  # ë = −K e − D ė (+ u)
-        coeffs = torch.stack(parts, dim=-3)  # *B x k x T x 4, k = 2 or 3
-        state = torch.stack(torch.broadcast_tensors(y0, yd0, g, gd), dim=-2)  # *B x 4 x D
-        out = coeffs @ state[..., None, :, :]  # *B x 3 x T x D
-
-        # --- forcing part, from the normalised-time response tables (see _build_response_tables):
-        # e_f(t) = E(t/τ), ė_f = E'(t/τ)/τ, ë_f = E''(t/τ)/τ².
+        forced = None  # *B' x T x kD
         if weights is not None or bool(torch.any(v != 0)):
-            k = len(parts)
-            full_shape = (*batch, k, self.n_steps, self.n_dofs)
-            if out.shape != full_shape:  # fresh matmul output otherwise: safe to add in place
-                out = out.expand(full_shape).clone()
-            self._add_forced_response(out.movedim(-3, 0), t / tau_s, tau_s[..., 0], v)
+            if v.ndim == 2:  # shared weights: contract the tables first (C = D)
+                forced = self._interpolate_response(s, k, v)
+            else:  # per-sample weights: interpolate the basis responses (C = n_basis)
+                resp = self._interpolate_response(s, k, None)  # *Bτ x T x k nb
+                resp = resp.reshape(*s.shape[:-1], n_t * k, self.n_basis)
+                forced = resp @ v.transpose(-1, -2)
+                forced = forced.reshape(*forced.shape[:-2], n_t, k * n_d)
 
-        shape = (*batch, self.n_steps, self.n_dofs)
-        pos, vel = out[..., 0, :, :].expand(shape), out[..., 1, :, :].expand(shape)
-        acc = out[..., 2, :, :].expand(shape) if acceleration else None
+        full = (*batch, n_t, k * n_d)
+        if forced is not None and forced.shape == full:
+            # out = forced + Φ Z, accumulated in place into the fresh forced tensor.
+            n = math.prod(batch)
+            out = forced.view(n, n_t, k * n_d).baddbmm_(
+                phi.expand(*batch, n_t, 7).reshape(n, n_t, 7),
+                z.expand(*batch, 7, k * n_d).reshape(n, 7, k * n_d),
+            )
+        else:
+            out = phi @ z
+            if forced is not None:
+                out = out + forced
+            if out.shape != full:
+                out = out.expand(full).clone()
+        out = out.view(*batch, n_t, k, n_d)
+        # Back to seconds: derivative j of Y(s) scales with τ^{-j}.
+        inv_tau = 1.0 / tau_s
+        scale = torch.stack([inv_tau, inv_tau * inv_tau][: k - 1], dim=-1)[..., None, :, None]
+        out[..., 1:, :].mul_(scale)
+        pos, vel = out[..., 0, :], out[..., 1, :]
+        acc = out[..., 2, :] if acceleration else None
         return pos, vel, acc
+
+    def _unforced_features(self, s: Tensor) -> Tensor:
+        """τ-free features of the exact unforced solution at normalised times; `*S x T x 7`.
+
+        With ``(c0, c1)`` the transition coefficients of :func:`_transition` (τ = 1) at
+        ``σ = s`` while moving (``s ≤ 1``) and ``σ = s − 1`` while braking:
+
+        - moving, reference ``r = g + G (s − 1)``: the error ``E = Y − r`` starts at
+          ``(Δ + G, V − G)``, so ``E = c0 m0 + c1 m1`` with ``m0 = Δ + G``, ``m1 = V − G``;
+        - braking, reference g: the error restarts at ``s = 1`` from
+          ``(E(1), E'(1) + G)`` = ``(P m0 + Q m1, −K̄ Q m0 + (P − D̄ Q) m1 + G)``,
+          ``P = c0(1)``, ``Q = c1(1)``.
+
+        In both phases ``E' = −K̄ c1 ·(first) + (c0 − D̄ c1) ·(second)`` and
+        ``E'' = −K̄ E − D̄ E'`` (no forcing), so ``Y, Y', Y''`` are linear in the features
+        ``[c0 μ, c1 μ, c0 (1−μ), c1 (1−μ), min(s − 1, 0), μ, 1]`` (μ = 1 while moving) with
+        the constant coefficients :attr:`unforced_map` (`7 x 3 x 4`: feature, order, X).
+        """
+        moving = (s <= 1.0).to(s.dtype)
+        sigma = s - (1.0 - moving)
+        c0, c1 = _transition(sigma, self.alpha_z, self.beta_z, 1.0, self._omega_bar_sq)
+        c0m, c1m = c0 * moving, c1 * moving
+        return torch.stack(
+            [c0m, c1m, c0 - c0m, c1 - c1m, torch.clamp(s - 1.0, max=0.0), moving,
+             torch.ones_like(s)],
+            dim=-1,
+        )
+
+    def _unforced_map(self) -> Tensor:
+        """The constant `7 x 3 x 4` map (features -> order, X) of :meth:`_unforced_coefficients`."""
+        kb, db = self.alpha_z * self.beta_z, self.alpha_z
+        c0_1, c1_1 = (float(c) for c in _transition(
+            torch.ones((), dtype=torch.float64), self.alpha_z, self.beta_z, 1.0,
+            self._omega_bar_sq,
+        ))
+        # Direction vectors over (Δ, V, G): moving and braking phase.
+        m_move = torch.tensor([[1.0, 0.0, 1.0], [0.0, 1.0, -1.0]], dtype=torch.float64)
+        e1 = c0_1 * m_move[0] + c1_1 * m_move[1]
+        ed1 = -kb * c1_1 * m_move[0] + (c0_1 - db * c1_1) * m_move[1]
+        m_brake = torch.stack([e1, ed1 + torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)])
+        # (first, second) amplitudes per order as (c0, c1) coefficients: E, E', E''.
+        amp_c0 = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-kb, -db]], dtype=torch.float64)
+        amp_c1 = torch.tensor(
+            [[0.0, 1.0], [-kb, -db], [db * kb, db * db - kb]], dtype=torch.float64
+        )
+        w = torch.zeros(7, 3, 4, dtype=torch.float64)
+        for row, (amp, m) in enumerate(
+            [(amp_c0, m_move), (amp_c1, m_move), (amp_c0, m_brake), (amp_c1, m_brake)]
+        ):
+            w[row, :, 1:] = amp @ m
+        w[4, 0, 3] = 1.0  # position ramp G (s − 1) while moving
+        w[5, 1, 3] = 1.0  # reference velocity G while moving
+        w[6, 0, 0] = 1.0  # position: + g
+        return w
+
+    def _interpolate_response(self, s: Tensor, k: int, v: Tensor | None) -> Tensor:
+        """Forced error and its first k − 1 s-derivatives at ``s``; `*S x T x kC`.
+
+        Cubic Hermite interpolation of :attr:`response` (values and slopes at the knots) in
+        monomial form: on ``[s_i, s_{i+1}]``, ``F(s_i + ρ Δs) = a0 + a1 ρ + a2 ρ² + a3 ρ³``
+        with ``a0 = F_i``, ``a1 = Δs F'_i``, ``a2 = 3 (F_{i+1} − F_i) − Δs (2 F'_i + F'_{i+1})``,
+        ``a3 = 2 (F_i − F_{i+1}) + Δs (F'_i + F'_{i+1})``. The coefficient rows of the knots
+        that ``s`` reaches are stacked into one `4 (S' − 1) x kC` table and every output is
+        one weighted bag of four rows (``embedding_bag`` with weights ``ρ^m``): a single
+        pass, no full-size temporaries. With shared weights v (`D x n_basis`) the responses
+        are contracted with v first (C = D); without, C = n_basis.
+        """
+        table = self.response  # 4 x S x n_basis
+        n_knots = table.shape[1]
+        pos = s / self._ds  # *S x T
+        n_used = min(n_knots, math.ceil(float(pos.detach().max())) + 2)
+        resp = table[: k + 1, :n_used]  # k+1 x S' x n_basis
+        if v is not None:
+            resp = resp @ v.transpose(-1, -2)  # k+1 x S' x D
+        f0, f1 = resp[:k, :-1], resp[:k, 1:]  # values of orders 0..k-1 at knots i, i+1
+        d0, d1 = self._ds * resp[1:, :-1], self._ds * resp[1:, 1:]  # Δs x slopes
+        diff = f1 - f0
+        coeffs = torch.stack(
+            [f0, d0, 3.0 * diff - 2.0 * d0 - d1, -2.0 * diff + d0 + d1]
+        )  # 4 x k x S'-1 x C
+        rows = coeffs.transpose(1, 2).reshape(4 * (n_used - 1), -1)  # (m, knot) x (order, C)
+        i = torch.clamp(pos.detach().floor(), 0, n_used - 2).long()
+        rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), pos - i).reshape(-1, 1)
+        bags = i.reshape(-1, 1) + torch.arange(4, device=s.device) * (n_used - 1)  # N x 4
+        powers = torch.cat([torch.ones_like(rho), rho, rho * rho, rho * rho * rho], dim=-1)
+        out = nn.functional.embedding_bag(bags, rows, per_sample_weights=powers, mode="sum")
+        return out.view(*s.shape, -1)
 
     def _build_response_tables(self) -> None:
         """Responses of the normalised system to each basis function, on a fine grid.
@@ -357,51 +442,6 @@ class DMP(nn.Module):
         table = torch.stack([y, dy, ddy, dddy])  # 4 x S x n_basis
         self._ds = ds
         self.register_buffer("response", table.to(self.times), persistent=False)
-
-    def _add_forced_response(self, out: Tensor, s: Tensor, tau_s: Tensor, v: Tensor) -> None:
-        """Add the forced error ``(e_f, ė_f, ë_f)[:k] = (E, E'/τ, E''/τ²)(s)`` to ``out``.
-
-        Cubic Hermite interpolation of :attr:`response` between the knots ``i`` and ``i + 1``
-        around ``s / Δs``, using the next derivative of each quantity as its slope; the factors
-        ``τ^{-j}`` are folded into the interpolation weights. Accumulates in place (fresh
-        large temporaries are expensive: each page of a new allocation faults).
-
-        Args:
-            out: `k x *B x T x D` (a view; k = 2 without, 3 with accelerations), updated.
-            s: normalised times ``t / τ``, `*B x T` (broadcastable). tau_s: τ in seconds, `*B`.
-            v: weights `D x n_basis` or `*B x D x n_basis`.
-        """
-        k, *batch, n_t, _ = out.shape
-        table = self.response  # 4 x S x n_basis
-        n_knots = table.shape[1]
-        pos = s.expand(*batch, n_t) / self._ds  # *B x T
-        i = torch.clamp(pos.detach().floor(), 0, n_knots - 2).long()
-        r = torch.where(pos >= n_knots - 1, torch.ones_like(pos), pos - i)  # past the end: 0
-        inv_tau = (1.0 / tau_s).expand(batch)[..., None]  # *B x 1
-        scale = torch.stack([torch.ones_like(inv_tau), inv_tau, inv_tau**2][:k])  # k x *B x 1
-        # Hermite weights times τ^{-j}: k x *B x T x 1 each.
-        h00 = (scale * ((1 + 2 * r) * (1 - r) ** 2))[..., None]
-        h10 = (scale * (r * (1 - r) ** 2 * self._ds))[..., None]
-        h01 = (scale * (r * r * (3 - 2 * r)))[..., None]
-        h11 = (scale * (r * r * (r - 1) * self._ds))[..., None]
-        # Row gathers from knot-major tables (S x (k+1) x C) are contiguous copies.
-        if v.ndim == 2:  # shared weights: contract first (C = D)
-            rows = (table[: k + 1] @ v.transpose(-1, -2)).transpose(0, 1).contiguous()
-        else:  # per-sample weights: interpolate the basis responses (C = n_basis)
-            rows = table[: k + 1].transpose(0, 1).contiguous()
-        flat = i.reshape(-1)
-
-        def gather(index: Tensor) -> Tensor:  # -> (k+1) x *B x T x C (a view)
-            return rows.index_select(0, index).reshape(*batch, n_t, k + 1, -1).movedim(-2, 0)
-
-        g0, g1 = gather(flat), gather(flat + 1)
-        if v.ndim == 2:
-            out.addcmul_(g0[:k], h00).addcmul_(g1[:k], h01)
-            out.addcmul_(g0[1:], h10).addcmul_(g1[1:], h11)
-        else:
-            res = g0[:k] * h00
-            res.addcmul_(g1[:k], h01).addcmul_(g0[1:], h10).addcmul_(g1[1:], h11)
-            out += res @ v.transpose(-1, -2)[None]
 
     # ------------------------------------------------------------------ imitation
 
