@@ -125,6 +125,95 @@ def test_divergence_is_detected_per_episode(executor, swing_result, tmp_path, mo
     assert "diverged" in out.report()
 
 
+def _pushed_slider_scene(disable_autoreset=False):
+    """The arm (prefixed) next to a 1 kg slider whose force actuator has gear 1e6 (no limits).
+
+    A control of 1e6 gives qacc = 1e12 > mjMAXVAL: MuJoCo resets the data in that step.
+    """
+    scene = mujoco.MjSpec()
+    scene.option.timestep = DT
+    scene.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    if disable_autoreset:
+        scene.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+    slider = scene.worldbody.add_body(name="slider", pos=[-1.0, 0.0, 0.5])
+    slider.add_joint(name="slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
+    slider.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.05] * 3, mass=1.0)
+    scene.add_actuator(
+        name="push", target="slide", trntype=mujoco.mjtTrn.mjTRN_JOINT, gear=[1e6, 0, 0, 0, 0, 0]
+    )
+    scene.attach(arm_spec(), prefix="arm/", frame=scene.worldbody.add_frame())
+    return scene.compile()
+
+
+def test_divergence_in_one_episode_of_a_batch(tmp_path, monkeypatch):
+    """MuJoCo resets an unstable episode (and rollout stops it); only that one is flagged.
+
+    The per-thread MjData are reused across episodes, so MuJoCo's warning counters cannot
+    say which episode it was; the states can: a reset shows in the clock, and a reset in the
+    very first step in the state itself.
+    """
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
+    model = _pushed_slider_scene()
+    pos, vel = _swing(batch=5, horizon=1.0)
+    n = pos.shape[1]
+    push = torch.zeros(5, n, 1, dtype=torch.float64)
+    push[1] = 1e-3  # a gentle push: fine
+    push[2] = 1e6  # unstable from the first step
+    push[4, 300:] = 1e6  # unstable from step 300 on
+    with Executor(model, n_threads=2, arm_prefix="arm/") as ex:
+        with pytest.warns(NumericalWarning, match="2 of 5"):
+            out = ex.run(pos, vel, extra_ctrl=push)
+        assert out.valid.all()
+        assert out.diverged.tolist() == [False, False, True, False, True]
+        assert out.diverged_at.tolist() == [-1, -1, 1, -1, 301]
+        assert out.ok.tolist() == [True, True, False, True, False]
+        assert "episode 2: diverged at grid step 1" in out.report()
+        assert "episode 4: diverged at grid step 301" in out.report()
+        assert "episode 0" not in out.report() and "episode 3" not in out.report()
+        # Before its divergence episode 4 is the healthy movement, and the healthy episodes
+        # are exactly what they are in a batch without the unstable ones (no state leaks
+        # between episodes through the reused MjData).
+        calm = push.clone()
+        calm[[2, 4]] = 0.0
+        ref = ex.run(pos, vel, extra_ctrl=calm)
+    assert not ref.diverged.any()
+    assert_close(out.state[4, :301], ref.state[4, :301], atol=0, rtol=0)
+    assert_close(out.state[[0, 1, 3]], ref.state[[0, 1, 3]], atol=0, rtol=0)
+
+
+def test_reset_in_the_first_step_is_caught_without_the_clock(tmp_path, monkeypatch):
+    """A reset in step 0 leaves the clock at h, as a healthy step from t = 0 does."""
+    monkeypatch.chdir(tmp_path)
+    model = _pushed_slider_scene()
+    pos, vel = _swing(batch=2, horizon=1.0)
+    push = torch.tensor([[[0.0]], [[1e6]]], dtype=torch.float64)
+    with Executor(model, n_threads=0, arm_prefix="arm/") as ex:
+        with pytest.warns(NumericalWarning, match="1 of 2"):
+            out = ex.run(pos[:, :2], vel[:, :2], extra_ctrl=push)  # a grid of two samples
+    assert_close(out.time, torch.tensor([0.0, DT], dtype=torch.float64))
+    assert_close(out.state[:, 1, 0], torch.full((2,), DT, dtype=torch.float64))
+    assert out.diverged.tolist() == [False, True]
+    assert out.diverged_at.tolist() == [-1, 1]
+
+
+def test_huge_and_non_finite_states_are_flagged(tmp_path, monkeypatch):
+    """Blow-ups MuJoCo leaves in place: above state_limit (below its own 1e10), or NaN with
+    mjDSBL_AUTORESET."""
+    monkeypatch.chdir(tmp_path)
+    pos, vel = _swing(batch=3, horizon=0.2)
+    for disable_autoreset, bad_speed in ((False, 1e7), (True, float("nan"))):
+        model = _pushed_slider_scene(disable_autoreset)
+        with Executor(model, n_threads=2, arm_prefix="arm/", state_limit=1e6) as ex:
+            qvel = {"slide": torch.tensor([[0.0], [bad_speed], [1.0]], dtype=torch.float64)}
+            with pytest.warns(NumericalWarning, match="1 of 3"):
+                out = ex.run(pos, vel, qvel=qvel)
+        assert out.diverged.tolist() == [False, True, False]
+        assert out.diverged_at.tolist() == [-1, 0, -1]
+        assert bool(torch.isfinite(out.state[[0, 2]]).all())
+    with pytest.raises(ValueError, match="state_limit"):
+        Executor(model, arm_prefix="arm/", state_limit=0.0)
+
+
 def _scene_with_ball():
     """The arm attached (with a prefix) after a free ball and an extra actuator."""
     scene = mujoco.MjSpec()
