@@ -5,7 +5,12 @@ Same model, same batch and same controls for all three execution paths:
 (a) the project's path: ``ParamLayout.split`` -> ``DMP.trajectory`` -> ``Executor.run``
     (limit checks, control building, ``mujoco.rollout`` on a persistent pool, tensors out);
 (b) raw ``mujoco.rollout`` on precomputed controls (same pool size, persistent MjData);
-(c) a per-episode Python ``mj_step`` loop recording the state after every step.
+(c) a per-episode Python ``mj_step`` loop recording what rollout returns (full physics state
+    and sensordata) after every step.
+
+Also (b1): the same raw rollout on the calling thread only. ``c / b1`` is the cost of the Python
+loop per physics step relative to MuJoCo's own loop, ``b1 / b`` the speed-up of two threads on
+this machine; their product bounds ``c / a`` (since ``a >= b``).
 
 Each on two models: the arm alone (``arm_spec()``) and a hockey-like scene built here (arm +
 stick + table + two free pucks, i.e. with contacts). Plus the DMP alone (B = 1024, T = 1000,
@@ -144,21 +149,35 @@ def bench_scene(args: Args, model: mujoco.MjModel) -> dict:
 
     def python_loop():
         out = np.empty((ctrl.shape[0], ctrl.shape[1], nstate))
+        sens = np.empty((ctrl.shape[0], ctrl.shape[1], model.nsensordata))
         for b in range(ctrl.shape[0]):
             mujoco.mj_setState(model, data, init[b], full)
             for i in range(ctrl.shape[1]):
                 data.ctrl[:] = ctrl[b, i]
                 mujoco.mj_step(model, data)
                 mujoco.mj_getState(model, data, out[b, i], full)
-        return out
+                sens[b, i] = data.sensordata
+        return out, sens
 
-    # Same physics in all paths.
-    st_raw, _ = raw_rollout()
+    datas1 = [mujoco.MjData(model)]
+    pool1 = mj_rollout.Rollout(nthread=0)
+
+    def raw_rollout_1thread():
+        return pool1.rollout(model, datas1, init, ctrl)
+
+    # Same physics and sensors in all paths.
+    st_raw, sd_raw = raw_rollout()
     np.testing.assert_allclose(result.state[:, 1:].numpy(), st_raw[:, :-1], atol=1e-12)
+    np.testing.assert_allclose(result.sensordata.numpy(), sd_raw, atol=1e-12)
+    st_loop, sd_loop = python_loop()
+    np.testing.assert_allclose(st_loop, st_raw, atol=1e-12)
+    np.testing.assert_allclose(sd_loop, sd_raw, atol=1e-12)
 
     # Interleaved repetitions, so that load from other processes hits all paths alike.
     times = interleaved({"a": project_path, "b": raw_rollout}, args.repeats)
-    times |= interleaved({"c": python_loop}, max(1, args.repeats // 2))
+    times |= interleaved(
+        {"c": python_loop, "b1": raw_rollout_1thread}, max(1, args.repeats // 2)
+    )
     executor.close()
     pool.close()
     return {**times, "ok": n_ok, "steps": int(ctrl.shape[1])}
@@ -214,10 +233,13 @@ def main(args: Args) -> dict:
             f"{name}_a_project_s": round(r["a"], 4),
             f"{name}_b_raw_rollout_s": round(r["b"], 4),
             f"{name}_c_python_loop_s": round(r["c"], 4),
+            f"{name}_b1_rollout_1thread_s": round(r["b1"], 4),
             f"{name}_a_over_b": round(r["a"] / r["b"], 3),
             f"{name}_c_over_a": round(r["c"] / r["a"], 2),
             f"{name}_a_over_b_min": round(r["a_min"] / r["b_min"], 3),
             f"{name}_c_over_a_min": round(r["c_min"] / r["a_min"], 2),
+            f"{name}_c_over_b1": round(r["c"] / r["b1"], 2),
+            f"{name}_b1_over_b": round(r["b1"] / r["b"], 2),
         })
     figures.update({
         "dmp_batch": args.dmp_batch,
@@ -235,6 +257,8 @@ def main(args: Args) -> dict:
             ("(a) ω -> DMP -> Executor.run", "a", f"{r['a'] / r['b']:.3f} x (b)"),
             ("(b) raw mujoco.rollout", "b", "1.000 x (b)"),
             ("(c) Python mj_step loop", "c", f"{r['c'] / r['a']:.2f} x (a)"),
+            ("(b1) raw rollout, 1 thread", "b1",
+             f"(c)/(b1) {r['c'] / r['b1']:.2f}, (b1)/(b) {r['b1'] / r['b']:.2f}"),
         ]
         for path, key, rel in rows:
             print(f"{name:12s} {path:32s} {r[key]:9.4f} {r[key + '_min']:8.4f}   {rel}")
