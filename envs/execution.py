@@ -379,7 +379,7 @@ class Executor:
         idx = np.flatnonzero(valid_np)
         s = self.substeps
         init_all = np.ascontiguousarray(state0.numpy())
-        if idx.size == b and s == 1:
+        if 0 < idx.size == b and s == 1:
             # Fast path: rollout writes straight into the result. Its state[i] (after step i)
             # is our row i + 1, so it gets the buffer shifted by one row; the row it writes
             # after the last step lands on the next episode's row 0, which is overwritten with
@@ -390,7 +390,8 @@ class Executor:
             sensors = np.empty((b, t, m.nsensordata))
             self._rollout.rollout(
                 [m] * b, self._datas, init_all, ctrl, skip_checks=True, nstep=t,
-                state=flat[self.nstate :].reshape(b, t, self.nstate), sensordata=sensors,
+                state=flat[self.nstate :].reshape(b, t, self.nstate),
+                sensordata=sensors if m.nsensordata else None,
             )  # sensordata[i] belongs to the state before step i: our row i (no shift)
             states[:, 0] = init_all
         else:
@@ -471,7 +472,7 @@ class Executor:
             bad[:, 1] |= reset
         phys = states[..., 1 : 1 + m.nq + m.nv + m.na]
         # One pass over the whole (contiguous) array first; NaN propagates to both.
-        lo, hi = float(states.min()), float(states.max())
+        lo, hi = (float(states.min()), float(states.max())) if states.size else (0.0, 0.0)
         if not (-self.state_limit <= lo and hi <= self.state_limit):
             with np.errstate(invalid="ignore"):
                 bad |= ~(np.abs(phys) <= self.state_limit).all(axis=-1)

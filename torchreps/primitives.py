@@ -38,6 +38,13 @@ function on a fine grid (FFT convolution with Euler–Maclaurin end corrections,
 and looked up with cubic Hermite interpolation (about 1e-10 relative error). No time-stepping
 loop; everything is a tensor op over ``(*B, T, D)`` and differentiable w.r.t. start state, g,
 ġ, τ and the weights.
+
+Cost. In normalised time the unforced solution is also τ-free: positions and scaled
+derivatives ``τ^j y^{(j)}`` are ``Φ(s) Z`` with seven features Φ per time step and a `7 x kD`
+matrix Z per sample (its start state and goal), one batched GEMM. The forced part is one
+``embedding_bag`` pass (four weighted table rows per output row). The result is written once
+into a `*B x T x k x D` tensor whose views are returned; this matters on CPU, where large
+fresh temporaries cost more in page faults than the arithmetic on them.
 """
 
 from __future__ import annotations
@@ -76,7 +83,8 @@ class DMP(nn.Module):
         widths: `n_basis` h_j. weights: `D x n_basis` default shape weights v (set it, e.g.
         ``dmp.weights = dmp.imitate(demo)``, or pass weights per call).
         response: `4 x S x n_basis` tabulated normalised responses (not in the state dict;
-        about 7 MB for 25 basis functions).
+        about 7 MB for 25 basis functions). unforced_map: `7 x 3 x 4` constant map from the
+        unforced features to (order, state vector), see :meth:`_unforced_features`.
 
     Accuracy: unforced movements are exact (closed form); the forced part agrees with a
     DOP853 solution of the ODE to about 1e-9 of its size (see the tests).

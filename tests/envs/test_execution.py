@@ -267,3 +267,17 @@ def test_invalid_arguments(arm_model, executor):
         Executor(arm_model, arm_prefix="x/")
     with pytest.raises(TypeError, match="model"):
         Executor("arm.xml")
+
+
+def test_empty_batch_and_model_without_sensors():
+    spec = arm_spec()
+    for sensor in list(spec.sensors):
+        spec.delete(sensor)
+    model = spec.compile()
+    pos, vel = _swing(batch=3, horizon=0.1)
+    with Executor(model, n_threads=2) as ex:
+        out = ex.run(pos, vel)
+        assert bool(out.ok.all()) and out.sensordata.shape == (3, pos.shape[1], 0)
+        empty = ex.run(pos[:0], vel[:0])
+    assert empty.state.shape == (0, pos.shape[1], ex.nstate)
+    assert empty.report() == ""
