@@ -18,9 +18,15 @@ re-aligned here.
 Checks. Before simulating, every episode's ``q_des`` is checked against the joint ranges and
 ``qd_des`` against the velocity limits (the velocity actuators' ``ctrlrange``); violating
 episodes are reported (``valid=False`` and the size of the violation) and not simulated (their
-states are NaN). After simulating, an episode whose state became non-finite or whose clock was
-reset by MuJoCo's instability check (``Nan, Inf or huge value`` warnings reset the data) is
-flagged ``diverged`` and a :class:`torchreps.NumericalWarning` is issued.
+states are NaN). After simulating, each episode is checked for divergence from its own states
+(``mujoco.rollout`` reuses one MjData per thread, so MuJoCo's warning counters cannot be
+attributed to episodes): MuJoCo's instability check (``Nan, Inf or huge value in
+QPOS/QVEL/QACC``) resets the data to the model defaults at time 0 and rollout then stops the
+episode, repeating its last state, which shows in the clock of the full physics state (and, for
+a reset in the very first step, in the state itself); non-finite or huge (``state_limit``)
+positions, velocities or activations are flagged too. Such episodes get ``diverged=True`` and
+``diverged_at`` (first bad grid index), ``report()`` lists them, and a
+:class:`torchreps.NumericalWarning` is issued.
 
 Example::
 
@@ -63,7 +69,8 @@ class Execution:
         sensordata: sensor values of those states, `B x T x nsensordata`.
         arm_q, arm_qd: the arm's joint positions / velocities, `B x T x 7`.
         valid: `B` bool, the desired trajectory respected the limits (and was simulated).
-        diverged: `B` bool, the simulation became unstable (non-finite state or reset).
+        diverged: `B` bool, the simulation became unstable (MuJoCo reset the episode, or a
+            non-finite or huge state); the rows from ``diverged_at`` on are not physics.
         position_excess: `B`, largest violation of a joint range by ``q_des`` (rad; 0 if none).
         velocity_excess: `B`, largest violation of a velocity limit by ``qd_des`` (rad/s).
         diverged_at: `B` int64, first grid index where the episode diverged (-1 if it did not).
