@@ -120,6 +120,55 @@ def test_greedy_limit_when_bound_exceeds_max_kl():
     assert float(res.weights[1]) == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_contextual_greedy_limit_is_the_best_feasible_mixture(seed):
+    """ε above every feasible KL: p maximises E_p[R] subject to E_p[φ] = φ̂ alone (η = 0)."""
+    g = torch.Generator().manual_seed(seed)
+    n = 7
+    s = torch.rand(n, generator=g, dtype=torch.float64)
+    returns = torch.randn(n, generator=g, dtype=torch.float64)
+    phi = torch.stack([torch.ones(n, dtype=torch.float64), s], 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = solve_creps(returns, phi, 10.0)
+    assert res.converged and res.eta == 0.0 and res.kl <= 10.0
+    assert_close(res.weights @ phi, phi.mean(0), atol=1e-9, rtol=0)
+    # independent reference: with one non-constant feature the best feasible mixture is on at
+    # most two samples on either side of the mean context; enumerate them all
+    s_hat = float(s.mean())
+    best = -math.inf
+    for i in range(n):
+        for j in range(n):
+            if (s[i] - s_hat) * (s[j] - s_hat) <= 0 and s[i] != s[j]:
+                w = float((s_hat - s[j]) / (s[i] - s[j]))  # weight of i, 1 − w of j
+                best = max(best, w * float(returns[i]) + (1 - w) * float(returns[j]))
+    assert float(res.weights @ returns) == pytest.approx(best, abs=1e-9)
+    assert res.dual_value == pytest.approx(best, abs=1e-9)  # strong duality
+    # θ is the LP multiplier: the support of p attains max_i R_i − V(s_i)
+    slack = returns - phi @ res.theta
+    assert_close(slack[res.weights > 1e-12], slack.max().expand(int((res.weights > 1e-12).sum())))
+
+
+def test_near_the_greedy_limit_small_problems_converge():
+    """ε close to the largest feasible KL (small N): Newton must not stall where p is one-hot."""
+    failures = 0
+    for seed in range(60):
+        g = torch.Generator().manual_seed(seed)
+        n = int(torch.randint(3, 30, (1,), generator=g))
+        s = torch.rand(n, 2, generator=g, dtype=torch.float64)
+        phi = torch.cat([torch.ones(n, 1, dtype=torch.float64), s], 1)
+        returns = torch.randn(n, generator=g, dtype=torch.float64)
+        for epsilon in (1.0, 2.0, 3.0):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                res = solve_creps(returns, phi, epsilon)
+            failures += not res.converged
+            if res.converged:
+                assert res.kl <= epsilon * (1 + KL_TOL)
+                assert_close(res.weights @ phi, phi.mean(0), atol=1e-6, rtol=0)
+    assert failures <= 2  # of 180 (0 here; 18 with the usual fraction-to-boundary rule of 0.9)
+
+
 def test_agrees_with_independent_scipy_solution():
     for n_features, eps, seed in [(1, 0.5, 0), (3, 0.2, 1), (4, 1.0, 2)]:
         returns, phi = _problem(400, n_features, seed)

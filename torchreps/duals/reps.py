@@ -25,7 +25,9 @@ import warnings
 from dataclasses import dataclass, replace
 from functools import cached_property
 
+import numpy as np
 import torch
+from scipy.optimize import linprog
 
 from ..warnings import ConvergenceWarning
 from ._checks import (
@@ -326,16 +328,19 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, stall_ratio=None
 
     def is_done(x: torch.Tensor, grad: torch.Tensor) -> bool:
         kl_gap = float(grad[0])  # ∂g/∂η = ε − KL
+        if float(x[0]) < _ETA_FLOOR and kl_gap > 0:
+            return True  # η → 0 with KL < ε: the greedy limit, finished by `_greedy_limit`
         if grad.shape[0] > 1 and float(grad[1:].abs().max()) > _NEWTON_FEATURE_TOL:
             return False
-        return abs(kl_gap) <= _NEWTON_KL_TOL * epsilon or (
-            float(x[0]) < _ETA_FLOOR and kl_gap > 0
-        )
+        return abs(kl_gap) <= _NEWTON_KL_TOL * epsilon
 
     positive = torch.zeros_like(x0, dtype=torch.bool)
     positive[0] = True
     return minimize_newton(
         problem.dual, x0, positive, is_done, max_iter=max_iter, derivatives=problem.derivatives,
+        # a step may at most halve η: near the greedy limit (ε close to the largest feasible KL)
+        # bigger cuts land where p is nearly one-hot and the dual is flat, and Newton stalls
+        boundary_fraction=0.5,
         flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
         stall_ratio=stall_ratio,
     )  # fmt: skip
@@ -436,31 +441,86 @@ def solve_creps(
         if outcome is None or not outcome.done:
             outcome = _newton(problem, x, max_iter)
             x, iterations = outcome.x, iterations + outcome.iterations
-    return _result(problem, units, x, outcome, r64, phi64, ridge, iterations, out_dtype)
-
-
-def _result(problem, units, x, outcome, r64, phi64, ridge, iterations, out_dtype) -> DualResult:
-    """Weights, KL and feature error at the standardised solution ``x``, in original units."""
-    epsilon = problem.epsilon
-    eta_std, theta_std = float(x[0]), x[1:]
-    theta = units.theta(theta_std)
     if outcome is None:  # the bound is inactive (ρ = 0): p = q, g is its η → 0 limit
-        p, kl = torch.exp(problem.log_q), 0.0
-        feat_err_std = torch.zeros_like(theta_std)  # E_q[Φ'] = 0 by construction
+        p = torch.exp(problem.log_q)
+        theta = units.theta(x[1:])
         dual_value = float((r64 - phi64 @ theta)[p > 0].max()) + float(theta @ (p @ phi64))
+        solution = _Solution(p, 0.0, theta, torch.zeros_like(x[1:]), dual_value)
+    elif problem.n_free > 0 and float(x[0]) < _ETA_FLOOR and ridge == 0.0 and (
+        float(outcome.grad[1:].abs().max()) > _NEWTON_FEATURE_TOL
+    ):
+        solution = _greedy_limit(problem, units)  # None if the linear program fails
     else:
-        log_p = torch.log_softmax(problem.advantage(theta_std) / eta_std + problem.log_q, 0)
-        p = torch.exp(log_p)
-        # Σ p (log p − log q) with 0·log 0 = 0 where p underflows
-        kl = float(torch.where(p > 0, p * (log_p - problem.log_q), 0.0).sum())
-        # Newton's last gradient in θ' is the optimality residual −E_p[Φ'] + 2ρ'θ' of the
-        # feature constraints, in units of the column spreads
-        feat_err_std = outcome.grad[1:]
-        dual_value = units.scale * float(outcome.value) + units.shift  # g = s·g' + c
-    mean_std = 2.0 * problem.ridge * theta_std - feat_err_std  # E_p[Φ']: (E_p[φ] − φ̂) / sd
-    feat_err = float(torch.linalg.vector_norm(units.sd * mean_std))
-    feat_err_max = float(feat_err_std.abs().max()) if problem.n_free else 0.0
-    inactive = kl <= epsilon * (1 + KL_TOL) and eta_std < _ETA_FLOOR * 10
+        solution = None
+    if solution is None:
+        solution = _newton_solution(problem, units, x, outcome)
+    return _result(problem, units, solution, outcome, iterations, out_dtype)
+
+
+@dataclass(frozen=True)
+class _Solution:
+    p: torch.Tensor  # weights, `N`
+    eta: float  # η in original units
+    theta: torch.Tensor  # θ in original units, `F`
+    mean_features: torch.Tensor  # E_p[Φ'] = (E_p[φ] − φ̂)/sd, `F'`
+    dual_value: float
+
+
+def _newton_solution(problem: _Problem, units: _Units, x: torch.Tensor, outcome) -> _Solution:
+    """The weights at Newton's last iterate ``x`` (η' > 0)."""
+    eta_std, theta_std = float(x[0]), x[1:]
+    log_p = torch.log_softmax(problem.advantage(theta_std) / eta_std + problem.log_q, 0)
+    # Newton's last gradient in θ' is the optimality residual −E_p[Φ'] + 2ρ'θ' of the feature
+    # constraints, in units of the column spreads
+    mean_features = 2.0 * problem.ridge * theta_std - outcome.grad[1:]
+    dual_value = units.scale * float(outcome.value) + units.shift  # g = s·g' + c
+    return _Solution(
+        torch.exp(log_p), eta_std * units.scale, units.theta(theta_std), mean_features, dual_value
+    )
+
+
+def _greedy_limit(problem: _Problem, units: _Units) -> _Solution | None:
+    """The η → 0 limit of the dual, reached when ε exceeds the KL of every return-maximising
+    distribution that meets the feature constraints (small N, large ε).
+
+    The dual then becomes the linear program max Σ p_i r_i s.t. Σ p_i Φ'_i = 0, Σ p_i = 1,
+    p ≥ 0 on the support of q, whose smoothed version Newton cannot finish (its Hessian blows up
+    as η → 0). It is solved exactly by HiGHS; θ' are the multipliers of the feature constraints
+    (V' = Φ'θ' then attains max_i r_i − V'_i on the support of p). Returns ``None`` when the
+    program fails.
+    """
+    support = torch.isfinite(problem.log_q)
+    data = problem.data[support].detach().cpu().numpy()
+    n_free = problem.n_free
+    rows = np.vstack([data[:, 1:].T, np.ones(data.shape[0])])
+    rhs = np.zeros(n_free + 1)
+    rhs[-1] = 1.0
+    lp = linprog(-data[:, 0], A_eq=rows, b_eq=rhs, bounds=(0.0, None), method="highs")
+    if lp.status != 0:
+        return None
+    p = torch.zeros_like(problem.log_q)
+    p[support] = torch.as_tensor(lp.x, dtype=p.dtype).to(p.device).clamp_min(0.0)
+    p /= p.sum()
+    theta_std = -torch.as_tensor(lp.eqlin.marginals[:n_free], dtype=p.dtype).to(p.device)
+    mean_features = p @ problem.data[:, 1:]
+    return _Solution(
+        p, 0.0, units.theta(theta_std), mean_features, units.scale * -lp.fun + units.shift
+    )
+
+
+def _result(problem, units, solution: _Solution, outcome, iterations, out_dtype) -> DualResult:
+    """KL, feature error and convergence of a solution; warns when it has not converged."""
+    epsilon = problem.epsilon
+    p = solution.p
+    log_ratio = torch.log(p) - problem.log_q
+    # Σ p (log p − log q) with 0·log 0 = 0 where p underflows
+    kl = float(torch.where(p > 0, p * log_ratio, 0.0).sum())
+    feat_err = float(torch.linalg.vector_norm(units.sd * solution.mean_features))
+    # optimality of θ in standardised units: E_p[Φ'] − 2ρ'θ' (the feature error if ρ = 0)
+    theta_std = solution.theta[units.keep] * units.sd / units.scale
+    residual = solution.mean_features - 2.0 * problem.ridge * theta_std
+    feat_err_max = float(residual.abs().max()) if problem.n_free else 0.0
+    inactive = kl <= epsilon * (1 + KL_TOL) and solution.eta < _ETA_FLOOR * 10 * units.scale
     converged = (abs(kl - epsilon) <= KL_TOL * epsilon or inactive) and (
         feat_err_max <= _FEATURE_TOL
     )
@@ -474,13 +534,13 @@ def _result(problem, units, x, outcome, r64, phi64, ridge, iterations, out_dtype
         )
     return DualResult(
         weights=p.to(out_dtype),
-        eta=eta_std * units.scale,
-        theta=theta,
+        eta=solution.eta,
+        theta=solution.theta,
         kl=kl,
         feature_error=feat_err,
         iterations=iterations,
         converged=converged,
-        dual_value=dual_value,
+        dual_value=solution.dual_value,
     )
 
 
