@@ -27,7 +27,6 @@ from functools import cached_property
 
 import numpy as np
 import torch
-from scipy.optimize import linprog
 
 from ..warnings import ConvergenceWarning
 from ._checks import (
@@ -489,6 +488,8 @@ def _greedy_limit(problem: _Problem, units: _Units) -> _Solution | None:
     (V' = Φ'θ' then attains max_i r_i − V'_i on the support of p). Returns ``None`` when the
     program fails.
     """
+    from scipy.optimize import linprog  # only here: importing scipy.optimize takes a while
+
     support = torch.isfinite(problem.log_q)
     data = problem.data[support].detach().cpu().numpy()
     n_free = problem.n_free
