@@ -353,7 +353,7 @@ def test_nonconvergence_is_reported_not_silent():
 @given(
     n=st.integers(3, 300),
     log_scale=st.floats(-8, 8),
-    epsilon=st.floats(0.01, 1.5),
+    epsilon=st.floats(0.01, 4.0),  # up to the greedy limit of small problems
     seed=st.integers(0, 10_000),
 )
 def test_property_kl_bound_and_normalisation(n, log_scale, epsilon, seed):
@@ -371,3 +371,4 @@ def test_property_kl_bound_and_normalisation(n, log_scale, epsilon, seed):
         assert res.kl <= epsilon * (1 + KL_TOL)
         inactive = res.eta < 1e-8 * float(returns.std())
         assert abs(res.kl - epsilon) <= KL_TOL * epsilon or inactive
+        assert_close(res.weights @ phi, phi.mean(0), atol=1e-6 * float(phi.std(0).max()), rtol=0)
