@@ -174,9 +174,9 @@ def bench_scene(args: Args, model: mujoco.MjModel) -> dict:
     np.testing.assert_allclose(sd_loop, sd_raw, atol=1e-12)
 
     # Interleaved repetitions, so that load from other processes hits all paths alike.
-    times = interleaved({"a": project_path, "b": raw_rollout}, args.repeats)
-    times |= interleaved(
-        {"c": python_loop, "b1": raw_rollout_1thread}, max(1, args.repeats // 2)
+    times = interleaved(
+        {"a": project_path, "b": raw_rollout, "c": python_loop, "b1": raw_rollout_1thread},
+        args.repeats,
     )
     executor.close()
     pool.close()
