@@ -247,6 +247,9 @@ def test_gradcheck_all_parameters():
         return dmp.trajectory(*args)
 
     assert torch.autograd.gradcheck(f, (y0, yd0, g, gd, tau, weights), fast_mode=True)
+    # Shared weights `D x n_basis` take the other path (tables contracted with v first).
+    shared = torch.randn(2, 4, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(f, (y0, yd0, g, gd, tau, shared), fast_mode=True)
 
 
 def test_forcing_matches_formula_and_stays_finite():
