@@ -20,11 +20,11 @@ Checks. Before simulating, every episode's ``q_des`` is checked against the join
 episodes are reported (``valid=False`` and the size of the violation) and not simulated (their
 states are NaN). After simulating, each episode is checked for divergence from its own states
 (``mujoco.rollout`` reuses one MjData per thread, so MuJoCo's warning counters cannot be
-attributed to episodes): MuJoCo's instability check (``Nan, Inf or huge value in
-QPOS/QVEL/QACC``) resets the data to the model defaults at time 0 and rollout then stops the
-episode, repeating its last state, which shows in the clock of the full physics state (and, for
-a reset in the very first step, in the state itself); non-finite or huge (``state_limit``)
-positions, velocities or activations are flagged too. Such episodes get ``diverged=True`` and
+attributed to episodes): rollout stops an episode at its first MuJoCo warning of any kind
+(``Nan, Inf or huge value`` in QPOS/QVEL/QACC, which also resets the data to the model defaults
+at time 0, or in CTRL; full contact or constraint buffers) and repeats its last state, which
+shows in the clock of the full physics state; non-finite or huge (``state_limit``) positions,
+velocities or activations are flagged too. Such episodes get ``diverged=True`` and
 ``diverged_at`` (first bad grid index), ``report()`` lists them, and a
 :class:`torchreps.NumericalWarning` is issued.
 
@@ -400,10 +400,13 @@ class Executor:
                 state=flat[self.nstate :].reshape(b, t, self.nstate),
                 sensordata=sensors if m.nsensordata else None,
             )  # sensordata[i] belongs to the state before step i: our row i (no shift)
+            # Clock of the state after the extra step, before row 0 is overwritten.
+            extra_time = np.append(states[1:, 0, 0], flat[-self.nstate])
             states[:, 0] = init_all
         else:
             states = np.empty((b, t, self.nstate))
             sensors = np.empty((b, t, m.nsensordata))
+            extra_time = np.full(b, np.nan)
             if idx.size < b:
                 states[~valid_np] = np.nan
                 sensors[~valid_np] = np.nan
@@ -412,6 +415,7 @@ class Executor:
                 ctrl = self.controls(q_des[sub], qd_des[sub], _take(extra_ctrl, idx, b))
                 init = init_all[sub]
                 st, sd = self._rollout.rollout(m, self._datas, init, ctrl)
+                extra_time[sub] = st[:, -1, 0]
                 states[sub, 0] = init
                 if s == 1:
                     states[sub, 1:] = st[:, : t - 1]
@@ -422,7 +426,8 @@ class Executor:
 
         time0 = init_all[:, 0]
         expected = time0[:, None] + np.arange(t) * self.dt
-        bad = self._divergence(states, expected)
+        extra_expected = time0 + ((t - 1) * s + 1) * float(m.opt.timestep)
+        bad = self._divergence(states, expected, extra_time, extra_expected)
         bad[~valid_np] = False
         diverged = bad.any(axis=1)
         diverged_at = np.where(diverged, bad.argmax(axis=1), -1)
@@ -455,25 +460,43 @@ class Executor:
             diverged_at=to(diverged_at.astype(np.int64)),
         )
 
-    def _divergence(self, states: np.ndarray, expected: np.ndarray) -> np.ndarray:
-        """`B x T` bool: rows that show MuJoCo's reaction to an instability, or blow-up.
+    def _divergence(
+        self,
+        states: np.ndarray,
+        expected: np.ndarray,
+        extra_time: np.ndarray,
+        extra_expected: np.ndarray,
+    ) -> np.ndarray:
+        """`B x T` bool: rows that show MuJoCo's reaction to a warning, or a blow-up.
 
-        MuJoCo's per-step check (``Nan, Inf or huge value in QPOS/QVEL/QACC``, above
-        ``mjMAXVAL``) resets the data to the model defaults (time 0, ctrl 0) and
-        ``mujoco.rollout`` then stops the episode and repeats its last state in the remaining
-        rows. Both show in the clock, which the full physics state includes: a row whose
-        time is not ``t_0 + k dt`` is flagged. The one reset the clock cannot show is one in
-        the very first physics step of an episode starting at t = 0 (its time is h either
-        way); row 1 is flagged when it equals, bit for bit, what such a reset produces.
-        Independently, non-finite or huge (``> state_limit``) positions, velocities or
-        activations are flagged (with ``mjDSBL_AUTORESET`` MuJoCo leaves them in place, and
-        it never checks the state after the last step).
+        ``mujoco.rollout`` clears the warning counters at the start of each episode and stops
+        the episode at its first warning (any kind: instability, ``Nan, Inf or huge value in
+        QPOS/QVEL/QACC``, a bad control, a full contact or constraint buffer), repeating the
+        last state in the remaining rows; the instability warnings also reset the data to the
+        model defaults at time 0 first. Both show in the clock of the full physics state:
+
+        - a row whose time is not ``t_0 + k dt`` (reset or frozen clock) is flagged;
+        - a row whose successor has the same time (the clock stopped: the warning came in the
+          step that produced this row) is flagged; the successor of the last row is the state
+          after the extra step (``extra_time``, `B`; ``extra_expected`` its due time), so a
+          warning in the last recorded step is seen too, and so is a reset in the very first
+          step (its clock reads h, like a healthy first step from t = 0);
+        - as an independent check of the latter, row 1 is flagged when it equals, bit for bit,
+          what a reset in the first step produces.
+
+        Non-finite or huge (``> state_limit``) positions, velocities or activations are
+        flagged as well (with ``mjDSBL_AUTORESET`` MuJoCo leaves them in place).
         """
         m = self.model
-        bad = ~(np.abs(states[..., 0] - expected) <= 0.25 * m.opt.timestep)
+        tol = 0.25 * m.opt.timestep
+        clock = states[..., 0]
+        bad = ~(np.abs(clock - expected) <= tol)  # NaN counts as bad
+        if clock.shape[1]:
+            successor = np.concatenate([clock[:, 1:], extra_time[:, None]], axis=1)
+            bad |= successor == clock
+            bad[:, -1] |= ~(np.abs(extra_time - extra_expected) <= tol)
         if states.shape[1] > 1 and self.substeps == 1:
-            first = states[:, 1]
-            reset = np.all(first == self._reset_successor, axis=-1)
+            reset = np.all(states[:, 1] == self._reset_successor, axis=-1)
             # A healthy first step can only land there from the default state itself.
             reset &= ~np.all(states[:, 0] == self._default_state, axis=-1)
             bad[:, 1] |= reset

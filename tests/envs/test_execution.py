@@ -196,6 +196,25 @@ def test_reset_in_the_first_step_is_caught_without_the_clock(tmp_path, monkeypat
     assert out.diverged_at.tolist() == [-1, 1]
 
 
+def test_warning_without_reset_is_attributed_to_its_episode_and_step(tmp_path, monkeypatch):
+    """A NaN control: MuJoCo warns (mjWARN_BADCTRL) and zeroes the controls, no reset; rollout
+    stops that episode. The stopped clock gives the step, also for the last recorded step
+    (seen through the state after the extra step)."""
+    monkeypatch.chdir(tmp_path)
+    model = _pushed_slider_scene()
+    pos, vel = _swing(batch=4, horizon=0.4)
+    n = pos.shape[1]
+    push = torch.zeros(4, n, 1, dtype=torch.float64)
+    push[1, 100] = float("nan")  # step 100 produces row 101
+    push[3, n - 2] = float("nan")  # the step producing the last row
+    with Executor(model, n_threads=2, arm_prefix="arm/") as ex:
+        with pytest.warns(NumericalWarning, match="2 of 4"):
+            out = ex.run(pos, vel, extra_ctrl=push)
+    assert out.diverged.tolist() == [False, True, False, True]
+    assert out.diverged_at.tolist() == [-1, 101, -1, n - 1]
+    assert_close(out.time[:102], out.state[1, :102, 0])  # the clock was fine up to row 101
+
+
 def test_huge_and_non_finite_states_are_flagged(tmp_path, monkeypatch):
     """Blow-ups MuJoCo leaves in place: above state_limit (below its own 1e10), or NaN with
     mjDSBL_AUTORESET."""
