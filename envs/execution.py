@@ -173,6 +173,9 @@ class Executor:
         self.nstate = mujoco.mj_stateSize(model, _FULL)
         self.n_threads = n_threads
         self._datas = [mujoco.MjData(model) for _ in range(max(n_threads, 1))]
+        # Scratch control buffer of run(), reused while the batch shape stays the same: a
+        # fresh 7 MB array per call (64 x 1000 steps) costs more in page faults than filling it.
+        self._ctrl_workspace = np.empty((0, 0, model.nu))
         self._rollout = mj_rollout.Rollout(nthread=n_threads if n_threads > 1 else 0)
         # Reference initial state: model defaults (qpos0, zero velocity, time 0).
         d = mujoco.MjData(model)
@@ -271,19 +274,31 @@ class Executor:
         return pos_excess, vel_excess
 
     def controls(
-        self, q_des: Tensor, qd_des: Tensor, extra_ctrl: Tensor | None = None
+        self,
+        q_des: Tensor,
+        qd_des: Tensor,
+        extra_ctrl: Tensor | None = None,
+        *,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Control sequence `B x nstep x nu` (numpy float64) for the desired trajectory.
 
         ``nstep = (T − 1) substeps + 1``; step ``i`` targets the desired state at its end time
         ``(i + 1) h`` (linear interpolation; the last sample is held for the extra step).
+        ``out``: a C-contiguous float64 array of that shape to fill instead of a new one.
         """
         q_des, qd_des = _as_f64(q_des, "q_des"), _as_f64(qd_des, "qd_des")
         b, t, _ = q_des.shape
         s = self.substeps
         nstep = (t - 1) * s + 1
         n_extra = self.extra_ctrl_idx.size
-        ctrl = np.empty((b, nstep, self.model.nu))
+        shape = (b, nstep, self.model.nu)
+        if out is None:
+            ctrl = np.empty(shape)
+        elif out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"out: expected a C-contiguous float64 array of shape {shape}")
+        else:
+            ctrl = out
         ctrl_t = torch.from_numpy(ctrl)  # torch copies into the numpy buffer: strided, fast
         for part, cols in (
             (q_des, self.arm_ctrl_idx[:_N_ARM]),
@@ -391,7 +406,10 @@ class Executor:
             # is our row i + 1, so it gets the buffer shifted by one row; the row it writes
             # after the last step lands on the next episode's row 0, which is overwritten with
             # the initial states afterwards (the very last one goes to a spare row).
-            ctrl = self.controls(q_des, qd_des, extra_ctrl)
+            shape = (b, t, m.nu)
+            if self._ctrl_workspace.shape != shape:
+                self._ctrl_workspace = np.empty(shape)
+            ctrl = self.controls(q_des, qd_des, extra_ctrl, out=self._ctrl_workspace)
             flat = np.empty((b * t + 1) * self.nstate)
             states = flat[: b * t * self.nstate].reshape(b, t, self.nstate)
             sensors = np.empty((b, t, m.nsensordata))
