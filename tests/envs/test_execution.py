@@ -280,6 +280,8 @@ def test_invalid_arguments(arm_model, executor):
         executor.run(torch.zeros(2, 10, 7), initial_state=torch.zeros(3, executor.nstate))
     with pytest.raises(ValueError, match="qpos"):
         executor.run(torch.zeros(1, 10, 7), qpos={"nope": torch.zeros(1)})
+    with pytest.raises(ValueError, match="out"):
+        executor.controls(torch.zeros(2, 10, 7), torch.zeros(2, 10, 7), out=np.empty((2, 9, 14)))
     with pytest.raises(ValueError, match="n_threads"):
         Executor(arm_model, n_threads=-1)
     with pytest.raises(ValueError, match="arm_prefix"):
