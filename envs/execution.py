@@ -97,7 +97,7 @@ class Execution:
     def report(self) -> str:
         """One line per problematic episode (empty string if all are ok)."""
         lines = []
-        for b in range(self.valid.shape[0]):
+        for b in torch.nonzero(~self.ok).flatten().tolist():  # the problematic ones only
             if not self.valid[b]:
                 lines.append(
                     f"episode {b}: not simulated, limits exceeded by "
