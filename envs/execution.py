@@ -264,13 +264,15 @@ class Executor:
 
         Non-finite desired values count as an infinite violation.
         """
+        # max_j max(lo_j − min_t q, max_t q − hi_j) = max_{t,j} (|q_tj − mid_j| − half_j): one
+        # elementwise pass and a reduction over contiguous memory (a reduction over the time
+        # axis of a `B x T x 7` view is several times slower).
         lo, hi = self.position_limits[:, 0], self.position_limits[:, 1]
-        q_min, q_max = torch.aminmax(q_des, dim=-2)  # B x 7 (NaN propagates)
-        qd_min, qd_max = torch.aminmax(qd_des, dim=-2)
-        pos_excess = torch.maximum(lo - q_min, q_max - hi).clamp(min=0.0)
-        vel_excess = (torch.maximum(-qd_min, qd_max) - self.velocity_limits).clamp(min=0.0)
-        pos_excess = pos_excess.nan_to_num(nan=float("inf")).amax(dim=-1)
-        vel_excess = vel_excess.nan_to_num(nan=float("inf")).amax(dim=-1)
+        pos = (q_des - (lo + hi) / 2).abs_().sub_((hi - lo) / 2)  # NaN propagates
+        vel = qd_des.abs().sub_(self.velocity_limits)
+        inf = float("inf")
+        pos_excess = pos.amax(dim=(-2, -1)).clamp(min=0.0).nan_to_num(nan=inf, posinf=inf)
+        vel_excess = vel.amax(dim=(-2, -1)).clamp(min=0.0).nan_to_num(nan=inf, posinf=inf)
         return pos_excess, vel_excess
 
     def controls(

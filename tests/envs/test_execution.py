@@ -110,6 +110,12 @@ def test_limit_violations_are_reported_not_simulated(executor, swing_result):
     # The valid episodes are simulated exactly as in the full batch.
     assert_close(out.state[[0, 3]], res.state[[0, 3]], atol=0, rtol=0)
     assert "episode 1" in out.report() and "episode 2" in out.report()
+    # Non-finite targets are an infinite violation, in positions or velocities.
+    bad_pos[1, 100, 1], bad_vel[2, 50, 3] = float("nan"), float("inf")
+    pos_excess, vel_excess = executor.check(bad_pos, bad_vel)
+    assert pos_excess[1] == float("inf") and vel_excess[2] == float("inf")
+    assert pos_excess[[0, 2, 3]].tolist() == [0.0] * 3
+    assert vel_excess[[0, 1, 3]].tolist() == [0.0] * 3
 
 
 def test_divergence_is_detected_per_episode(executor, swing_result, tmp_path, monkeypatch):
