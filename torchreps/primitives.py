@@ -336,14 +336,14 @@ class DMP(nn.Module):
         ``[c0 μ, c1 μ, c0 (1−μ), c1 (1−μ), min(s − 1, 0), μ, 1]`` (μ = 1 while moving) with
         the constant coefficients :attr:`unforced_map` (`7 x 3 x 4`: feature, order, X).
         """
+        s_1 = s - 1.0
+        ramp = torch.clamp(s_1, max=0.0)  # s − 1 while moving, 0 after
         moving = (s <= 1.0).to(s.dtype)
-        sigma = s - (1.0 - moving)
+        sigma = s_1 + moving  # s while moving, s − 1 after
         c0, c1 = _transition(sigma, self.alpha_z, self.beta_z, 1.0, self._omega_bar_sq)
         c0m, c1m = c0 * moving, c1 * moving
         return torch.stack(
-            [c0m, c1m, c0 - c0m, c1 - c1m, torch.clamp(s - 1.0, max=0.0), moving,
-             torch.ones_like(s)],
-            dim=-1,
+            [c0m, c1m, c0 - c0m, c1 - c1m, ramp, moving, torch.ones_like(s)], dim=-1
         )
 
     def _unforced_map(self) -> Tensor:
@@ -538,9 +538,10 @@ def _transition(t, alpha_z: float, beta_z: float, tau_s, omega_bar_sq: float):
     """
     mu = -alpha_z / (2.0 * tau_s)
     decay = torch.exp(mu * t)
-    if omega_bar_sq == 0.0:
-        c_t, s_t = torch.ones_like(decay), t * torch.ones_like(decay)
-    elif omega_bar_sq > 0.0:
+    if omega_bar_sq == 0.0:  # (C, S) = (1, t): c1 = e^{μt} t, c0 = e^{μt} − μ c1
+        c1 = decay * t
+        return decay - mu * c1, c1
+    if omega_bar_sq > 0.0:
         omega = math.sqrt(omega_bar_sq) / tau_s
         c_t, s_t = torch.cosh(omega * t), torch.sinh(omega * t) / omega
     else:
