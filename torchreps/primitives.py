@@ -400,7 +400,10 @@ class DMP(nn.Module):
         )  # 4 x k x S'-1 x C
         rows = coeffs.transpose(1, 2).reshape(4 * (n_used - 1), -1)  # (m, knot) x (order, C)
         i = torch.clamp(pos.detach().floor(), 0, n_used - 2).to(torch.int32)  # int32: faster
-        rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), pos - i).reshape(-1, 1)
+        rho = pos - i
+        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
+            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
+        rho = rho.reshape(-1, 1)
         step = torch.arange(4, dtype=torch.int32, device=s.device) * (n_used - 1)
         bags = i.reshape(-1, 1) + step  # N x 4 rows: a0..a3 of knot i
         powers = torch.cat([torch.ones_like(rho), rho, rho * rho, rho * rho * rho], dim=-1)
