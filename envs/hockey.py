@@ -117,6 +117,7 @@ class HockeyShooter:
             goal,
             goal_vel,
             tau,
+            acceleration=False,
         )
         hold = self.n_steps + 1 - q.shape[1]
         if hold > 0:

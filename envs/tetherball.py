@@ -275,7 +275,8 @@ class Tetherball(ContextualTask):
         rest = self.q_rest.expand(n, N_DOFS)
         s1 = self._forcing_scale(p["goal_1"] - rest, self._amp_1)[:, None]
         q1, qd1, _ = self.dmp_1.trajectory(
-            rest, torch.zeros(n, N_DOFS, dtype=torch.float64), p["goal_1"], p["goal_vel_1"], 1.0
+            rest, torch.zeros(n, N_DOFS, dtype=torch.float64), p["goal_1"], p["goal_vel_1"], 1.0,
+            acceleration=False,
         )
         q1 = q1 + s1 * self._forced_1[0]
         qd1 = qd1 + s1 * self._forced_1[1]
@@ -288,7 +289,7 @@ class Tetherball(ContextualTask):
         start_2 = q1[rows, k2]
         s2 = self._forcing_scale(p["goal_2"] - start_2, self._amp_2)[:, None]
         q2, qd2, _ = self.dmp_2.trajectory(
-            start_2, qd1[rows, k2], p["goal_2"], p["goal_vel_2"], 1.0
+            start_2, qd1[rows, k2], p["goal_2"], p["goal_vel_2"], 1.0, acceleration=False
         )
         q2 = q2 + s2 * self._forced_2[0]
         qd2 = qd2 + s2 * self._forced_2[1]
