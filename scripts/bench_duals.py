@@ -35,8 +35,8 @@ from torchreps.features import RBFFeatures
 class Args:
     epsilon: float = 0.5
     """KL bound"""
-    repeats: int = 3
-    """timing repeats per configuration (best is reported); 1 for N = 1e6"""
+    repeats: int = 5
+    """timing repeats per configuration and solver (best is reported); 2 for N = 1e6"""
     quick: bool = False
     """skip N = 1e6"""
     hireps: bool = True
@@ -104,6 +104,9 @@ def scipy_creps(
 def best_time(fn, args: tuple, repeats: int, budget: float = math.inf):
     """Best wall time of ``repeats`` calls and the last output; a call that takes longer than
     ``budget`` seconds (a capped baseline) is not repeated."""
+    # Let the other library's idle worker threads stop spinning first (OpenMP and OpenBLAS
+    # busy-wait for a while after a parallel region and would steal the cores of this one).
+    time.sleep(0.3)
     best, out = math.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -128,7 +131,7 @@ def main(args: Args) -> None:
                 if kind == "gaussian" and f == 1:
                     continue  # F = 1 is the constant feature only: identical to the rbf row
                 returns, phi = make_problem(n, f, args.seed, kind)
-                reps = 1 if n >= 1_000_000 else args.repeats
+                reps = 2 if n >= 1_000_000 else args.repeats
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
