@@ -17,7 +17,7 @@ from torch.testing import assert_close
 from torchreps import ConvergenceWarning
 from torchreps.duals import KL_TOL, creps_dual, reps_dual, solve_creps, solve_reps
 from torchreps.duals import reps as reps_module
-from torchreps.duals._checks import column_range_of, column_sums
+from torchreps.duals._blocked import column_range_of, column_sums, weighted_gram
 from torchreps.duals.reps import _Problem, _standardise
 
 
@@ -292,6 +292,8 @@ def test_blocked_column_reductions_equal_torch(shape):
     lo, hi = column_range_of(x)
     assert torch.equal(lo, x.amin(0)) and torch.equal(hi, x.amax(0))
     assert_close(column_sums(x), x.sum(0), rtol=1e-12, atol=1e-9)
+    w = torch.rand(shape[0], dtype=torch.float64, generator=torch.Generator().manual_seed(17))
+    assert_close(weighted_gram(x, w), (x.T * w) @ x, rtol=1e-12, atol=1e-9)
     if shape[1]:
         for row in (0, shape[0] - 1):  # in a block and in the remainder rows
             y = x.clone()

@@ -6,48 +6,15 @@ import math
 
 import torch
 
+from ._blocked import column_range_of
+
 __all__ = [
     "check_epsilon",
     "check_features",
     "check_features_with_range",
     "check_returns",
-    "column_range_of",
-    "column_sums",
     "log_sample_weights",
 ]
-
-_BLOCK = 1024  # rows per block of the column reductions below
-
-
-def _blocks(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """`N x F` as whole blocks `B x 1024 x F` (a view) and the remaining rows.
-
-    Torch reduces a tall row-major matrix along its rows several times slower than along a short
-    middle dimension, so the column reductions here reduce within blocks first.
-    """
-    m = x.shape[0] // _BLOCK * _BLOCK
-    return x[:m].view(m // _BLOCK, _BLOCK, x.shape[1]), x[m:]
-
-
-def column_range_of(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Column minima and maxima of an `N x F` matrix (`F` each; NaN propagates)."""
-    if x.shape[0] < 8 * _BLOCK or x.shape[1] == 0:
-        return torch.aminmax(x, dim=0)
-    blocks, rest = _blocks(x)
-    lo, hi = torch.aminmax(blocks, dim=1)
-    lo, hi = lo.amin(0), hi.amax(0)
-    if rest.shape[0]:
-        lo, hi = torch.minimum(lo, rest.amin(0)), torch.maximum(hi, rest.amax(0))
-    return lo, hi
-
-
-def column_sums(x: torch.Tensor) -> torch.Tensor:
-    """Column sums of an `N x F` matrix (`F`)."""
-    if x.shape[0] < 8 * _BLOCK or x.shape[1] == 0:
-        return x.sum(0)
-    blocks, rest = _blocks(x)
-    return blocks.sum(1).sum(0) + rest.sum(0)
-
 
 def check_returns(returns: torch.Tensor, name: str = "returns") -> torch.Tensor:
     """Returns as a float64 vector; rejects non-tensors, wrong rank, N = 0 and NaN/inf."""

@@ -29,14 +29,8 @@ import numpy as np
 import torch
 
 from ..warnings import ConvergenceWarning
-from ._checks import (
-    check_epsilon,
-    check_features_with_range,
-    check_returns,
-    column_range_of,
-    column_sums,
-    log_sample_weights,
-)
+from ._blocked import column_range_of, column_sums, weighted_gram
+from ._checks import check_epsilon, check_features_with_range, check_returns, log_sample_weights
 from ._newton import minimize_newton
 from .result import DualResult
 
@@ -161,10 +155,7 @@ class _Problem:
             z += self.log_q
         z_max = z.max()
         e = z.sub_(z_max).exp_()  # unnormalised weights, in place
-        total = e.sum()
-        lse = z_max + torch.log(total)
-        if self.uniform:
-            lse = lse + self._log_q0
+        total, lse = self._normaliser(e, z_max)
         m = (e @ self.data) / total  # E_p[[r, Φ']]
         value = eta * (self.epsilon + lse)
         grad_eta = self.epsilon + lse - (m @ c) / eta
@@ -173,12 +164,12 @@ class _Problem:
             value = value + (self.ridge * theta**2).sum()
             grad[1:] += 2.0 * self.ridge * theta
         if self.hessian_rows is None:
-            cov = _weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
+            cov = weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
         else:  # subsampled Newton: p renormalised on the subset
             e = e[self.hessian_rows]
             total = e.sum()
             m = (e @ self.hessian_data) / total
-            cov = _weighted_gram(self.hessian_data, e) / total - torch.outer(m, m)
+            cov = weighted_gram(self.hessian_data, e) / total - torch.outer(m, m)
         jac = torch.eye(self.n_free + 1, dtype=x.dtype, device=x.device) / eta
         jac[:, 0] = c / eta**2
         hess = eta * (jac.T @ cov @ jac)
@@ -196,15 +187,18 @@ class _Problem:
             z = r / eta + self.log_q
             z_max = z.max()
             e = z.sub_(z_max).exp_()
-        total = e.sum()
-        lse = z_max + torch.log(total)
-        if self.uniform:
-            lse = lse + self._log_q0
+        total, lse = self._normaliser(e, z_max)
         mean = (e @ r) / total
         variance = (e @ self.r_squared) / total - mean**2
         value = eta * (self.epsilon + lse)
         grad = (self.epsilon + lse - mean / eta).reshape(1)
         return value, grad, (variance / eta**3).reshape(1, 1)
+
+    def _normaliser(self, e: torch.Tensor, z_max: torch.Tensor):
+        """Σ e and log Σ_i q_i exp(z_i) for e = exp(z − z_max) (without log q when uniform)."""
+        total = e.sum()
+        lse = z_max + torch.log(total)
+        return total, (lse + self._log_q0 if self.uniform else lse)
 
     @cached_property
     def r_max(self) -> torch.Tensor:
@@ -235,21 +229,6 @@ class _Problem:
         data = self.data[index].contiguous()
         data -= torch.exp(log_q) @ data  # centred on the subset: its own context constraint
         return _Problem(data, log_q, self.uniform, self.epsilon, self.ridge, autograd=self.autograd)
-
-
-def _weighted_gram(data: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    """Σ_i p_i d_i d_iᵀ (`D x D`). For long inputs the sum runs as a batch of 1024-row blocks:
-    BLAS parallelises a single (D x N)(N x D) product poorly along the long dimension."""
-    n, d = data.shape
-    weighted = data * p[:, None]
-    blocks = n // 1024
-    if blocks < 8:
-        return data.T @ weighted
-    m = blocks * 1024
-    gram = torch.bmm(
-        data[:m].view(blocks, 1024, d).transpose(1, 2), weighted[:m].view(blocks, 1024, d)
-    ).sum(0)
-    return gram + data[m:].T @ weighted[m:]
 
 
 @dataclass(frozen=True)
@@ -306,7 +285,7 @@ def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, float]:
     """θ' from weighted least squares of r on Φ' (the small-ε limit of the dual) and the spread of
     the residual (KL ≈ Var(R − V) / 2η² for small ε)."""
     q = torch.exp(problem.log_q)
-    gram = _weighted_gram(problem.data, q)  # r and Φ' are centred under q
+    gram = weighted_gram(problem.data, q)  # r and Φ' are centred under q
     if problem.n_free > 0:
         normal = gram[1:, 1:] + torch.diag(problem.ridge)
         factor, info = torch.linalg.cholesky_ex(normal)
