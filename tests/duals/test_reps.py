@@ -252,25 +252,46 @@ def test_autograd_and_fused_derivatives_reach_the_same_solution(n):
     assert_close(fused.theta, reference.theta, rtol=1e-8, atol=1e-10)
 
 
-def test_subsampled_newton_reaches_the_exact_newton_solution(monkeypatch):
-    returns, phi = _problem(400_000, 4, seed=14)
-    subsampled_calls = []
-    derivatives = _Problem.derivatives
+def test_lazy_hessians_reach_the_exact_newton_solution(monkeypatch):
+    """Chord steps (Hessians kept while the gradient contracts 100-fold, the warm start's
+    Hessian for the first full step) end where Newton with a fresh Hessian at every step ends."""
+    returns, phi = _problem(200_000, 4, seed=14)
+    hessians = []
+    derivatives = _Problem.lazy_derivatives
 
     def spy(self, x):
-        subsampled_calls.append(self.hessian_rows is not None)
-        return derivatives(self, x)
+        value, grad, hessian = derivatives(self, x)
+        hessians.append([self.data.shape[0], False])
+        entry = hessians[-1]
 
-    monkeypatch.setattr(_Problem, "derivatives", spy)
-    fast = solve_creps(returns, phi, 0.5)
-    assert any(subsampled_calls)  # the subsampled path ran
-    monkeypatch.setattr(reps_module, "_SUBSAMPLED_HESSIAN_ESS", math.inf)
-    subsampled_calls.clear()
+        def counted():
+            entry[1] = True
+            return hessian()
+
+        return value, grad, counted
+
+    monkeypatch.setattr(_Problem, "lazy_derivatives", spy)
+    lazy = solve_creps(returns, phi, 0.5)
+    # some steps reused a Hessian, e.g. the first one on all samples (the warm start's)
+    first_full = next(i for i, (rows, _) in enumerate(hessians) if rows == 200_000)
+    assert not hessians[first_full][1] and not all(used for _, used in hessians)
+    monkeypatch.setattr(reps_module, "_REUSE_RATIO", None)
+    newton = reps_module.minimize_newton
+
+    def fresh_start(*args, hessian0=None, **kwargs):
+        return newton(*args, **kwargs)
+
+    monkeypatch.setattr(reps_module, "minimize_newton", fresh_start)
+    hessians.clear()
     exact = solve_creps(returns, phi, 0.5)
-    assert not any(subsampled_calls)
-    assert fast.converged and exact.converged
-    assert abs(fast.eta - exact.eta) <= 1e-9 * exact.eta
-    assert_close(fast.weights, exact.weights, rtol=1e-8, atol=1e-16)
+    # a fresh Hessian at every iterate but the last of each run (only checked for convergence)
+    rows = [r for r, _ in hessians]
+    ends = {i for i in range(len(rows)) if i + 1 == len(rows) or rows[i + 1] != rows[i]}
+    assert all(used for i, (_, used) in enumerate(hessians) if i not in ends)
+    assert lazy.converged and exact.converged
+    assert abs(lazy.eta - exact.eta) <= 1e-9 * exact.eta
+    assert_close(lazy.weights, exact.weights, rtol=1e-8, atol=1e-16)
+    assert_close(lazy.theta, exact.theta, rtol=1e-8, atol=1e-10)
 
 
 def test_feature_seen_only_outside_the_warm_start_subset():
@@ -286,7 +307,9 @@ def test_feature_seen_only_outside_the_warm_start_subset():
     assert_close(res.weights @ phi, phi.mean(0), atol=1e-9, rtol=0)
 
 
-@pytest.mark.parametrize("shape", [(5, 3), (8191, 2), (8192, 3), (100_003, 4), (20_000, 0)])
+@pytest.mark.parametrize(
+    "shape", [(5, 3), (8191, 2), (8192, 3), (100_003, 4), (100_003, 41), (20_000, 0)]
+)
 def test_blocked_column_reductions_equal_torch(shape):
     x = torch.randn(*shape, dtype=torch.float64, generator=torch.Generator().manual_seed(16))
     lo, hi = column_range_of(x)

@@ -13,6 +13,8 @@ __all__ = ["column_range_of", "column_sums", "weighted_gram"]
 
 _BLOCK = 1024  # rows per block
 _MIN_BLOCKS = 8  # below this many blocks the plain reduction is as fast
+_CHUNK = 8  # blocks weighted at a time by weighted_gram (8192 rows: in L2/L3 for the product)
+_CHUNKED_NUMEL = 4_000_000  # from this size on weighted_gram works chunk by chunk
 
 
 def _blocks(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -47,11 +49,24 @@ def column_sums(x: torch.Tensor) -> torch.Tensor:
 
 
 def weighted_gram(x: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    """Σ_i p_i x_i x_iᵀ of an `N x D` matrix and weights `N` (`D x D`)."""
-    weighted = x * p[:, None]
+    """Σ_i p_i x_i x_iᵀ of an `N x D` matrix and weights `N` (`D x D`).
+
+    Large matrices are weighted one chunk of blocks at a time into a reused buffer that stays in
+    cache for the product, instead of into an `N x D` temporary (whose first touch alone, page
+    faults included, costs as much as the product).
+    """
     split = _blocks(x)
     if split is None:
-        return x.T @ weighted
+        return x.T @ (x * p[:, None])
     blocks, rest = split
-    weighted_blocks, weighted_rest = _blocks(weighted)
-    return torch.bmm(blocks.transpose(1, 2), weighted_blocks).sum(0) + rest.T @ weighted_rest
+    n_blocks, rows, d = blocks.shape
+    weights = p[: n_blocks * rows].view(n_blocks, rows, 1)
+    gram = rest.T @ (rest * p[n_blocks * rows :, None])
+    if x.numel() < _CHUNKED_NUMEL:
+        return torch.bmm(blocks.transpose(1, 2), blocks * weights).sum(0) + gram
+    buffer = x.new_empty(min(_CHUNK, n_blocks), rows, d)
+    for start in range(0, n_blocks, _CHUNK):
+        chunk = blocks[start : start + _CHUNK]
+        weighted = torch.mul(chunk, weights[start : start + _CHUNK], out=buffer[: len(chunk)])
+        gram += torch.bmm(chunk.transpose(1, 2), weighted).sum(0)
+    return gram

@@ -6,12 +6,9 @@ import math
 
 import torch
 
-from ._blocked import column_range_of
-
 __all__ = [
     "check_epsilon",
     "check_features",
-    "check_features_with_range",
     "check_returns",
     "log_sample_weights",
 ]
@@ -39,14 +36,7 @@ def check_epsilon(epsilon: float, name: str = "epsilon") -> float:
 
 
 def check_features(features: torch.Tensor, n: int, name: str = "features") -> torch.Tensor:
-    """Features as a float64 `N x F` matrix with N matching the returns."""
-    return check_features_with_range(features, n, name)[0]
-
-
-def check_features_with_range(
-    features: torch.Tensor, n: int, name: str = "features"
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`check_features` and the column minima and maxima (`F` each), from one pass."""
+    """Features as a float64 `N x F` matrix with N matching the returns; rejects NaN/inf."""
     if not isinstance(features, torch.Tensor):
         features = torch.as_tensor(features)
     if features.ndim == 1:
@@ -58,10 +48,11 @@ def check_features_with_range(
             f"{name} has {features.shape[0]} rows but returns has {n} entries; they must match"
         )
     features = features.to(torch.float64)
-    lo, hi = column_range_of(features)  # NaN and ±inf propagate into the extremes
-    if not (torch.isfinite(lo).all() and torch.isfinite(hi).all()):
+    # A finite sum means finite entries (NaN and ±inf propagate); a sum that is not finite is
+    # either bad input or an overflow, which the elementwise test tells apart.
+    if not torch.isfinite(features.sum()) and not torch.isfinite(features).all():
         raise ValueError(f"{name} contains NaN/inf values")
-    return features, lo, hi
+    return features
 
 
 def log_sample_weights(

@@ -25,6 +25,7 @@ class NewtonOutcome:
     grad: torch.Tensor
     iterations: int
     done: bool
+    hessian: torch.Tensor | None = None  # the last Hessian computed (for a warm start)
 
 
 def _value_grad_hessian(
@@ -73,7 +74,8 @@ def minimize_newton(
     hessian: Callable[[torch.Tensor], torch.Tensor] | None = None,
     flat_tol: float = 0.0,
     derivatives: Callable[[torch.Tensor], tuple[torch.Tensor, ...]] | None = None,
-    stall_ratio: float | None = None,
+    reuse_ratio: float | None = None,
+    hessian0: torch.Tensor | None = None,
 ) -> NewtonOutcome:
     """Minimise a convex ``fn`` with damped Newton steps and a backtracking line search.
 
@@ -99,9 +101,15 @@ def minimize_newton(
             one pass over the samples (sharing intermediate tensors); replaces the separate
             gradient and ``hessian`` evaluations. The first trial point of every line search is
             evaluated with it, so an accepted full step costs one pass.
-        stall_ratio: stop early (``done=False``) when an iteration shrinks max |grad| by less than
-            this factor — for callers whose ``derivatives`` use an approximate Hessian and who
-            switch to the exact one when its linear convergence is too slow.
+        reuse_ratio: lazy Hessians (the chord or Shamanskii variant of Newton's method). The
+            third output of ``derivatives`` may then be a callable that computes the Hessian on
+            demand; after a full step that shrank max |grad| by at least this factor the
+            previous Hessian is kept for the next step instead (near the optimum it changes by
+            the step size only, so the contraction stays fast), and it is recomputed as soon as a
+            step contracts less. ``None`` computes it at every iterate.
+        hessian0: a Hessian for the first step instead of the one at ``x0`` (e.g. that of a
+            subsampled problem solved for the warm start): a chord step, after which the rule of
+            ``reuse_ratio`` decides.
 
     Returns:
         The last iterate, its value and gradient, the iteration count and whether ``is_done``
@@ -121,11 +129,17 @@ def minimize_newton(
 
     x = x0.detach().clone()
     value, grad, hess = full(x)
+    if hessian0 is not None:
+        hess = hessian0
+    last = None  # the last Hessian used
     for it in range(max_iter):
         if is_done(x, grad):
-            return NewtonOutcome(x, value, grad, it, True)
+            return NewtonOutcome(x, value, grad, it, True, last)
         if hess is None:
             hess = _value_grad_hessian(fn, x)[2] if hessian is None else hessian(x)
+        elif callable(hess):
+            hess = hess()
+        last = hess
         d = _newton_direction(hess, grad)
         alpha = 1.0
         shrinking = positive & (d < 0)
@@ -133,7 +147,7 @@ def minimize_newton(
             alpha = min(1.0, boundary_fraction * float((-x[shrinking] / d[shrinking]).min()))
         slope = float(grad @ d)
         if slope >= 0:  # the floored Hessian can only produce this at machine precision
-            return NewtonOutcome(x, value, grad, it, is_done(x, grad))
+            return NewtonOutcome(x, value, grad, it, is_done(x, grad), last)
         candidate = x + alpha * d
         cand = full(candidate)
         finite = math.isfinite(float(cand[0])) and math.isfinite(float(cand[1].sum()))
@@ -141,11 +155,11 @@ def minimize_newton(
             -slope <= flat_tol * (1.0 + abs(float(value)))
             or cand[0] <= value + armijo * alpha * slope
         ):
-            previous = grad
+            previous, previous_hess = grad, hess
             x, (value, grad, hess) = candidate, cand
-            if stall_ratio is not None and not is_done(x, grad):
-                if float(grad.abs().max()) > stall_ratio * float(previous.abs().max()):
-                    return NewtonOutcome(x, value, grad, it + 1, False)
+            contraction = float(grad.abs().max()) / max(float(previous.abs().max()), 1e-300)
+            if reuse_ratio is not None and callable(hess) and contraction <= reuse_ratio:
+                hess = previous_hess  # the chord step: the last Hessian is still accurate
             continue
         accepted = False
         for _ in range(60):
@@ -158,7 +172,7 @@ def minimize_newton(
                 break
         if not accepted:
             # No decrease representable in float64: we are at the optimum to machine precision.
-            return NewtonOutcome(x, value, grad, it, is_done(x, grad))
+            return NewtonOutcome(x, value, grad, it, is_done(x, grad), last)
         x = candidate
         value, grad, hess = full(x)
-    return NewtonOutcome(x, value, grad, max_iter, is_done(x, grad))
+    return NewtonOutcome(x, value, grad, max_iter, is_done(x, grad), last)

@@ -13,9 +13,10 @@ The solver works on an exactly equivalent, well-scaled problem (:class:`_Problem
 shifted by their mean and divided by their spread s (g shifts with R, and η, θ and g − E_q[R]
 scale with s), feature columns are centred at φ̂ and divided by their spreads, constant columns
 are dropped. It then runs damped Newton (:func:`~torchreps.duals._newton.minimize_newton`) to a KL
-gap of 1e-7·ε, with value, gradient and Hessian of each iterate from two passes over one
-standardised data matrix (``derivatives="autograd"`` takes the gradient from torch.autograd
-instead, the reference the closed forms are tested against).
+gap of 1e-7·ε, with value and gradient of each iterate from two passes over one standardised
+data matrix and, where the last one is not kept, the Hessian from a third
+(``derivatives="autograd"`` takes the gradient from torch.autograd instead, the reference the
+closed forms are tested against).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import torch
 
 from ..warnings import ConvergenceWarning
 from ._blocked import column_range_of, column_sums, weighted_gram
-from ._checks import check_epsilon, check_features_with_range, check_returns, log_sample_weights
+from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
 from ._newton import minimize_newton
 from .result import DualResult
 
@@ -106,8 +107,6 @@ class _Problem:
     uniform: bool  # q uniform: log q_i = −log N is added to log-sum-exp, not to every sample
     epsilon: float
     ridge: torch.Tensor  # ρ' in standardised units, `F'`
-    hessian_rows: slice | None = None  # estimate the Hessian on these rows only (large N) ...
-    hessian_data: torch.Tensor | None = None  # ... whose data are these (a contiguous copy)
     autograd: bool = False  # gradient by torch.autograd of :meth:`dual` (the reference path)
 
     @property
@@ -144,6 +143,12 @@ class _Problem:
         ∂z/∂x = −[r, Φ'] M with M = [c/η², [0; I]/η], i.e. η·Mᵀ Cov_p([r, Φ']) M + diag(0, 2ρ').
         ``tests/duals`` checks all three against autograd of :meth:`dual`.
         """
+        value, grad, hessian = self.lazy_derivatives(x)
+        return value, grad, hessian if isinstance(hessian, torch.Tensor) else hessian()
+
+    def lazy_derivatives(self, x: torch.Tensor):
+        """:meth:`derivatives` with the Hessian as a callable that computes it on demand (the
+        weighted Gram matrix is the costliest part of an iteration, and a chord step skips it)."""
         if self.autograd:
             return self._autograd_derivatives(x)
         eta, theta = x[0], x[1:]
@@ -163,19 +168,17 @@ class _Problem:
         if self._ridged:
             value = value + (self.ridge * theta**2).sum()
             grad[1:] += 2.0 * self.ridge * theta
-        if self.hessian_rows is None:
-            cov = weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
-        else:  # subsampled Newton: p renormalised on the subset
-            e = e[self.hessian_rows]
-            total = e.sum()
-            m = (e @ self.hessian_data) / total
-            cov = weighted_gram(self.hessian_data, e) / total - torch.outer(m, m)
-        jac = torch.eye(self.n_free + 1, dtype=x.dtype, device=x.device) / eta
+        return value, grad, lambda: self._hessian(eta, c, e, total, m)
+
+    def _hessian(self, eta, c, e, total, m) -> torch.Tensor:
+        """η·Mᵀ Cov_p([r, Φ']) M + diag(0, 2ρ') from the unnormalised weights ``e``."""
+        cov = weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
+        jac = torch.eye(self.n_free + 1, dtype=e.dtype, device=e.device) / eta
         jac[:, 0] = c / eta**2
         hess = eta * (jac.T @ cov @ jac)
         if self._ridged:
             hess.diagonal()[1:] += 2.0 * self.ridge
-        return value, grad, hess
+        return hess
 
     def _episodic_derivatives(self, eta: torch.Tensor):
         """One unknown: ∂g'/∂η = ε + LSE − E_p[r]/η and ∂²g'/∂η² = Var_p(r)/η³."""
@@ -219,7 +222,7 @@ class _Problem:
 
     def hessian(self, x: torch.Tensor) -> torch.Tensor:
         """The exact Hessian of g' at ``x`` (see :meth:`derivatives`)."""
-        return replace(self, hessian_rows=None, autograd=False).derivatives(x)[2]
+        return replace(self, autograd=False).derivatives(x)[2]
 
     def subsample(self, index: slice) -> _Problem:
         """The dual of the rows ``index`` alone (q renormalised and Φ' re-centred there; the
@@ -248,23 +251,28 @@ class _Units:
 
 def _standardise(
     returns: torch.Tensor, features: torch.Tensor, log_q: torch.Tensor, epsilon: float,
-    ridge: float, stats_index: slice | None, column_range: tuple | None = None,
+    ridge: float, stats_index: slice | None,
 ) -> tuple[_Problem, _Units]:  # fmt: skip
     """Build the standardised problem and its units.
 
-    The spreads used for scaling only condition the problem, so for large N they are estimated on
-    ``stats_index``; the centring point φ̂ and the constant-column test use all samples.
-    ``column_range`` are the column minima and maxima when already known.
+    A column is constant, and dropped, when its range is at most 1e-12 of its largest magnitude.
+    The spreads used for scaling only condition the problem, so for large N they, and the test
+    for constant columns, are computed on the rows ``stats_index``; a column that is constant
+    there is tested again on all samples. The centring point φ̂ uses all samples.
     """
     uniform = bool((log_q == log_q[0]).all())
     q = torch.exp(log_q)
-    lo, hi = column_range_of(features) if column_range is None else column_range
-    keep = hi - lo > 1e-12 * torch.maximum(hi.abs(), lo.abs())  # constant columns: g unchanged
-    kept = features if bool(keep.all()) else features[:, keep]
-    phi_hat = column_sums(kept) / kept.shape[0] if uniform else q @ kept
-    sub = slice(None) if stats_index is None else stats_index
-    q_sub = q[sub] / q[sub].sum()
-    sd = torch.sqrt(q_sub @ (kept[sub] - q_sub @ kept[sub]) ** 2)
+    sub = features if stats_index is None else features[stats_index]
+    lo, hi = column_range_of(sub)
+    keep = _varies(lo, hi)
+    if stats_index is not None and not bool(keep.all()):
+        doubt = ~keep  # constant on the subset: usually the constant feature, rarely others
+        lo[doubt], hi[doubt] = column_range_of(features[:, doubt])
+        keep = _varies(lo, hi)
+    phi_hat = (column_sums(features) / features.shape[0] if uniform else q @ features)[keep]
+    q_sub = q if stats_index is None else q[stats_index] / q[stats_index].sum()
+    sub = sub[:, keep]
+    sd = torch.sqrt(q_sub @ (sub - q_sub @ sub) ** 2)
     width = (hi - lo)[keep]
     sd = torch.where(sd > 1e-6 * width, sd, width)  # a column constant on the subset only
     r_max = float(returns.max())
@@ -273,12 +281,37 @@ def _standardise(
     scale = float(torch.sqrt(q @ (r - r_mean) ** 2))
     if scale == 0.0 or not math.isfinite(scale):
         scale = 1.0
-    data = returns.new_empty(returns.shape[0], 1 + kept.shape[1])
+    data = returns.new_empty(returns.shape[0], 1 + sd.shape[0])
     torch.sub(r, r_mean, out=data[:, 0]).div_(scale)
-    torch.addcmul(-phi_hat / sd, kept, 1.0 / sd, out=data[:, 1:])  # (φ − φ̂)/sd in one pass
+    shift, inverse_sd = -phi_hat / sd, 1.0 / sd
+    for begin, end, out in _runs(keep):  # (φ − φ̂)/sd in one pass, without gathering columns
+        torch.addcmul(
+            shift[out : out + end - begin], features[:, begin:end],
+            inverse_sd[out : out + end - begin], out=data[:, 1 + out : 1 + out + end - begin],
+        )  # fmt: skip
     # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² = s·Σ_j ρ'_j θ'_j² with ρ' = ρ s / sd².
     problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd**2)
     return problem, _Units(scale, r_max + float(r_mean), keep, sd)
+
+
+def _varies(lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
+    """Columns whose range exceeds 1e-12 of their largest magnitude (the others are constant)."""
+    return hi - lo > 1e-12 * torch.maximum(hi.abs(), lo.abs())
+
+
+def _runs(keep: torch.Tensor) -> list[tuple[int, int, int]]:
+    """The runs of consecutive kept columns as (begin, end, position among the kept columns)."""
+    runs, position = [], 0
+    flags = keep.tolist()
+    begin = None
+    for j, kept in enumerate([*flags, False]):
+        if kept and begin is None:
+            begin = j
+        elif not kept and begin is not None:
+            runs.append((begin, j, position))
+            position += j - begin
+            begin = None
+    return runs
 
 
 def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, float]:
@@ -301,7 +334,10 @@ def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, float]:
     return theta0, spread
 
 
-def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, stall_ratio=None):
+_REUSE_RATIO = 1e-2  # keep the Hessian after a step that shrank the gradient 100-fold
+
+
+def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None):
     epsilon = problem.epsilon
 
     def is_done(x: torch.Tensor, grad: torch.Tensor) -> bool:
@@ -315,18 +351,17 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, stall_ratio=None
     positive = torch.zeros_like(x0, dtype=torch.bool)
     positive[0] = True
     return minimize_newton(
-        problem.dual, x0, positive, is_done, max_iter=max_iter, derivatives=problem.derivatives,
+        problem.dual, x0, positive, is_done, max_iter=max_iter,
+        derivatives=problem.lazy_derivatives, reuse_ratio=_REUSE_RATIO,
         # a step may at most halve η: near the greedy limit (ε close to the largest feasible KL)
         # bigger cuts land where p is nearly one-hot and the dual is flat, and Newton stalls
         boundary_fraction=0.5,
         flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
-        stall_ratio=stall_ratio,
+        hessian0=hessian0,
     )  # fmt: skip
 
 
 _SUBSAMPLE = 20_000  # warm-start size for large N
-_HESSIAN_ROWS = 100_000  # rows of the subsampled Hessian (for N ≥ 200,000)
-_SUBSAMPLED_HESSIAN_ESS = 2_000  # least effective sample size of p on the warm-start subset
 
 
 def solve_creps(
@@ -341,12 +376,11 @@ def solve_creps(
     """Solve the contextual REPS dual (Eq. 5) for η and θ and return the new sample weights.
 
     Damped Newton with a line search on the standardised dual; each iteration costs one product
-    of the `N x (1 + F)` standardised data with a vector, one vector-matrix product and one
-    weighted Gram matrix. For N > 80,000 it starts from the exact solution of the same dual on
-    an evenly strided subset of about 20,000 samples; for N ≥ 200,000 it then takes subsampled
-    Newton steps (exact gradient on all samples, Hessian on a strided 100,000) while they shrink
-    the gradient at least tenfold, exact Newton steps after that. The answer is always the full
-    problem's.
+    of the `N x (1 + F)` standardised data with a vector and one vector-matrix product, plus a
+    weighted Gram matrix for the Hessian unless the last one is kept (after a step that shrank
+    the gradient 100-fold: a chord step). For N > 80,000 it starts from the exact solution of
+    the same dual on an evenly strided subset of about 20,000 samples, and the subset's last
+    Hessian serves the first step on all samples. The answer is always the full problem's.
 
     Args:
         returns: R_i, `N` (any float dtype; float64 inside).
@@ -376,19 +410,18 @@ def solve_creps(
     out_dtype = returns.dtype if returns.is_floating_point() else torch.float64
     r64 = check_returns(returns)
     epsilon = check_epsilon(epsilon)
-    phi64, lo, hi = check_features_with_range(features, r64.shape[0])
-    phi64, lo, hi = phi64.to(r64.device), lo.to(r64.device), hi.to(r64.device)
+    phi64 = check_features(features, r64.shape[0]).to(r64.device)
     ridge = float(ridge)
     if not math.isfinite(ridge) or ridge < 0:
         raise ValueError(f"ridge must be finite and >= 0, got {ridge}")
     n = r64.shape[0]
     log_q = log_sample_weights(sample_weights, n, r64.device)
-    index = None
-    if n > 4 * _SUBSAMPLE:
-        # every (n // 20,000)-th sample: deterministic, free (a view), and it covers the whole
-        # buffer evenly when samples are ordered by iteration
-        index = slice(None, None, n // _SUBSAMPLE)
-    problem, units = _standardise(r64, phi64, log_q, epsilon, ridge, index, (lo, hi))
+    # every (n // 20,000)-th sample: deterministic, free (a view), and it covers the whole buffer
+    # evenly when samples are ordered by iteration
+    every = slice(None, None, n // _SUBSAMPLE)
+    index = every if n > 4 * _SUBSAMPLE else None  # the warm start's subset
+    stats = every if n >= 2 * _SUBSAMPLE else None  # ... and that of the column statistics
+    problem, units = _standardise(r64, phi64, log_q, epsilon, ridge, stats)
     problem = replace(problem, autograd=derivatives == "autograd")
 
     start = problem if index is None else problem.subsample(index)
@@ -404,21 +437,10 @@ def solve_creps(
             warm = _newton(start, x, max_iter)
             x, iterations = warm.x, warm.iterations
             x[0] = x[0].clamp_min(1e-6)
-            p_sub = torch.softmax(start.advantage(x[1:]) / x[0] + start.log_q, 0)
-            ess = float(1.0 / (p_sub @ p_sub))
-            if problem.n_free > 0 and n >= 2 * _HESSIAN_ROWS and ess >= _SUBSAMPLED_HESSIAN_ESS:
-                # Subsampled Newton: exact gradient on all samples, Hessian on the subset, at a
-                # fraction of the cost of the full weighted Gram matrix. Its relative error
-                # ~ (F/ESS)^1/2 makes convergence linear; exact Newton takes over as soon as an
-                # iteration shrinks the gradient by less than 10x.
-                rows = slice(None, None, n // _HESSIAN_ROWS)
-                sub = problem.data[rows].contiguous()
-                fast = replace(problem, hessian_rows=rows, hessian_data=sub)
-                outcome = _newton(fast, x, max_iter, stall_ratio=0.1)
-                x, iterations = outcome.x, iterations + outcome.iterations
-        if outcome is None or not outcome.done:
-            outcome = _newton(problem, x, max_iter)
-            x, iterations = outcome.x, iterations + outcome.iterations
+        # the first step after a warm start is a chord step with the subset's last Hessian
+        hessian0 = None if index is None else warm.hessian
+        outcome = _newton(problem, x, max_iter, hessian0=hessian0)
+        x, iterations = outcome.x, iterations + outcome.iterations
     if outcome is None:  # the bound is inactive (ρ = 0): p = q, g is its η → 0 limit
         p = torch.exp(problem.log_q)
         theta = units.theta(x[1:])
