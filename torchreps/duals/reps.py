@@ -139,77 +139,98 @@ class _Problem:
 
         With p = softmax(a/η + log q) and m = E_p[[r, Φ']]:
         ∂g'/∂η = ε + LSE − E_p[a]/η (= ε − KL(p‖q)), ∂g'/∂θ' = −E_p[Φ'] + 2ρ'θ' (the feature
-        mismatch), and the Hessian is that of the perspective η·LSE(z): η·Cov_p(∂z/∂x), where
-        ∂z/∂x = −[r, Φ'] M with M = [c/η², [0; I]/η], i.e. η·Mᵀ Cov_p([r, Φ']) M + diag(0, 2ρ').
-        ``tests/duals`` checks all three against autograd of :meth:`dual`.
+        mismatch), and the Hessian is that of the perspective η·LSE(z): η·Jᵀ Cov_p([r, Φ']) J +
+        diag(0, 2ρ') with J = [c/η², [0; I]/η] (c = [1, −θ']), i.e. Sᵀ Cov_p S / η with S the
+        identity whose first column is c/η. ``tests/duals`` checks all three against autograd
+        of :meth:`dual`.
         """
         value, grad, hessian = self.lazy_derivatives(x)
-        return value, grad, hessian if isinstance(hessian, torch.Tensor) else hessian()
+        hessian = hessian if isinstance(hessian, torch.Tensor) else hessian()
+        return torch.as_tensor(value, dtype=x.dtype, device=x.device), grad, hessian
 
     def lazy_derivatives(self, x: torch.Tensor):
-        """:meth:`derivatives` with the Hessian as a callable that computes it on demand (the
-        weighted Gram matrix is the costliest part of an iteration, and a chord step skips it)."""
+        """:meth:`derivatives` with the value as a float and the Hessian as a callable that
+        computes it on demand (the weighted Gram matrix is the costliest part of an iteration,
+        and a chord step skips it). Scalars are Python floats: on a small problem each tensor
+        operation costs microseconds whatever its size."""
         if self.autograd:
             return self._autograd_derivatives(x)
-        eta, theta = x[0], x[1:]
         if self.n_free == 0:
-            return self._episodic_derivatives(eta)
-        c = self._coefficients(theta)
-        z = self.data @ (c / eta)  # a/η
+            return self._episodic_derivatives(x)
+        eta = float(x[0])
+        c = torch.addcmul(self._unit, self._signs, x)  # [1, −θ']
+        z = torch.mv(self.data, c * (1.0 / eta))  # a/η
         if not self.uniform:
             z += self.log_q
-        z_max = z.max()
+        z_max = float(z.max())
         e = z.sub_(z_max).exp_()  # unnormalised weights, in place
-        total, lse = self._normaliser(e, z_max)
-        m = (e @ self.data) / total  # E_p[[r, Φ']]
+        total = float(e.sum())
+        lse = z_max + math.log(total) + (self._log_q0 if self.uniform else 0.0)
+        m = torch.mv(self.data.T, e).div_(total)  # E_p[[r, Φ']]
         value = eta * (self.epsilon + lse)
-        grad_eta = self.epsilon + lse - (m @ c) / eta
-        grad = torch.cat([grad_eta[None], -m[1:]])
+        grad = m.neg()
+        grad[0] = self.epsilon + lse - float(m @ c) / eta
         if self._ridged:
-            value = value + (self.ridge * theta**2).sum()
+            theta = x[1:]
+            value += float((self.ridge * theta**2).sum())
             grad[1:] += 2.0 * self.ridge * theta
         return value, grad, lambda: self._hessian(eta, c, e, total, m)
 
-    def _hessian(self, eta, c, e, total, m) -> torch.Tensor:
-        """η·Mᵀ Cov_p([r, Φ']) M + diag(0, 2ρ') from the unnormalised weights ``e``."""
-        cov = weighted_gram(self.data, e) / total - torch.outer(m, m)  # Cov_p([r, Φ'])
-        jac = torch.eye(self.n_free + 1, dtype=e.dtype, device=e.device) / eta
-        jac[:, 0] = c / eta**2
-        hess = eta * (jac.T @ cov @ jac)
+    def _hessian(self, eta: float, c, e, total: float, m) -> torch.Tensor:
+        """Sᵀ Cov_p([r, Φ']) S / η + diag(0, 2ρ') from the unnormalised weights ``e``."""
+        cov = torch.addr(weighted_gram(self.data, e), m, m, beta=1.0 / total, alpha=-1.0)
+        s = self._eye.clone()
+        s[:, 0] = c / eta
+        hess = torch.linalg.multi_dot([s.T, cov, s]).div_(eta)
         if self._ridged:
             hess.diagonal()[1:] += 2.0 * self.ridge
         return hess
 
-    def _episodic_derivatives(self, eta: torch.Tensor):
-        """One unknown: ∂g'/∂η = ε + LSE − E_p[r]/η and ∂²g'/∂η² = Var_p(r)/η³."""
-        r = self.data[:, 0]
+    @cached_property
+    def _unit(self) -> torch.Tensor:
+        unit = self.data.new_zeros(self.n_free + 1)
+        unit[0] = 1.0
+        return unit
+
+    @cached_property
+    def _signs(self) -> torch.Tensor:
+        return -1.0 + self._unit  # [0, −1, ..., −1]
+
+    @cached_property
+    def _eye(self) -> torch.Tensor:
+        return torch.eye(self.n_free + 1, dtype=self.data.dtype, device=self.data.device)
+
+    def _episodic_derivatives(self, x: torch.Tensor):
+        """One unknown: ∂g'/∂η = ε + LSE − E_p[r]/η and ∂²g'/∂η² = Var_p(r)/η³.
+
+        The moments are taken of r − max r, which p concentrates near zero as η → 0 (no
+        cancellation in the variance where it matters)."""
+        eta = float(x[0])
         if self.uniform:  # max_i r_i/η is known: shift and scale in one pass
             z_max = self.r_max / eta
-            e = torch.addcmul(-z_max, r, 1.0 / eta).exp_()
+            e = torch.mul(self._r_shifted[1], 1.0 / eta).exp_()
         else:
-            z = r / eta + self.log_q
-            z_max = z.max()
-            e = z.sub_(z_max).exp_()
-        total, lse = self._normaliser(e, z_max)
-        mean = (e @ r) / total
-        variance = (e @ self.r_squared) / total - mean**2
+            z = torch.mul(self._r_shifted[1], 1.0 / eta).add_(self.log_q)
+            shift = float(z.max())
+            z_max = self.r_max / eta + shift
+            e = z.sub_(shift).exp_()
+        total, first, second = torch.mv(self._r_shifted, e).tolist()
+        lse = z_max + math.log(total) + (self._log_q0 if self.uniform else 0.0)
+        mean = first / total  # E_p[r − max r]
+        variance = max(second / total - mean**2, 0.0)
         value = eta * (self.epsilon + lse)
-        grad = (self.epsilon + lse - mean / eta).reshape(1)
-        return value, grad, (variance / eta**3).reshape(1, 1)
-
-    def _normaliser(self, e: torch.Tensor, z_max: torch.Tensor):
-        """Σ e and log Σ_i q_i exp(z_i) for e = exp(z − z_max) (without log q when uniform)."""
-        total = e.sum()
-        lse = z_max + torch.log(total)
-        return total, (lse + self._log_q0 if self.uniform else lse)
+        grad = x.new_tensor([self.epsilon + lse - (self.r_max + mean) / eta])
+        return value, grad, x.new_tensor([[variance / eta**3]])
 
     @cached_property
-    def r_max(self) -> torch.Tensor:
-        return self.data[:, 0].max()
+    def r_max(self) -> float:
+        return float(self.data[:, 0].max())
 
     @cached_property
-    def r_squared(self) -> torch.Tensor:
-        return self.data[:, 0] ** 2
+    def _r_shifted(self) -> torch.Tensor:
+        """[1, r − max r, (r − max r)²] as a `3 x N` matrix (the moments of one product)."""
+        shifted = self.data[:, 0] - self.r_max
+        return torch.stack([torch.ones_like(shifted), shifted, shifted**2])
 
     def _autograd_derivatives(self, x: torch.Tensor):
         """Value and gradient by reverse-mode autograd of :meth:`dual`; the closed-form Hessian."""
@@ -218,7 +239,7 @@ class _Problem:
             value = self.dual(z)
             (grad,) = torch.autograd.grad(value, z)
         hess = replace(self, autograd=False).derivatives(x)[2]
-        return value.detach(), grad, hess
+        return float(value.detach()), grad, hess
 
     def hessian(self, x: torch.Tensor) -> torch.Tensor:
         """The exact Hessian of g' at ``x`` (see :meth:`derivatives`)."""
@@ -340,19 +361,17 @@ _REUSE_RATIO = 1e-2  # keep the Hessian after a step that shrank the gradient 10
 def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None):
     epsilon = problem.epsilon
 
-    def is_done(x: torch.Tensor, grad: torch.Tensor) -> bool:
-        kl_gap = float(grad[0])  # ∂g/∂η = ε − KL
-        if float(x[0]) < _ETA_FLOOR and kl_gap > 0:
+    def is_done(x: list[float], grad: list[float]) -> bool:
+        kl_gap = grad[0]  # ∂g/∂η = ε − KL
+        if x[0] < _ETA_FLOOR and kl_gap > 0:
             return True  # η → 0 with KL < ε: the greedy limit, finished by `_greedy_limit`
-        if grad.shape[0] > 1 and float(grad[1:].abs().max()) > _NEWTON_FEATURE_TOL:
+        if len(grad) > 1 and max(map(abs, grad[1:])) > _NEWTON_FEATURE_TOL:
             return False
         return abs(kl_gap) <= _NEWTON_KL_TOL * epsilon
 
-    positive = torch.zeros_like(x0, dtype=torch.bool)
-    positive[0] = True
     return minimize_newton(
-        problem.dual, x0, positive, is_done, max_iter=max_iter,
-        derivatives=problem.lazy_derivatives, reuse_ratio=_REUSE_RATIO,
+        problem.dual, problem.lazy_derivatives, x0, [0], is_done, max_iter=max_iter,
+        reuse_ratio=_REUSE_RATIO,
         # a step may at most halve η: near the greedy limit (ε close to the largest feasible KL)
         # bigger cuts land where p is nearly one-hot and the dual is flat, and Newton stalls
         boundary_fraction=0.5,
