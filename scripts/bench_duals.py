@@ -36,7 +36,7 @@ class Args:
     epsilon: float = 0.5
     """KL bound"""
     repeats: int = 5
-    """timing repeats per configuration and solver (best is reported); 2 for N = 1e6"""
+    """timing repeats per configuration and solver (best is reported); 3 for N = 1e6"""
     quick: bool = False
     """skip N = 1e6"""
     hireps: bool = True
@@ -131,7 +131,7 @@ def main(args: Args) -> None:
                 if kind == "gaussian" and f == 1:
                     continue  # F = 1 is the constant feature only: identical to the rbf row
                 returns, phi = make_problem(n, f, args.seed, kind)
-                reps = 2 if n >= 1_000_000 else args.repeats
+                reps = 3 if n >= 1_000_000 else args.repeats
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     t_ours, res = best_time(solve_creps, (returns, phi, args.epsilon), reps)
