@@ -279,53 +279,70 @@ def _standardise(
     A column is constant, and dropped, when its range is at most 1e-12 of its largest magnitude.
     The spreads used for scaling only condition the problem, so for large N they, and the test
     for constant columns, are computed on the rows ``stats_index``; a column that is constant
-    there is tested again on all samples. The centring point φ̂ uses all samples.
+    there is tested again on all samples. The centring point φ̂ uses all samples. Per-column
+    decisions are made on Python floats (F is small; N is not).
     """
     uniform = bool((log_q == log_q[0]).all())
-    q = torch.exp(log_q)
+    r_max = float(returns.max())
+    r = returns - r_max  # equal returns become exactly 0, whatever their offset
     sub = features if stats_index is None else features[stats_index]
     lo, hi = column_range_of(sub)
-    keep = _varies(lo, hi)
-    if stats_index is not None and not bool(keep.all()):
-        doubt = ~keep  # constant on the subset: usually the constant feature, rarely others
-        lo[doubt], hi[doubt] = column_range_of(features[:, doubt])
-        keep = _varies(lo, hi)
-    phi_hat = (column_sums(features) / features.shape[0] if uniform else q @ features)[keep]
-    q_sub = q if stats_index is None else q[stats_index] / q[stats_index].sum()
-    sub = sub[:, keep]
-    sd = torch.sqrt(q_sub @ (sub - q_sub @ sub) ** 2)
-    width = (hi - lo)[keep]
-    sd = torch.where(sd > 1e-6 * width, sd, width)  # a column constant on the subset only
-    r_max = float(returns.max())
-    r = returns - r_max
-    r_mean = q @ r
-    scale = float(torch.sqrt(q @ (r - r_mean) ** 2))
+    lo, hi = lo.tolist(), hi.tolist()
+    keep = [_varies(a, b) for a, b in zip(lo, hi, strict=True)]
+    if stats_index is not None and not all(keep):
+        doubt = [j for j, kept in enumerate(keep) if not kept]  # usually the constant feature
+        lo_all, hi_all = column_range_of(features[:, doubt])
+        for j, a, b in zip(doubt, lo_all.tolist(), hi_all.tolist(), strict=True):
+            lo[j], hi[j], keep[j] = a, b, _varies(a, b)
+    kept = [j for j, k in enumerate(keep) if k]
+    # Moments of all columns (the constant ones are simply not used): slices, no gathers.
+    q = None if uniform else torch.exp(log_q)
+    if uniform:
+        phi_hat = column_sums(features) / features.shape[0]
+        r_mean = r.mean()
+    else:
+        phi_hat = q @ features
+        r_mean = q @ r
+    q_sub = q if uniform or stats_index is None else q[stats_index] / q[stats_index].sum()
+    deviation = sub - (sub.mean(0) if uniform else q_sub @ sub)
+    var = (deviation.pow_(2).mean(0) if uniform else q_sub @ deviation.pow_(2)).tolist()
+    r_deviation = r - r_mean
+    r_var = float(r_deviation.pow(2).mean() if uniform else q @ r_deviation.pow(2))
+    # a column constant on the subset only gets its range as its spread
+    sd_all = [1.0] * len(keep)
+    for j in kept:
+        spread, width = math.sqrt(var[j]), hi[j] - lo[j]
+        sd_all[j] = spread if spread > 1e-6 * width else width
+    sd_all = returns.new_tensor(sd_all)
+    scale = math.sqrt(r_var)
     if scale == 0.0 or not math.isfinite(scale):
         scale = 1.0
-    data = returns.new_empty(returns.shape[0], 1 + sd.shape[0])
-    torch.sub(r, r_mean, out=data[:, 0]).div_(scale)
-    shift, inverse_sd = -phi_hat / sd, 1.0 / sd
+    data = returns.new_empty(returns.shape[0], 1 + len(kept))
+    torch.div(r_deviation, scale, out=data[:, 0])
+    shift, inverse_sd = -phi_hat / sd_all, 1.0 / sd_all
     for begin, end, out in _runs(keep):  # (φ − φ̂)/sd in one pass, without gathering columns
         torch.addcmul(
-            shift[out : out + end - begin], features[:, begin:end],
-            inverse_sd[out : out + end - begin], out=data[:, 1 + out : 1 + out + end - begin],
+            shift[begin:end], features[:, begin:end], inverse_sd[begin:end],
+            out=data[:, 1 + out : 1 + out + end - begin],
         )  # fmt: skip
+    sd = sd_all if len(kept) == len(keep) else sd_all[kept]
+    r_shift = r_max + float(r_mean)
     # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² = s·Σ_j ρ'_j θ'_j² with ρ' = ρ s / sd².
     problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd**2)
-    return problem, _Units(scale, r_max + float(r_mean), keep, sd)
+    keep = torch.tensor(keep, dtype=torch.bool, device=returns.device)
+    return problem, _Units(scale, r_shift, keep, sd)
 
 
-def _varies(lo: torch.Tensor, hi: torch.Tensor) -> torch.Tensor:
-    """Columns whose range exceeds 1e-12 of their largest magnitude (the others are constant)."""
-    return hi - lo > 1e-12 * torch.maximum(hi.abs(), lo.abs())
+def _varies(lo: float, hi: float) -> bool:
+    """Whether a column's range exceeds 1e-12 of its largest magnitude (else it is constant)."""
+    return hi - lo > 1e-12 * max(abs(hi), abs(lo))
 
 
-def _runs(keep: torch.Tensor) -> list[tuple[int, int, int]]:
+def _runs(keep: list[bool]) -> list[tuple[int, int, int]]:
     """The runs of consecutive kept columns as (begin, end, position among the kept columns)."""
     runs, position = [], 0
-    flags = keep.tolist()
     begin = None
-    for j, kept in enumerate([*flags, False]):
+    for j, kept in enumerate([*keep, False]):
         if kept and begin is None:
             begin = j
         elif not kept and begin is not None:
