@@ -229,8 +229,11 @@ class _Problem:
     @cached_property
     def _r_shifted(self) -> torch.Tensor:
         """[1, r − max r, (r − max r)²] as a `3 x N` matrix (the moments of one product)."""
-        shifted = self.data[:, 0] - self.r_max
-        return torch.stack([torch.ones_like(shifted), shifted, shifted**2])
+        moments = self.data.new_empty(3, self.data.shape[0])
+        moments[0] = 1.0
+        torch.sub(self.data[:, 0], self.r_max, out=moments[1])
+        torch.mul(moments[1], moments[1], out=moments[2])
+        return moments
 
     def _autograd_derivatives(self, x: torch.Tensor):
         """Value and gradient by reverse-mode autograd of :meth:`dual`; the closed-form Hessian."""
@@ -500,19 +503,25 @@ class _Solution:
     theta: torch.Tensor  # θ in original units, `F`
     mean_features: torch.Tensor  # E_p[Φ'] = (E_p[φ] − φ̂)/sd, `F'`
     dual_value: float
+    log_p: torch.Tensor | None = None  # log p_i where known (more accurate than log of p)
 
 
 def _newton_solution(problem: _Problem, units: _Units, x: torch.Tensor, outcome) -> _Solution:
     """The weights at Newton's last iterate ``x`` (η' > 0)."""
     eta_std, theta_std = float(x[0]), x[1:]
-    log_p = torch.log_softmax(problem.advantage(theta_std) / eta_std + problem.log_q, 0)
+    advantage = problem.data[:, 0] if problem.n_free == 0 else problem.advantage(theta_std)
+    z = advantage * (1.0 / eta_std)
+    if not problem.uniform:  # (a constant log q would not change the softmax)
+        z += problem.log_q
+    log_p = torch.log_softmax(z, 0)
     # Newton's last gradient in θ' is the optimality residual −E_p[Φ'] + 2ρ'θ' of the feature
     # constraints, in units of the column spreads
     mean_features = 2.0 * problem.ridge * theta_std - outcome.grad[1:]
     dual_value = units.scale * float(outcome.value) + units.shift  # g = s·g' + c
     return _Solution(
-        torch.exp(log_p), eta_std * units.scale, units.theta(theta_std), mean_features, dual_value
-    )
+        torch.exp(log_p), eta_std * units.scale, units.theta(theta_std), mean_features,
+        dual_value, log_p,
+    )  # fmt: skip
 
 
 def _greedy_limit(problem: _Problem, units: _Units) -> _Solution | None:
@@ -550,9 +559,11 @@ def _result(problem, units, solution: _Solution, outcome, iterations, out_dtype)
     """KL, feature error and convergence of a solution; warns when it has not converged."""
     epsilon = problem.epsilon
     p = solution.p
-    log_ratio = torch.log(p) - problem.log_q
-    # Σ p (log p − log q) with 0·log 0 = 0 where p underflows
-    kl = float(torch.where(p > 0, p * log_ratio, 0.0).sum())
+    if solution.log_p is not None and problem.uniform:  # log q_i = −log N: Σ p log p + log N
+        kl = float(p @ solution.log_p) - problem._log_q0
+    else:  # Σ p (log p − log q) with 0·log 0 = 0 where p underflows or q vanishes
+        log_ratio = (torch.log(p) if solution.log_p is None else solution.log_p) - problem.log_q
+        kl = float(torch.where(p > 0, p * log_ratio, 0.0).sum())
     feat_err = float(torch.linalg.vector_norm(units.sd * solution.mean_features))
     # optimality of θ in standardised units: E_p[Φ'] − 2ρ'θ' (the feature error if ρ = 0)
     theta_std = solution.theta[units.keep] * units.sd / units.scale
