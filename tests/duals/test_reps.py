@@ -397,3 +397,50 @@ def test_property_kl_bound_and_normalisation(n, log_scale, epsilon, seed):
         inactive = res.eta < 1e-8 * float(returns.std())
         assert abs(res.kl - epsilon) <= KL_TOL * epsilon or inactive
         assert_close(res.weights @ phi, phi.mean(0), atol=1e-6 * float(phi.std(0).max()), rtol=0)
+
+
+@pytest.mark.parametrize("n", [500, 100_000])
+def test_collinear_features_give_the_weights_of_the_independent_ones(n):
+    """A duplicated column and a linear combination add no constraint: same weights and KL.
+    (The Hessian is singular; its flat directions are regularised, the others solved.)"""
+    returns, phi = _problem(n, 4, seed=21)
+    redundant = torch.cat([phi, phi[:, 1:2], 2.0 * phi[:, 2:3] - 0.5 * phi[:, 3:4]], 1)
+    independent = solve_creps(returns, phi, 0.4)
+    res = solve_creps(returns, redundant, 0.4)
+    assert res.converged and abs(res.kl - 0.4) <= 1e-7 * 0.4
+    assert_close(res.weights, independent.weights, rtol=1e-7, atol=1e-14)
+    assert_close(res.weights @ redundant, redundant.mean(0), rtol=0, atol=1e-9)
+
+
+def test_ill_conditioned_features_are_solved_in_every_direction():
+    """φ = [1, x, x + δy] (δ = 5e-7, Hessian condition number ~1e12) states the same constraints
+    as [1, x, y]: the weights must agree, which needs the Newton step along the direction of
+    curvature ~1e-12 too (a floor at 1e-12 of the largest eigenvalue leaves E_p[y] off by 1e-3)."""
+    g = torch.Generator().manual_seed(23)
+    n = 2000
+    x, y = (torch.rand(n, generator=g, dtype=torch.float64) for _ in range(2))
+    returns = torch.sin(3 * x) + y**2 + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
+    ones = torch.ones(n, dtype=torch.float64)
+    res = solve_creps(returns, torch.stack([ones, x, x + 5e-7 * y], 1), 0.5)
+    reference = solve_creps(returns, torch.stack([ones, x, y], 1), 0.5)
+    assert res.converged and reference.converged
+    assert abs(float(res.weights @ y - y.mean())) <= 1e-6
+    assert_close(res.weights, reference.weights, rtol=1e-5, atol=1e-12)
+    assert res.iterations <= 15
+
+
+def test_numerically_collinear_features_stop_once_good_enough():
+    """30 RBFs of bandwidth 3 on the unit cube are collinear to rounding: the dual keeps falling
+    ever more slowly along a nearly flat direction. Newton stops once the constraints hold
+    10x inside the tolerances and its steps no longer halve the gradient (not at max_iter)."""
+    from torchreps.features import RBFFeatures
+
+    g = torch.Generator().manual_seed(22)
+    s = torch.rand(5000, 3, generator=g, dtype=torch.float64)
+    noise = torch.randn(5000, generator=g, dtype=torch.float64)
+    returns = -4.0 * ((s - 0.5) ** 2).sum(1) + 0.1 * noise
+    phi = RBFFeatures(n_centers=30, seed=0, bandwidth=3.0).fit(s)(s)
+    res = solve_creps(returns, phi, 0.5)
+    assert res.converged and abs(res.kl - 0.5) <= 1e-4 * 0.5
+    assert res.iterations <= 40
+    assert_close(res.weights @ phi, phi.mean(0), rtol=0, atol=1e-7)

@@ -17,6 +17,14 @@ import torch
 
 __all__ = ["NewtonOutcome", "minimize_newton"]
 
+# Eigenvalues of the Hessian below this fraction of the largest are raised to it: above the
+# rounding noise of a float64 Hessian (eigenvalues of ~1e-15 relative, of either sign), so that
+# genuinely small curvature (ill-conditioned but independent features, condition numbers up to
+# ~1e12, e.g. RBFs of close centres) still gets its full Newton step and only numerically flat
+# directions (collinear features) are regularised.
+_EIGEN_FLOOR = 1e-13
+_PATIENCE = 3  # slow steps tolerated once `good_enough` holds
+
 
 @dataclass(frozen=True)
 class NewtonOutcome:
@@ -31,7 +39,7 @@ class NewtonOutcome:
 def _newton_direction(hess: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     """Solve H d = −g for a symmetric positive semi-definite H (its lower triangle is read).
 
-    Eigenvalues below 1e-12 of the largest are raised to that floor (a Levenberg-type
+    Eigenvalues below 1e-13 of the largest are raised to that floor (a Levenberg-type
     regularisation that only acts on directions in which the dual is flat, e.g. collinear
     features), so the direction is always defined and a descent direction. A well-conditioned H
     (Cholesky pivots within 1e-10 of each other, so no eigenvalue is near the floor) is solved
@@ -39,14 +47,14 @@ def _newton_direction(hess: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     """
     if hess.shape[0] == 1:  # one unknown: the same floor without a decomposition
         h = float(hess[0, 0])
-        return grad / -max(h, abs(h) * 1e-12, 1e-150)
+        return grad / -max(h, abs(h) * _EIGEN_FLOOR, 1e-150)
     factor, info = torch.linalg.cholesky_ex(hess)
     if int(info) == 0:
         lo, hi = torch.aminmax(factor.diagonal())
         if float(lo) ** 2 > 1e-10 * float(hi) ** 2:
             return torch.cholesky_solve(grad[:, None], factor)[:, 0].neg_()
     evals, evecs = torch.linalg.eigh(0.5 * (hess + hess.T))
-    floor = (evals.abs().max() * 1e-12).clamp_min(1e-150)  # keeps d finite
+    floor = (evals.abs().max() * _EIGEN_FLOOR).clamp_min(1e-150)  # keeps d finite
     evals = evals.clamp_min(floor)
     return -(evecs @ ((evecs.T @ grad) / evals))
 
@@ -63,6 +71,7 @@ def minimize_newton(
     flat_tol: float = 0.0,
     reuse_ratio: float | None = None,
     hessian0: torch.Tensor | None = None,
+    good_enough: Callable[[list[float], list[float]], bool] | None = None,
 ) -> NewtonOutcome:
     """Minimise a convex ``fn`` with damped Newton steps and a backtracking line search.
 
@@ -93,6 +102,11 @@ def minimize_newton(
         hessian0: a Hessian for the first step instead of the one at ``x0`` (e.g. that of a
             subsampled problem solved for the warm start): a chord step, after which the rule of
             ``reuse_ratio`` decides.
+        good_enough: ``good_enough(x, grad)``, a looser test than ``is_done``: while it holds,
+            three consecutive steps with fresh Hessians that each shrink max |grad| by less than
+            half end the minimisation as done. Newton only converges that slowly where rounding
+            blurs the curvature (numerically collinear features, whose dual falls ever more
+            slowly along a nearly flat direction), and further steps would buy little.
 
     Returns:
         The last iterate, its value and gradient, the iteration count, whether ``is_done``
@@ -104,6 +118,7 @@ def minimize_newton(
     if hessian0 is not None:
         hess = hessian0
     last = None  # the last Hessian used
+    slow = 0  # consecutive slow steps (with fresh Hessians) while `good_enough` holds
 
     def outcome(it: int, done: bool | None = None) -> NewtonOutcome:
         done = is_done(x.tolist(), g) if done is None else done
@@ -113,7 +128,8 @@ def minimize_newton(
         x_list = x.tolist()
         if is_done(x_list, g):
             return outcome(it, True)
-        if callable(hess):
+        fresh = callable(hess)  # a Hessian at x, not one kept from an earlier iterate
+        if fresh:
             hess = hess()
         last = hess
         d = _newton_direction(hess, grad)
@@ -134,6 +150,10 @@ def minimize_newton(
         ):
             contraction = max(map(abs, cand_g)) / max(max(map(abs, g)), 1e-300)
             x, value, grad, g = candidate, cand_value, cand_grad, cand_g
+            if good_enough is not None and fresh:
+                slow = slow + 1 if contraction > 0.5 and good_enough(x.tolist(), g) else 0
+                if slow >= _PATIENCE:
+                    return outcome(it + 1, True)
             keep = reuse_ratio is not None and callable(cand_hess) and contraction <= reuse_ratio
             hess = hess if keep else cand_hess  # keep: the chord step, the last H still holds
             continue

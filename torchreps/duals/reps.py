@@ -41,6 +41,10 @@ KL_TOL = 1e-3  # |KL − ε| ≤ KL_TOL·ε for a solve to count as converged (S
 _NEWTON_KL_TOL = 1e-7  # what Newton iterates to, far inside KL_TOL
 _FEATURE_TOL = 1e-6  # feature mismatch (in standardised feature units) for convergence
 _NEWTON_FEATURE_TOL = 1e-10
+# where rounding blurs the curvature (numerically collinear features) Newton may stop once these
+# hold, 10 times inside the tolerances of `converged`, and its steps no longer halve the gradient
+_GOOD_KL_TOL = 1e-4
+_GOOD_FEATURE_TOL = 1e-7
 _ETA_FLOOR = 1e-9  # η/s below this with KL < ε: the bound is inactive at the greedy limit
 
 
@@ -389,6 +393,11 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None):
             return False
         return abs(kl_gap) <= _NEWTON_KL_TOL * epsilon
 
+    def good_enough(x: list[float], grad: list[float]) -> bool:
+        if len(grad) > 1 and max(map(abs, grad[1:])) > _GOOD_FEATURE_TOL:
+            return False
+        return abs(grad[0]) <= _GOOD_KL_TOL * epsilon
+
     return minimize_newton(
         problem.dual, problem.lazy_derivatives, x0, [0], is_done, max_iter=max_iter,
         reuse_ratio=_REUSE_RATIO,
@@ -396,7 +405,7 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None):
         # bigger cuts land where p is nearly one-hot and the dual is flat, and Newton stalls
         boundary_fraction=0.5,
         flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
-        hessian0=hessian0,
+        hessian0=hessian0, good_enough=good_enough,
     )  # fmt: skip
 
 
