@@ -5,8 +5,8 @@ contextual REPS uses them, and independent Gaussian columns, the easy case for L
 solvers get the same returns and features. The scipy baseline is what one would write by hand:
 numpy dual with its analytic gradient, returns divided by their spread, L-BFGS-B on (η, θ) with
 η ≥ 1e-10, tight tolerances.
-Prints wall times (best of ``--repeats``), their ratio and the achieved |KL − ε|/ε of both, then
-one JSON line.
+Prints wall times (best of ``--repeats`` calls, or of as many as fit in one second), their
+ratio and the achieved |KL − ε|/ε of both, then one JSON line.
 
     python scripts/bench_duals.py            # full grid
     python scripts/bench_duals.py --quick    # N ≤ 1e5
@@ -101,17 +101,20 @@ def scipy_creps(
     return float(eta), kl
 
 
-def best_time(fn, args: tuple, repeats: int, budget: float = math.inf):
-    """Best wall time of ``repeats`` calls and the last output; a call that takes longer than
+def best_time(fn, args: tuple, repeats: int, budget: float = math.inf, fill: float = 1.0):
+    """Best wall time of at least ``repeats`` calls, and the last output. Fast calls are repeated
+    until ``fill`` seconds have been spent (at most 200 calls): on a shared machine the best of
+    many is what estimates the cost, not the luck of five. A call that takes longer than
     ``budget`` seconds (a capped baseline) is not repeated."""
     # Let the other library's idle worker threads stop spinning first (OpenMP and OpenBLAS
     # busy-wait for a while after a parallel region and would steal the cores of this one).
     time.sleep(0.3)
-    best, out = math.inf, None
-    for _ in range(repeats):
+    best, out, spent, calls = math.inf, None, 0.0, 0
+    while calls < repeats or (spent < fill and calls < 200):
         t0 = time.perf_counter()
         out = fn(*args)
-        best = min(best, time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        best, spent, calls = min(best, elapsed), spent + elapsed, calls + 1
         if best >= budget:
             break
     return best, out
