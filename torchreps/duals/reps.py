@@ -333,11 +333,11 @@ def _standardise(
             out=data[:, 1 + out : 1 + out + end - begin],
         )  # fmt: skip
     sd = sd_all if len(kept) == len(keep) else sd_all[kept]
-    r_shift = r_max + float(r_mean)
+    offset = r_max + float(r_mean)  # R = scale·r + offset
     # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² = s·Σ_j ρ'_j θ'_j² with ρ' = ρ s / sd².
     problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd**2)
     keep = torch.tensor(keep, dtype=torch.bool, device=returns.device)
-    return problem, _Units(scale, r_shift, keep, sd)
+    return problem, _Units(scale, offset, keep, sd)
 
 
 def _varies(lo: float, hi: float) -> bool:
