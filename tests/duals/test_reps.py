@@ -444,3 +444,19 @@ def test_numerically_collinear_features_stop_once_good_enough():
     assert res.converged and abs(res.kl - 0.5) <= 1e-4 * 0.5
     assert res.iterations <= 40
     assert_close(res.weights @ phi, phi.mean(0), rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("n", [500, 100_000])
+def test_constant_columns_anywhere_drop_out(n):
+    """Constant columns (any value, any position, several runs of kept columns between them) add
+    no constraint: the same weights and KL as without them, and θ = 0 there."""
+    returns, phi = _problem(n, 4, seed=24)
+    ones = torch.ones(n, 1, dtype=torch.float64)
+    varying = phi[:, 1:]  # x, y, xy
+    mixed = torch.cat([varying[:, :1], 3.0 * ones, varying[:, 1:], -7.5 * ones, ones], 1)
+    reference = solve_creps(returns, varying, 0.4)
+    res = solve_creps(returns, mixed, 0.4)
+    assert res.converged and abs(res.kl - reference.kl) <= 1e-9
+    assert_close(res.weights, reference.weights, rtol=1e-8, atol=1e-15)
+    assert torch.equal(res.theta[[1, 4, 5]], torch.zeros(3, dtype=torch.float64))
+    assert_close(res.theta[[0, 2, 3]], reference.theta, rtol=1e-7, atol=1e-9)
