@@ -460,3 +460,41 @@ def test_constant_columns_anywhere_drop_out(n):
     assert_close(res.weights, reference.weights, rtol=1e-8, atol=1e-15)
     assert torch.equal(res.theta[[1, 4, 5]], torch.zeros(3, dtype=torch.float64))
     assert_close(res.theta[[0, 2, 3]], reference.theta, rtol=1e-7, atol=1e-9)
+
+
+def _random_problems(count: int, seed: int):
+    """Small random problems, many near the greedy limit (ε up to 4, N down to 2, polynomial
+    features s, s², s³ that are nearly collinear, or Gaussian columns; return scales 1e-6…1e6
+    with offsets up to 1e6; a third with random sample weights)."""
+    rng = np.random.default_rng(seed)
+    for trial in range(count):
+        n, f = int(rng.choice([2, 5, 20, 100, 1000])), int(rng.integers(0, 7))
+        eps = float(10 ** rng.uniform(-2, 0.6))
+        g = torch.Generator().manual_seed(trial + 10_000 * seed)
+        s = torch.rand(n, 3, generator=g, dtype=torch.float64)
+        scale, offset = 10 ** rng.uniform(-6, 6), rng.uniform(-1e6, 1e6)
+        noise = torch.randn(n, generator=g, dtype=torch.float64)
+        returns = offset + scale * (torch.sin(5 * s[:, 0]) - (s[:, 1:] ** 2).sum(1) + 0.3 * noise)
+        if trial % 2 == 0:
+            columns = [s[:, j % 3] ** (1 + j // 3) for j in range(f)]
+        else:
+            columns = [torch.randn(n, generator=g, dtype=torch.float64) for _ in range(f)]
+        phi = torch.stack([torch.ones(n, dtype=torch.float64), *columns][: max(f, 1)], 1)
+        phi = phi if f else phi[:, :0]
+        q = torch.rand(n, generator=g, dtype=torch.float64) if trial % 3 == 0 else None
+        yield returns, phi, eps, q
+
+
+def test_random_problems_near_the_greedy_limit_all_converge():
+    """1,500 small problems: every one converges (the linear program of the greedy limit is
+    tried as soon as η' < 1e-6 with KL < ε, and kept only if its KL is within the bound)."""
+    failed = []
+    for k, (returns, phi, eps, q) in enumerate(_random_problems(1500, seed=1)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = solve_creps(returns, phi, eps, sample_weights=q)
+        qn = torch.full_like(returns, 1.0 / len(returns)) if q is None else q / q.sum()
+        mismatch = float(((res.weights - qn) @ phi).abs().max()) if phi.shape[1] else 0.0
+        if not res.converged or res.kl > eps * (1 + KL_TOL) or mismatch > 1e-6:
+            failed.append((k, len(returns), phi.shape[1], eps, res.kl, mismatch))
+    assert not failed

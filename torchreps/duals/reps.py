@@ -382,13 +382,17 @@ def _least_squares_start(problem: _Problem) -> tuple[torch.Tensor, float]:
 _REUSE_RATIO = 1e-2  # keep the Hessian after a step that shrank the gradient 100-fold
 
 
-def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None):
+def _newton(
+    problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None, eta_floor=_ETA_FLOOR
+):
     epsilon = problem.epsilon
 
     def is_done(x: list[float], grad: list[float]) -> bool:
         kl_gap = grad[0]  # ∂g/∂η = ε − KL
-        if x[0] < _ETA_FLOOR and kl_gap > 0:
+        if x[0] < eta_floor and kl_gap > 0 and len(grad) > 1:
             return True  # η → 0 with KL < ε: the greedy limit, finished by `_greedy_limit`
+        if x[0] < _ETA_FLOOR and kl_gap > 0:
+            return True  # (episodic: the bound is inactive)
         if len(grad) > 1 and max(map(abs, grad[1:])) > _NEWTON_FEATURE_TOL:
             return False
         return abs(kl_gap) <= _NEWTON_KL_TOL * epsilon
@@ -410,6 +414,20 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None):
 
 
 _SUBSAMPLE = 20_000  # warm-start size for large N
+_GREEDY_TRY_ETA = 1e-6  # below this η' (with KL < ε) the greedy limit's linear program is tried
+
+
+def _near_greedy_limit(problem: _Problem, x, outcome, ridge: float, eta_floor: float) -> bool:
+    """η' below ``eta_floor`` with the KL below ε and the features still unmatched."""
+    if problem.n_free == 0 or ridge != 0.0 or float(x[0]) >= eta_floor:
+        return False
+    return float(outcome.grad[1:].abs().max()) > _NEWTON_FEATURE_TOL and float(outcome.grad[0]) > 0
+
+
+def _kl(problem: _Problem, p: torch.Tensor, log_p: torch.Tensor | None = None) -> float:
+    """KL(p ‖ q) = Σ p (log p − log q), with 0·log 0 = 0 where p underflows or q vanishes."""
+    log_ratio = (torch.log(p) if log_p is None else log_p) - problem.log_q
+    return float(torch.where(p > 0, p * log_ratio, 0.0).sum())
 
 
 def solve_creps(
@@ -487,19 +505,25 @@ def solve_creps(
             x[0] = x[0].clamp_min(1e-6)
         # the first step after a warm start is a chord step with the subset's last Hessian
         hessian0 = None if index is None else warm.hessian
-        outcome = _newton(problem, x, max_iter, hessian0=hessian0)
+        # Newton stops early at a small η whose KL is still below ε (the greedy limit is near;
+        # closer to it the dual is numerically hard): the linear program decides
+        outcome = _newton(problem, x, max_iter, hessian0=hessian0, eta_floor=_GREEDY_TRY_ETA)
         x, iterations = outcome.x, iterations + outcome.iterations
+    solution = None
     if outcome is None:  # the bound is inactive (ρ = 0): p = q, g is its η → 0 limit
         p = torch.exp(problem.log_q)
         theta = units.theta(x[1:])
         dual_value = float((r64 - phi64 @ theta)[p > 0].max()) + float(theta @ (p @ phi64))
         solution = _Solution(p, 0.0, theta, torch.zeros_like(x[1:]), dual_value)
-    elif problem.n_free > 0 and float(x[0]) < _ETA_FLOOR and ridge == 0.0 and (
-        float(outcome.grad[1:].abs().max()) > _NEWTON_FEATURE_TOL
-    ):
+    elif _near_greedy_limit(problem, x, outcome, ridge, _GREEDY_TRY_ETA):
         solution = _greedy_limit(problem, units)  # None if the linear program fails
-    else:
-        solution = None
+        if solution is not None and _kl(problem, solution.p) > epsilon * (1 + KL_TOL):
+            solution = None  # a vertex beyond the bound: the bound is active at a small η
+        if solution is None:  # Newton goes on, to the tight floor
+            outcome = _newton(problem, x, max_iter, eta_floor=_ETA_FLOOR)
+            x, iterations = outcome.x, iterations + outcome.iterations
+            if _near_greedy_limit(problem, x, outcome, ridge, _ETA_FLOOR):
+                solution = _greedy_limit(problem, units)
     if solution is None:
         solution = _newton_solution(problem, units, x, outcome)
     return _result(problem, units, solution, outcome, iterations, out_dtype)
@@ -570,9 +594,8 @@ def _result(problem, units, solution: _Solution, outcome, iterations, out_dtype)
     p = solution.p
     if solution.log_p is not None and problem.uniform:  # log q_i = −log N: Σ p log p + log N
         kl = float(p @ solution.log_p) - problem._log_q0
-    else:  # Σ p (log p − log q) with 0·log 0 = 0 where p underflows or q vanishes
-        log_ratio = (torch.log(p) if solution.log_p is None else solution.log_p) - problem.log_q
-        kl = float(torch.where(p > 0, p * log_ratio, 0.0).sum())
+    else:
+        kl = _kl(problem, p, solution.log_p)
     feat_err = float(torch.linalg.vector_norm(units.sd * solution.mean_features))
     # optimality of θ in standardised units: E_p[Φ'] − 2ρ'θ' (the feature error if ρ = 0)
     theta_std = solution.theta[units.keep] * units.sd / units.scale
