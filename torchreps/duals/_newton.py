@@ -37,7 +37,7 @@ class NewtonOutcome:
 
 
 def _newton_direction(hess: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
-    """Solve H d = −g for a symmetric positive semi-definite H (its lower triangle is read).
+    """Solve H d = −g for a symmetric positive semi-definite H (Cholesky reads its lower half).
 
     Eigenvalues below 1e-13 of the largest are raised to that floor (a Levenberg-type
     regularisation that only acts on directions in which the dual is flat, e.g. collinear
