@@ -386,21 +386,22 @@ def _newton(
     problem: _Problem, x0: torch.Tensor, max_iter: int, hessian0=None, eta_floor=_ETA_FLOOR
 ):
     epsilon = problem.epsilon
+    # the greedy limit (η → 0 with KL < ε) is left to `_greedy_limit` from `eta_floor` on; an
+    # episodic problem has no linear program: its bound is simply inactive below `_ETA_FLOOR`
+    floor = eta_floor if problem.n_free > 0 else _ETA_FLOOR
+
+    def within(grad: list[float], kl_tol: float, feature_tol: float) -> bool:
+        """|∂g/∂η| = |ε − KL| ≤ kl_tol·ε and every feature mismatch ≤ feature_tol."""
+        features_met = len(grad) == 1 or max(map(abs, grad[1:])) <= feature_tol
+        return features_met and abs(grad[0]) <= kl_tol * epsilon
 
     def is_done(x: list[float], grad: list[float]) -> bool:
-        kl_gap = grad[0]  # ∂g/∂η = ε − KL
-        if x[0] < eta_floor and kl_gap > 0 and len(grad) > 1:
-            return True  # η → 0 with KL < ε: the greedy limit, finished by `_greedy_limit`
-        if x[0] < _ETA_FLOOR and kl_gap > 0:
-            return True  # (episodic: the bound is inactive)
-        if len(grad) > 1 and max(map(abs, grad[1:])) > _NEWTON_FEATURE_TOL:
-            return False
-        return abs(kl_gap) <= _NEWTON_KL_TOL * epsilon
+        if x[0] < floor and grad[0] > 0:
+            return True
+        return within(grad, _NEWTON_KL_TOL, _NEWTON_FEATURE_TOL)
 
     def good_enough(x: list[float], grad: list[float]) -> bool:
-        if len(grad) > 1 and max(map(abs, grad[1:])) > _GOOD_FEATURE_TOL:
-            return False
-        return abs(grad[0]) <= _GOOD_KL_TOL * epsilon
+        return within(grad, _GOOD_KL_TOL, _GOOD_FEATURE_TOL)
 
     return minimize_newton(
         problem.dual, problem.lazy_derivatives, x0, [0], is_done, max_iter=max_iter,
