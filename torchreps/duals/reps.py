@@ -129,7 +129,9 @@ class _Problem:
         return torch.cat([theta.new_ones(1), -theta])
 
     def advantage(self, theta: torch.Tensor) -> torch.Tensor:
-        """a_i = r_i − Φ'_i θ', `N`."""
+        """a_i = r_i − Φ'_i θ', `N` (r itself, a view, without features)."""
+        if self.n_free == 0:
+            return self.data[:, 0]
         return self.data @ self._coefficients(theta)
 
     def dual(self, x: torch.Tensor) -> torch.Tensor:
@@ -543,8 +545,7 @@ class _Solution:
 def _newton_solution(problem: _Problem, units: _Units, x: torch.Tensor, outcome) -> _Solution:
     """The weights at Newton's last iterate ``x`` (η' > 0)."""
     eta_std, theta_std = float(x[0]), x[1:]
-    advantage = problem.data[:, 0] if problem.n_free == 0 else problem.advantage(theta_std)
-    z = advantage * (1.0 / eta_std)
+    z = problem.advantage(theta_std) * (1.0 / eta_std)
     if not problem.uniform:  # (a constant log q would not change the softmax)
         z += problem.log_q
     log_p = torch.log_softmax(z, 0)
