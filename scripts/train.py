@@ -30,7 +30,8 @@ class Args:
     task_config: str = "{}"
     """task keyword arguments as JSON, e.g. '{"duration": 2.0}'"""
     algo: str = "creps"
-    """learner: creps (contextual REPS) or reps (episodic REPS, ignores the context)"""
+    """learner: creps (contextual REPS), reps (episodic REPS) or cmaes (CMA-ES; both ignore the
+    context)"""
     iterations: int = 30
     """number of policy updates"""
     samples: int = 50
@@ -76,14 +77,20 @@ def main(args: Args) -> None:
         )
     elif args.algo == "reps":
         learner = torchreps.REPS(task.param_dim, **common)
+    elif args.algo == "cmaes":  # ε and history are REPS settings
+        learner = torchreps.CMAES(
+            task.param_dim, init_mean=init_mean, init_std=common["init_std"],
+            popsize=args.samples, bounds=task.param_bounds, seed=args.seed, device=args.device,
+        )  # fmt: skip
     else:
-        raise ValueError(f"unknown algo {args.algo!r}; valid: creps, reps")
+        raise ValueError(f"unknown algo {args.algo!r}; valid: creps, reps, cmaes")
 
     bar = tqdm(total=args.iterations, desc=f"{args.algo} on {args.task}", unit="it")
 
     def progress(it: int, info: dict[str, float]) -> None:
         bar.n = it + 1
-        bar.set_postfix(ret=f"{info['mean_return']:.4g}", kl=f"{info['kl']:.3f}")
+        kl = info["kl"] if "kl" in info else info["policy_kl"]
+        bar.set_postfix(ret=f"{info['mean_return']:.4g}", kl=f"{kl:.3f}")
         bar.refresh()
 
     train(

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from torch.testing import assert_close
 
@@ -49,15 +50,19 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == [path]  # and no temporary file is left behind
 
 
-def test_train_script_writes_tensorboard_events(tmp_path):
+@pytest.mark.parametrize(
+    ("algo", "tags"),
+    [("creps", {"reps/kl", "reps/eta"}), ("cmaes", {"info/sigma", "policy/kl_to_previous"})],
+)
+def test_train_script_writes_tensorboard_events(tmp_path, algo, tags):
     run_dir = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--iterations", "3",
-           "--samples", "10", "--run-dir", str(run_dir)]  # fmt: skip
+           "--samples", "10", "--algo", algo, "--run-dir", str(run_dir)]  # fmt: skip
     subprocess.run(cmd, check=True, capture_output=True, timeout=300)
     assert (run_dir / "checkpoint.pt").exists()
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     events = EventAccumulator(str(run_dir))
     events.Reload()
-    assert {"charts/return", "reps/kl", "reps/eta"} <= set(events.Tags()["scalars"])
-    assert len(events.Scalars("reps/kl")) == 3
+    assert {"charts/return", "policy/entropy"} | tags <= set(events.Tags()["scalars"])
+    assert len(events.Scalars("charts/return")) == 3

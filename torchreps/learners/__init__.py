@@ -1,8 +1,17 @@
 """Policy-search learners in ask/tell form."""
 
 from .base import Learner, SampleBuffer
+from .cmaes import CMAES
 from .hireps import HiREPS
 from .reps import REPS, ContextualREPS
 from .sequential import SequentialHiREPS
 
-__all__ = ["REPS", "ContextualREPS", "HiREPS", "Learner", "SampleBuffer", "SequentialHiREPS"]
+__all__ = [
+    "CMAES",
+    "REPS",
+    "ContextualREPS",
+    "HiREPS",
+    "Learner",
+    "SampleBuffer",
+    "SequentialHiREPS",
+]

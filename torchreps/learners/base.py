@@ -50,7 +50,8 @@ class Learner(ABC):
 
     ``ask`` proposes parameters for given contexts from the current search distribution; ``tell``
     takes the outcome of those episodes and updates the distribution, returning a dict of scalar
-    diagnostics (at least ``kl``, ``eta``, ``entropy`` and ``mean_return``).
+    diagnostics: at least ``mean_return`` and a KL that measures the step, ``kl`` (the achieved
+    KL of the REPS sample weights, with ``eta``) or ``policy_kl`` (KL(new ‖ old) of the policy).
     """
 
     context_dim: int
