@@ -30,8 +30,8 @@ class Args:
     task_config: str = "{}"
     """task keyword arguments as JSON, e.g. '{"duration": 2.0}'"""
     algo: str = "creps"
-    """learner: creps (contextual REPS), reps (episodic REPS) or cmaes (CMA-ES; both ignore the
-    context)"""
+    """learner: creps (contextual REPS), reps (episodic REPS), cmaes (CMA-ES; reps and cmaes
+    ignore the context) or crkr (cost-regularised kernel regression, contextual)"""
     iterations: int = 30
     """number of policy updates"""
     samples: int = 50
@@ -82,8 +82,13 @@ def main(args: Args) -> None:
             task.param_dim, init_mean=init_mean, init_std=common["init_std"],
             popsize=args.samples, bounds=task.param_bounds, seed=args.seed, device=args.device,
         )  # fmt: skip
+    elif args.algo == "crkr":  # keeps the samples of the last `history` iterations
+        learner = torchreps.CrKR(
+            task.context_dim, task.param_dim, init_mean=init_mean,
+            init_std=common["init_std"], history=args.history, device=args.device,
+        )  # fmt: skip
     else:
-        raise ValueError(f"unknown algo {args.algo!r}; valid: creps, reps, cmaes")
+        raise ValueError(f"unknown algo {args.algo!r}; valid: creps, reps, cmaes, crkr")
 
     bar = tqdm(total=args.iterations, desc=f"{args.algo} on {args.task}", unit="it")
 

@@ -52,7 +52,11 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize(
     ("algo", "tags"),
-    [("creps", {"reps/kl", "reps/eta"}), ("cmaes", {"info/sigma", "policy/kl_to_previous"})],
+    [
+        ("creps", {"reps/kl", "reps/eta"}),
+        ("cmaes", {"info/sigma", "policy/kl_to_previous"}),
+        ("crkr", {"info/bandwidth", "policy/kl_to_previous"}),
+    ],
 )
 def test_train_script_writes_tensorboard_events(tmp_path, algo, tags):
     run_dir = tmp_path / "run"

@@ -2,6 +2,7 @@
 
 from .base import Learner, SampleBuffer
 from .cmaes import CMAES
+from .crkr import CrKR
 from .hireps import HiREPS
 from .reps import REPS, ContextualREPS
 from .sequential import SequentialHiREPS
@@ -10,6 +11,7 @@ __all__ = [
     "CMAES",
     "REPS",
     "ContextualREPS",
+    "CrKR",
     "HiREPS",
     "Learner",
     "SampleBuffer",
