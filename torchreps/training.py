@@ -100,11 +100,9 @@ def train(
         start, episodes = int(state["iteration"]), int(state["episodes"])
     history = []
     for it in range(start, int(iterations)):
-        contexts = task.sample_contexts(int(samples_per_iteration), generator=generator)
-        params = learner.ask(contexts, generator=generator)
-        returns = task.evaluate(contexts, params)
-        info = learner.tell(contexts, params, returns)
-        episodes += int(samples_per_iteration)
+        n = learner.batch_size(int(samples_per_iteration))
+        info = learner.step(task, int(samples_per_iteration), generator)
+        episodes += n
         history.append(info)
         if log is not None:
             for key, value in info.items():

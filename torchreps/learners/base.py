@@ -8,7 +8,33 @@ from typing import Any
 
 import torch
 
-__all__ = ["Learner", "SampleBuffer"]
+__all__ = ["Learner", "SampleBuffer", "check_episodes"]
+
+
+def check_episodes(
+    contexts: torch.Tensor,
+    params: torch.Tensor,
+    returns: torch.Tensor,
+    context_dim: int,
+    param_dim: int,
+    ref: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Checks one ``tell`` batch (`n x d_s`, `n x d_ω`, finite `n`, n ≥ 1); returns it on
+    ``ref``'s device and dtype."""
+    if not isinstance(params, torch.Tensor) or params.ndim != 2 or params.shape[0] == 0:
+        raise ValueError(f"params must have shape (n, {param_dim}) with n >= 1 (an empty batch?)")
+    n = params.shape[0]
+    if params.shape[1] != param_dim:
+        raise ValueError(f"params must have shape ({n}, {param_dim}), got {tuple(params.shape)}")
+    if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, context_dim):
+        got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
+        raise ValueError(f"contexts must have shape ({n}, {context_dim}), got {got}")
+    returns = torch.as_tensor(returns)
+    if returns.shape != (n,):
+        raise ValueError(f"returns must have shape ({n},), got {tuple(returns.shape)}")
+    if not torch.isfinite(returns).all():
+        raise ValueError("returns contains NaN/inf; every episode needs a finite return")
+    return contexts.to(ref), params.to(ref), returns.to(ref)
 
 
 class SampleBuffer:
@@ -56,6 +82,14 @@ class Learner(ABC):
 
     context_dim: int
     param_dim: int
+    #: Whether ``tell`` wants ``info=task.rollout(...)`` (model-based learners); the loops
+    #: then call ``task.rollout`` instead of ``task.evaluate``.
+    needs_info: bool = False
+
+    def batch_size(self, requested: int) -> int:
+        """Episodes of the next update given the loop's ``requested`` number (GPREPS starts
+        with more)."""
+        return int(requested)
 
     @abstractmethod
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -80,6 +114,18 @@ class Learner(ABC):
         self.policy.load_state_dict(state["policy"])
         self.buffer.load_state_dict(state["buffer"])
         self.iteration = int(state["iteration"])
+
+    def step(
+        self, task: Any, samples: int, generator: torch.Generator | None = None
+    ) -> dict[str, float]:
+        """One round on ``task``: sample ``batch_size(samples)`` contexts, ask, run the
+        episodes (``task.rollout`` when :attr:`needs_info`, else ``task.evaluate``), tell."""
+        contexts = task.sample_contexts(self.batch_size(samples), generator=generator)
+        params = self.ask(contexts, generator=generator)
+        if self.needs_info:
+            info = task.rollout(contexts, params)
+            return self.tell(contexts, params, info["return"], info=info)
+        return self.tell(contexts, params, task.evaluate(contexts, params))
 
     def optimize(
         self,
@@ -107,10 +153,7 @@ class Learner(ABC):
             raise ValueError(f"samples_per_iteration must be >= 1, got {samples_per_iteration}")
         history = []
         for it in range(int(iterations)):
-            contexts = task.sample_contexts(int(samples_per_iteration), generator=generator)
-            params = self.ask(contexts, generator=generator)
-            returns = task.evaluate(contexts, params)
-            info = self.tell(contexts, params, returns)
+            info = self.step(task, int(samples_per_iteration), generator)
             history.append(info)
             if callback is not None:
                 callback(it, info)

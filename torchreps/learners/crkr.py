@@ -16,7 +16,7 @@ import copy
 import torch
 
 from ..policies.kernel import CrKRPolicy
-from .base import Learner, SampleBuffer
+from .base import Learner, SampleBuffer, check_episodes
 
 __all__ = ["CrKR", "returns_to_costs"]
 
@@ -79,21 +79,9 @@ class CrKR(Learner):
         """Refit on the kept samples. Returns ``mean_return`` (this batch), ``policy_kl`` (mean
         KL(new ‖ old) over this batch's contexts), ``entropy`` (mean over them), ``bandwidth``,
         ``samples``."""
-        ref = self.policy.prior_mean
-        if not isinstance(params, torch.Tensor) or params.ndim != 2 or params.shape[0] == 0:
-            raise ValueError(f"params must have shape (n, {self.param_dim}) with n >= 1")
-        n = params.shape[0]
-        if params.shape[1] != self.param_dim:
-            raise ValueError(f"params must have shape ({n}, {self.param_dim}), got {params.shape}")
-        if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, self.context_dim):
-            got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
-            raise ValueError(f"contexts must have shape ({n}, {self.context_dim}), got {got}")
-        returns = torch.as_tensor(returns)
-        if returns.shape != (n,):
-            raise ValueError(f"returns must have shape ({n},), got {tuple(returns.shape)}")
-        if not torch.isfinite(returns).all():
-            raise ValueError("returns contains NaN/inf; every episode needs a finite return")
-        contexts, params, returns = contexts.to(ref), params.to(ref), returns.to(ref)
+        contexts, params, returns = check_episodes(
+            contexts, params, returns, self.context_dim, self.param_dim, self.policy.prior_mean
+        )
         self.buffer.add(contexts, params, returns)
         s, omega, r = self.buffer.data()
         old = copy.deepcopy(self.policy)

@@ -24,7 +24,7 @@ from ..duals import responsibility_entropy, solve_hireps
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
 from ..warnings import ConvergenceWarning
-from .base import Learner, SampleBuffer
+from .base import Learner, SampleBuffer, check_episodes
 
 __all__ = ["HiREPS"]
 
@@ -133,20 +133,6 @@ class HiREPS(Learner):
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.policy.sample(contexts, generator=generator)[0]
 
-    def _check_batch(self, contexts, params, returns) -> tuple[torch.Tensor, ...]:
-        ref = self.policy.gating.means
-        if not isinstance(params, torch.Tensor) or params.ndim != 2 or params.shape[0] == 0 \
-                or params.shape[1] != self.param_dim:
-            raise ValueError(f"params must have shape (n, {self.param_dim}) with n >= 1")
-        n = params.shape[0]
-        if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, self.context_dim):
-            got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
-            raise ValueError(f"contexts must have shape ({n}, {self.context_dim}), got {got}")
-        returns = torch.as_tensor(returns)
-        if returns.shape != (n,) or not torch.isfinite(returns).all():
-            raise ValueError(f"returns must be finite with shape ({n},)")
-        return contexts.to(ref), params.to(ref), returns.to(ref)
-
     def tell(
         self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
     ) -> dict[str, float]:
@@ -160,7 +146,9 @@ class HiREPS(Learner):
             :func:`relaxing_entropy_bound`),
             ``mean_return`` (of this batch), ``converged``, ``iterations`` and ``samples``.
         """
-        contexts, params, returns = self._check_batch(contexts, params, returns)
+        contexts, params, returns = check_episodes(
+            contexts, params, returns, self.context_dim, self.param_dim, self.policy.gating.means
+        )
         self.buffer.add(contexts, params, returns)
         s, omega, r = self.buffer.data()
         phi = self.features.fit(s)(s)

@@ -15,7 +15,7 @@ import torch
 from ..duals import solve_creps
 from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
-from .base import Learner, SampleBuffer
+from .base import Learner, SampleBuffer, check_episodes
 
 __all__ = ["REPS", "ContextualREPS"]
 
@@ -82,32 +82,15 @@ class ContextualREPS(Learner):
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.policy.sample(contexts, generator=generator)
 
-    def _check_batch(self, contexts, params, returns) -> tuple[torch.Tensor, ...]:
-        ref = self.policy.a
-        if not isinstance(params, torch.Tensor) or params.ndim != 2:
-            raise ValueError(f"params must have shape (n, {self.param_dim})")
-        n = params.shape[0]
-        if n == 0:
-            raise ValueError("params is an empty batch; tell() needs at least one episode")
-        if params.shape[1] != self.param_dim:
-            raise ValueError(f"params must have shape (n, {self.param_dim}), got {params.shape}")
-        if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, self.context_dim):
-            got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
-            raise ValueError(f"contexts must have shape ({n}, {self.context_dim}), got {got}")
-        returns = torch.as_tensor(returns)
-        if returns.shape != (n,):
-            raise ValueError(f"returns must have shape ({n},), got {tuple(returns.shape)}")
-        if not torch.isfinite(returns).all():
-            raise ValueError("returns contains NaN/inf; every episode needs a finite return")
-        return contexts.to(ref), params.to(ref), returns.to(ref)
-
     def tell(
         self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
     ) -> dict[str, float]:
         """One REPS update. Returns ``kl`` (achieved dual KL), ``eta``, ``entropy`` (of the new
         policy), ``mean_return`` (of this batch), ``policy_kl`` (mean KL(new ‖ old) over the
         sample contexts), ``converged``, ``iterations``, ``samples``."""
-        contexts, params, returns = self._check_batch(contexts, params, returns)
+        contexts, params, returns = check_episodes(
+            contexts, params, returns, self.context_dim, self.param_dim, self.policy.a
+        )
         self.buffer.add(contexts, params, returns)
         s, omega, r = self.buffer.data()
         phi = self.features.fit(s)(s)

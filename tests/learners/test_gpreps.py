@@ -1,0 +1,112 @@
+"""GPREPS: contextual REPS on artificial samples of learned return models (SPEC §5)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch.testing import assert_close
+
+import torchreps
+from torchreps.envs import make
+from torchreps.learners import ReturnModel
+from torchreps.training import train
+
+
+def _regret(task, policy, n=2000) -> float:
+    s = task.sample_contexts(n, generator=torch.Generator().manual_seed(123))
+    return float((task.optimum(s) - task.evaluate(s, policy.mean(s))).mean())
+
+
+def test_gp_direct_learns_from_few_real_episodes():
+    """20 + 24 real episodes bring GPREPS (GP direct) within 1% of the optimum's regret, where
+    model-free contextual REPS on the same episodes barely moves."""
+    task = make("linear-quadratic", context_dim=1, param_dim=2, seed=0)
+    learner = torchreps.GPREPS(1, 2, torchreps.GPDirect(), epsilon=1.0, seed=0)
+    initial = _regret(task, learner.policy)
+    history = learner.optimize(task, 25, 1, generator=torch.Generator().manual_seed(0))
+    assert history[-1]["real_samples"] == 44
+    assert all(h["converged"] == 1.0 for h in history)
+    assert _regret(task, learner.policy) <= 0.01 * initial
+    creps = torchreps.ContextualREPS(1, 2, epsilon=1.0, history=4)
+    creps.optimize(task, 4, 11, generator=torch.Generator().manual_seed(0))  # 44 episodes
+    assert _regret(task, learner.policy) < 0.1 * _regret(task, creps.policy)
+
+
+class _ToyTask:
+    """R = −(ω − s)², with ``rollout`` returning the 'dynamics' ω − s in its info."""
+
+    context_dim, param_dim = 1, 2
+
+    def sample_contexts(self, n, generator=None):
+        return torch.rand(n, 1, generator=generator, dtype=torch.float64)
+
+    def rollout(self, contexts, params):
+        miss = params - contexts
+        return {"return": -(miss**2).sum(1), "miss": miss}
+
+
+class _MissModel(ReturnModel):
+    """Learns nothing but checks it receives the rollout info; R̂ from the known miss."""
+
+    needs_info = True
+
+    def __init__(self):
+        self.seen = 0
+
+    def add(self, contexts, params, returns, info):
+        assert_close(info["miss"], params - contexts)
+        self.seen += len(returns)
+
+    def fit(self):
+        pass
+
+    def expected_returns(self, contexts, params, generator):
+        return -((params - contexts) ** 2).sum(1)
+
+    def state_dict(self):
+        return {"seen": self.seen}
+
+    def load_state_dict(self, state):
+        self.seen = state["seen"]
+
+
+def test_models_that_need_the_rollout_info_get_it():
+    model = _MissModel()
+    learner = torchreps.GPREPS(1, 2, model, initial_samples=5)
+    assert learner.needs_info
+    learner.optimize(_ToyTask(), 3, 2, generator=torch.Generator().manual_seed(0))
+    assert model.seen == 5 + 2 + 2
+    with pytest.raises(ValueError, match="info"):
+        learner.tell(torch.zeros(1, 1), torch.zeros(1, 2), torch.zeros(1))
+
+
+def test_resume_continues_exactly(tmp_path):
+    task = make("linear-quadratic", context_dim=1, param_dim=2, seed=1)
+
+    def learner():
+        return torchreps.GPREPS(1, 2, torchreps.GPDirect(), initial_samples=8,
+                                artificial_samples=100)  # fmt: skip
+
+    whole = learner()
+    train(whole, task, 5, 1, seed=3)
+    ckpt = tmp_path / "ckpt.pt"
+    train(learner(), task, 3, 1, seed=3, checkpoint_path=ckpt)
+    resumed = learner()
+    history = train(resumed, task, 5, 1, seed=3, checkpoint_path=ckpt)
+    assert len(history) == 2 and history[-1]["real_samples"] == 8 + 4
+    assert_close(resumed.policy.a, whole.policy.a, rtol=0, atol=1e-10)
+    assert_close(resumed.policy.cov, whole.policy.cov, rtol=0, atol=1e-10)
+
+
+def test_bad_input():
+    with pytest.raises(TypeError, match="model"):
+        torchreps.GPREPS(1, 2, object())
+    with pytest.raises(ValueError, match="density"):
+        torchreps.GPREPS(1, 2, torchreps.GPDirect(), density="kde")
+    with pytest.raises(ValueError, match="epsilon"):
+        torchreps.GPREPS(1, 2, torchreps.GPDirect(), epsilon=0.0)
+    learner = torchreps.GPREPS(1, 2, torchreps.GPDirect())
+    with pytest.raises(ValueError, match="NaN"):
+        learner.tell(torch.zeros(3, 1), torch.zeros(3, 2), torch.tensor([0.0, 1.0, float("inf")]))
+    with pytest.raises(ValueError, match="contexts"):
+        learner.tell(torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3))

@@ -1,0 +1,267 @@
+"""GPREPS: contextual REPS on artificial samples from learned models (SPEC §5; Kupcsik et al.,
+"Data-efficient generalization of robot skills with contextual policy search", AAAI 2013).
+
+One update from a batch of *real* episodes:
+
+1. add them to the real data and refit the return model on all of it;
+2. fit the context density μ̂(s) to the real contexts by maximum likelihood;
+3. draw M artificial pairs s_j ~ μ̂, ω_j ~ π(ω | s_j) and predict their expected returns R̂_j
+   with the model (a trajectory model averages L sampled trajectories per pair);
+4. run the contextual REPS update (:func:`~torchreps.duals.solve_creps`, weighted ML of the
+   linear-Gaussian policy) on the artificial samples only.
+
+The real data is never forgotten; it only trains the model. Few real episodes per update
+(``initial_samples`` for the first, then whatever the loop passes, typically 1) is the point.
+
+Return models. :class:`ReturnModel` is the interface; :class:`GPDirect` is the "GP direct"
+baseline (one GP from (s, ω) to R, its posterior mean as R̂); trajectory models of a task (e.g.
+:class:`torchreps.envs.hockey_models.HockeyForwardModels`) learn the task's dynamics from the
+episodes' ``info`` and set ``needs_info = True``, so the training loops pass ``task.rollout``'s
+information to :meth:`GPREPS.tell`.
+"""
+
+from __future__ import annotations
+
+import copy
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import torch
+
+from ..duals import solve_creps
+from ..features import FeatureMap, make_features
+from ..policies import LinearGaussianPolicy
+from .base import Learner, check_episodes
+
+__all__ = ["GPREPS", "GPDirect", "ReturnModel"]
+
+
+class ReturnModel(ABC):
+    """What GPREPS needs from a model: learn from real episodes, predict expected returns."""
+
+    #: Whether :meth:`add` needs the episodes' ``info`` (``task.rollout``'s dict).
+    needs_info: bool = False
+
+    @abstractmethod
+    def add(
+        self,
+        contexts: torch.Tensor,
+        params: torch.Tensor,
+        returns: torch.Tensor,
+        info: Mapping[str, torch.Tensor] | None,
+    ) -> None:
+        """Store a batch of real episodes (`n x d_s`, `n x d_ω`, `n`, per-episode ``info``)."""
+
+    @abstractmethod
+    def fit(self) -> None:
+        """(Re)fit on everything stored."""
+
+    @abstractmethod
+    def expected_returns(
+        self, contexts: torch.Tensor, params: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        """R̂(s_j, ω_j) for `M x d_s`, `M x d_ω`; `M`."""
+
+    @abstractmethod
+    def state_dict(self) -> dict[str, Any]: ...
+
+    @abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+class GPDirect(ReturnModel):
+    """The "GP direct" baseline: one GP from x = [s, ω] to R (a ``torchreps.models.GPRewardModel``).
+
+    R̂ is the GP's posterior mean, which is the mean of infinitely many draws of R.
+
+    Args:
+        gp_options: keyword arguments of :class:`~torchreps.models.GPForwardModel` (e.g.
+            ``max_iter``, ``max_fit_points``, ``device``).
+    """
+
+    def __init__(self, gp_options: dict[str, Any] | None = None) -> None:
+        from torchreps.models import GPForwardModel, GPRewardModel  # gpytorch: imported lazily
+
+        self.gp_options = dict(gp_options or {})
+        self.model = GPRewardModel(GPForwardModel(**self.gp_options))
+        self._data: list[tuple[torch.Tensor, ...]] = []
+
+    def add(self, contexts, params, returns, info=None) -> None:
+        self._data.append(tuple(t.detach().to("cpu", torch.float64) for t in (contexts, params,
+                                                                            returns)))  # fmt: skip
+
+    def fit(self) -> None:
+        s, omega, r = (torch.cat(parts) for parts in zip(*self._data, strict=True))
+        self.model.fit(s, omega, r)
+
+    def expected_returns(self, contexts, params, generator) -> torch.Tensor:
+        mean, _ = self.model.predict(contexts, params, observation_noise=False)
+        return mean
+
+    def state_dict(self) -> dict[str, Any]:
+        fitted = self.model.context_dim is not None
+        return {
+            "data": [list(d) for d in self._data],
+            "gp": self.model.gp.to_checkpoint() if fitted else None,
+            "context_dim": self.model.context_dim,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        from torchreps.models import GPForwardModel, GPRewardModel
+
+        self._data = [tuple(d) for d in state["data"]]
+        if state["gp"] is None:
+            self.model = GPRewardModel(GPForwardModel(**self.gp_options))
+        else:
+            self.model = GPRewardModel(GPForwardModel.from_checkpoint(state["gp"]))
+            self.model.context_dim = state["context_dim"]
+
+
+class GPREPS(Learner):
+    """Model-based contextual REPS with a linear-Gaussian policy (steps in the module docstring).
+
+    Args:
+        context_dim, param_dim: d_s, d_ω.
+        model: the :class:`ReturnModel` (e.g. :class:`GPDirect`, or a task's trajectory models).
+        epsilon: KL bound ε per update.
+        features: value-function features of the REPS update (name, FeatureMap or callable).
+        artificial_samples: M, artificial (s, ω) pairs per update.
+        initial_samples: real episodes of the first update (:meth:`batch_size`).
+        density: μ̂(s): ``"gaussian"``, ``"uniform"`` (the bounding box of the real contexts)
+            or a :class:`~torchreps.models.ContextDensity` (refitted every update).
+        init_mean, init_std: initial policy N(init_mean, diag(init_std²)).
+        policy_ridge, dual_ridge, min_eigenvalue: as for :class:`ContextualREPS`.
+        seed: seed of the generator of the artificial samples (kept in the checkpoints).
+        dtype, device: of the policy.
+    """
+
+    def __init__(
+        self,
+        context_dim: int,
+        param_dim: int,
+        model: ReturnModel,
+        epsilon: float = 0.5,
+        features: str | FeatureMap | Callable[[torch.Tensor], torch.Tensor] = "linear",
+        artificial_samples: int = 500,
+        initial_samples: int = 20,
+        density: Any = "gaussian",
+        init_mean: torch.Tensor | None = None,
+        init_std: float | torch.Tensor = 1.0,
+        policy_ridge: float = 1e-6,
+        dual_ridge: float = 0.0,
+        min_eigenvalue: float = 1e-10,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> None:
+        from torchreps import models
+
+        if not isinstance(model, ReturnModel):
+            raise TypeError(f"model must be a ReturnModel, got {type(model).__name__}")
+        if not float(epsilon) > 0:
+            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if int(artificial_samples) < 2 or int(initial_samples) < 1:
+            raise ValueError("artificial_samples must be >= 2 and initial_samples >= 1")
+        if isinstance(density, str):
+            kinds = {"gaussian": models.GaussianContextDensity,
+                     "uniform": models.UniformBoxContextDensity}  # fmt: skip
+            if density not in kinds:
+                raise ValueError(f"density must be one of {sorted(kinds)} or a ContextDensity")
+            density = kinds[density]()
+        elif not isinstance(density, models.ContextDensity):
+            raise TypeError(f"density must be a name or a ContextDensity, got {density!r}")
+        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        self.model, self.density = model, density
+        self.needs_info = model.needs_info
+        self.epsilon, self.dual_ridge = float(epsilon), float(dual_ridge)
+        self.features = make_features(features)
+        self.artificial_samples = int(artificial_samples)
+        self.initial_samples = int(initial_samples)
+        std = torch.as_tensor(init_std, dtype=dtype).expand(self.param_dim)
+        if not (std > 0).all():
+            raise ValueError(f"init_std must be > 0, got {init_std}")
+        self.policy = LinearGaussianPolicy(
+            self.context_dim, self.param_dim, mean=init_mean, cov=torch.diag(std**2),
+            ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+        )  # fmt: skip
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.real_contexts = torch.zeros(0, self.context_dim, dtype=torch.float64)
+        self.real_returns = torch.zeros(0, dtype=torch.float64)
+        self.iteration = 0
+
+    def batch_size(self, requested: int) -> int:
+        """``initial_samples`` real episodes before the first update, ``requested`` after."""
+        return self.initial_samples if self.iteration == 0 else int(requested)
+
+    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.policy.sample(contexts, generator=generator)
+
+    def tell(
+        self,
+        contexts: torch.Tensor,
+        params: torch.Tensor,
+        returns: torch.Tensor,
+        info: Mapping[str, torch.Tensor] | None = None,
+    ) -> dict[str, float]:
+        """One GPREPS update from real episodes (``info``: ``task.rollout``'s dict, required
+        when ``model.needs_info``).
+
+        Returns ``kl``, ``eta``, ``converged``, ``iterations`` (of the dual on the artificial
+        samples), ``mean_return`` (of the real batch), ``model_return`` (mean R̂ of the
+        artificial samples), ``entropy``, ``policy_kl`` and ``real_samples`` (all so far).
+        """
+        contexts, params, returns = check_episodes(
+            contexts, params, returns, self.context_dim, self.param_dim, self.policy.a
+        )
+        if self.model.needs_info and info is None:
+            raise ValueError("info: this model learns from task.rollout()'s info; pass it")
+        self.model.add(contexts, params, returns, info)
+        self.model.fit()
+        self.real_contexts = torch.cat([self.real_contexts, contexts.to("cpu", torch.float64)])
+        self.real_returns = torch.cat([self.real_returns, returns.to("cpu", torch.float64)])
+        self.density.fit(self.real_contexts)
+
+        g = self.generator
+        s = self.density.sample(self.artificial_samples, generator=g).to(self.policy.a)
+        omega = self.policy.sample(s, generator=g)
+        r_hat = self.model.expected_returns(s, omega, g).to(self.policy.a)
+        if r_hat.shape != (self.artificial_samples,) or not torch.isfinite(r_hat).all():
+            raise RuntimeError(
+                f"model.expected_returns gave shape {tuple(r_hat.shape)} or non-finite values"
+            )
+        phi = self.features.fit(s)(s)
+        result = solve_creps(r_hat, phi, self.epsilon, ridge=self.dual_ridge)
+        old = copy.deepcopy(self.policy)
+        self.policy.fit(s, omega, result.weights)
+        self.iteration += 1
+        return {
+            "kl": float(result.kl),
+            "eta": float(result.eta),
+            "converged": float(result.converged),
+            "iterations": float(result.iterations),
+            "mean_return": float(returns.mean()),
+            "model_return": float(r_hat.mean()),
+            "entropy": float(self.policy.entropy()),
+            "policy_kl": float(self.policy.kl(old, s)),
+            "real_samples": float(self.real_returns.numel()),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy.state_dict(),
+            "model": self.model.state_dict(),
+            "density": self.density.state_dict(),
+            "generator": self.generator.get_state(),
+            "real_contexts": self.real_contexts,
+            "real_returns": self.real_returns,
+            "iteration": self.iteration,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.model.load_state_dict(state["model"])
+        self.density.load_state_dict(state["density"])
+        self.generator.set_state(state["generator"])
+        self.real_contexts, self.real_returns = state["real_contexts"], state["real_returns"]
+        self.iteration = int(state["iteration"])
