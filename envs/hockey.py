@@ -165,6 +165,7 @@ class HockeyShooter:
             stable), ``limit_excess`` (largest joint position (rad) plus velocity (rad/s)
             excess of the desired trajectory; 0 if within the limits), ``ctrl_path``,
             ``target_path`` (`n x T x 2` at every physics step, NaN where not simulated),
+            ``ctrl_vel``, ``target_vel`` (their velocities, `n x T x 2`), ``times`` (`T`, s),
             ``ctrl_rest``, ``target_rest`` (`n x 2`, where each puck stops after its
             closed-form free slide), ``hit_time`` (first motion of the control puck, s),
             ``contact_time`` (first puck–puck contact, s; NaN if none) and ``unresolved`` (the
@@ -191,6 +192,9 @@ class HockeyShooter:
             "limit_excess": res.position_excess + res.velocity_excess,
             "ctrl_path": ctrl_path,
             "target_path": target_path,
+            "ctrl_vel": qvel[..., c : c + 2],
+            "target_vel": qvel[..., t : t + 2],
+            "times": times,
             "ctrl_rest": ctrl_rest,
             "target_rest": target_rest,
             "hit_time": _first_time(speed > 1e-2, times),
@@ -332,6 +336,17 @@ class HockeyTargetShooting(ContextualTask):
         """τ ≤ 0 or NaN → a tiny τ, whose movement leaves the velocity limits (→ penalty)."""
         tiny = self.tau_range[0] * 1e-3
         return torch.nan_to_num(tau, nan=tiny).clamp(min=tiny)
+
+    def limit_excess(self, params: torch.Tensor) -> torch.Tensor:
+        """Largest joint position (rad) plus velocity (rad/s) excess of each ω's desired
+        trajectory, `n` (0 within the limits); no simulation. The penalty of :meth:`rollout`
+        for ω with a positive excess is ``−invalid_penalty · (1 + min(excess, 10))``."""
+        parts = self.layout.split(torch.as_tensor(params, dtype=torch.float64))
+        q, qd = self.shooter.trajectories(
+            parts["goal"], parts["goal_vel"], self._safe_tau(parts["tau"][:, 0])
+        )
+        pos, vel = self.shooter.executor.check(q, qd)
+        return pos + vel
 
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""

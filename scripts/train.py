@@ -31,7 +31,9 @@ class Args:
     """task keyword arguments as JSON, e.g. '{"duration": 2.0}'"""
     algo: str = "creps"
     """learner: creps (contextual REPS), reps (episodic REPS), cmaes (CMA-ES; reps and cmaes
-    ignore the context) or crkr (cost-regularised kernel regression, contextual)"""
+    ignore the context), crkr (cost-regularised kernel regression), gpdirect (contextual REPS on
+    a GP of the return) or gpreps (GPREPS with the hockey forward models; task hockey). The two
+    model-based ones run --initial-samples real episodes first, then --samples per update"""
     iterations: int = 30
     """number of policy updates"""
     samples: int = 50
@@ -42,6 +44,10 @@ class Args:
     """value-function features for creps: constant, linear, quadratic, rbf"""
     history: int = 1
     """number of past iterations whose samples are reused"""
+    initial_samples: int = 20
+    """gpdirect / gpreps: real episodes of the first update"""
+    artificial_samples: int = 500
+    """gpdirect / gpreps: artificial samples (s, ω) per update"""
     init_std: float = 1.0
     """initial exploration std as a multiple of the task's exploration_std()"""
     seed: int = 0
@@ -50,6 +56,11 @@ class Args:
     """run folder (default: runs/{task}__{algo}__{seed}__{time}); an existing one is resumed"""
     device: str = "cpu"
     """torch device of the learner"""
+
+
+def common_model_based(common: dict) -> dict:
+    """The REPS settings that GPREPS shares (it keeps all real data: no ``history``)."""
+    return {k: v for k, v in common.items() if k != "history"}
 
 
 def main(args: Args) -> None:
@@ -87,8 +98,22 @@ def main(args: Args) -> None:
             task.context_dim, task.param_dim, init_mean=init_mean,
             init_std=common["init_std"], history=args.history, device=args.device,
         )  # fmt: skip
+    elif args.algo in ("gpdirect", "gpreps"):
+        if args.algo == "gpdirect":
+            model = torchreps.GPDirect()
+        else:
+            from torchreps.envs.hockey_models import HockeyForwardModels
+
+            model = HockeyForwardModels(task)
+        learner = torchreps.GPREPS(
+            task.context_dim, task.param_dim, model, features=args.features,
+            artificial_samples=args.artificial_samples, initial_samples=args.initial_samples,
+            seed=args.seed, **common_model_based(common),
+        )  # fmt: skip
     else:
-        raise ValueError(f"unknown algo {args.algo!r}; valid: creps, reps, cmaes, crkr")
+        raise ValueError(
+            f"unknown algo {args.algo!r}; valid: creps, reps, cmaes, crkr, gpdirect, gpreps"
+        )
 
     bar = tqdm(total=args.iterations, desc=f"{args.algo} on {args.task}", unit="it")
 

@@ -1,0 +1,307 @@
+"""The GPREPS forward models of robot hockey target shooting (SPEC §5; Kupcsik et al. 2013).
+
+Three GPs (:class:`~torchreps.models.GPForwardModel`, ARD squared exponential, standardised,
+hyperparameters by marginal likelihood), each learned from the real episodes' ``info``:
+
+(a) **stick → control puck**: ω (15) → the control puck's state ``[x, y, v_x, v_y]`` at
+    ``release`` seconds after it first moved (the mallet contact has ended by then; a swing
+    that misses leaves it at rest where it was);
+(b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
+    seconds, along and across its direction of motion (the table has no rails and the pucks do
+    not spin, so the slide depends neither on where the puck is nor on its heading);
+(c) **puck–puck contact**: the control puck's velocity just before contact, in the contact
+    frame (along the normal n from its centre to the target's, and across it) → both pucks'
+    velocities in that frame ``release`` seconds after it (the target puck rests until hit).
+
+The frames encode the symmetries of the table, not its physics: what happens along and across
+the motion (b) or the normal (c) is learned.
+
+Expected returns of artificial pairs (s, ω) come from L sampled trajectories each, drawn from
+the predictive distributions at every prediction step, all M · L advanced together:
+
+1. the post-hit state from (a);
+2. steps of (b) while a puck moves (a puck slower than ``rest_speed`` has stopped); contact is
+   detected geometrically: the control puck's straight segment of the step comes within two
+   puck radii of the resting target, at the first such point of the segment;
+3. at contact, (c) gives the new velocities of both pucks from that point;
+4. the return of SPEC §7, ``−min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²``, with the closest approach
+   measured on every segment and d_T where the target puck stops (the trajectory runs for
+   ``horizon`` seconds; a puck still moving then is advanced to its Coulomb rest point).
+
+Parameters that leave the joint limits are not simulated by the task and get its penalty; their
+ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
+learning it, and only valid episodes are learned from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+
+from torchreps.learners.gpreps import ReturnModel
+
+from . import _hockey_common as hc
+from .hockey import HockeyTargetShooting
+
+__all__ = ["HockeyForwardModels"]
+
+_NAMES = ("stick", "slide", "contact")
+
+
+class HockeyForwardModels(ReturnModel):
+    """GP forward models of :class:`~torchreps.envs.HockeyTargetShooting` for GPREPS.
+
+    Args:
+        task: the hockey task (its geometry, friction, DMP and limits).
+        trajectories: L, sampled trajectories per artificial pair.
+        step: prediction step of the sliding model (s).
+        release: delay after the first motion of a puck (hit) or after a contact at which
+            post-impact states are taken (s); longer than the 20 ms impacts.
+        horizon: simulated time of an artificial trajectory after the hit (s).
+        rest_speed: a puck slower than this (m/s) has stopped.
+        max_slide_points: at most this many sliding transitions train (b) (evenly spread).
+        gp_options: keyword arguments of every :class:`~torchreps.models.GPForwardModel`.
+    """
+
+    needs_info = True
+
+    def __init__(
+        self,
+        task: HockeyTargetShooting,
+        trajectories: int = 20,
+        step: float = 0.1,
+        release: float = 0.04,
+        horizon: float = 6.0,
+        rest_speed: float = 0.01,
+        max_slide_points: int = 100,
+        gp_options: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(task, HockeyTargetShooting):
+            raise TypeError(f"task must be a HockeyTargetShooting, got {type(task).__name__}")
+        if int(trajectories) < 1 or not (step > 0 and release > 0 and horizon > step):
+            raise ValueError("trajectories >= 1 and step, release > 0, horizon > step needed")
+        self.task = task
+        self.trajectories = int(trajectories)
+        dt = task.shooter.dt
+        self.stride = max(1, round(step / dt))
+        self.step = self.stride * dt
+        self.release_steps = max(1, round(release / dt))
+        self.n_steps = round(horizon / self.step)
+        self.rest_speed = float(rest_speed)
+        self.max_slide_points = int(max_slide_points)
+        self.gp_options = dict(gp_options or {})
+        self.radius = task.shooter.ctrl_puck.radius + task.shooter.target_puck.radius
+        self.friction = (task.shooter.ctrl_puck.friction, task.shooter.target_puck.friction)
+        self.data: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {k: [] for k in _NAMES}
+        self.gps: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ learning
+
+    def add(
+        self,
+        contexts: torch.Tensor,
+        params: torch.Tensor,
+        returns: torch.Tensor,
+        info: Mapping[str, torch.Tensor] | None,
+    ) -> None:
+        """Extract the three models' training pairs from valid episodes of ``task.rollout``."""
+        if info is None:
+            raise ValueError("info: HockeyForwardModels learn from task.rollout()'s info")
+        ok = info["valid"].cpu()
+        if not bool(ok.any()):
+            return
+        cpu = {k: info[k][ok].to("cpu", torch.float64) for k in
+               ("ctrl_path", "target_path", "ctrl_vel", "target_vel")}  # fmt: skip
+        omega = params[ok].to("cpu", torch.float64)
+        n, t = cpu["ctrl_path"].shape[:2]
+        rows = torch.arange(n)
+        ctrl = torch.cat([cpu["ctrl_path"], cpu["ctrl_vel"]], -1)  # n x T x 4
+        target = torch.cat([cpu["target_path"], cpu["target_vel"]], -1)
+
+        moved = ctrl[..., 2:].norm(dim=-1) > 1e-2
+        hit = torch.where(moved.any(1), moved.to(torch.int8).argmax(1), 0)
+        post = (hit + self.release_steps).clamp(max=t - 1)
+        self.data["stick"].append((omega, ctrl[rows, post]))
+
+        gap = (ctrl[..., :2] - target[..., :2]).norm(dim=-1) - self.radius
+        touched = gap < 1e-3
+        has_contact = touched.any(1)
+        first = torch.where(has_contact, touched.to(torch.int8).argmax(1), t - 1)
+        after = (first + self.release_steps).clamp(max=t - 1)
+        if bool(has_contact.any()):
+            c = has_contact.nonzero().flatten()
+            before = (first[c] - 1).clamp(min=0)
+            normal = _unit(target[c, first[c], :2] - ctrl[c, first[c], :2])
+            x = _to_frame(ctrl[c, before, 2:], normal)
+            y = torch.cat([_to_frame(ctrl[c, after[c], 2:], normal),
+                           _to_frame(target[c, after[c], 2:], normal)], -1)  # fmt: skip
+            self.data["contact"].append((x, y))
+
+        # Free slides: the control puck from its release to shortly before the contact, the
+        # target puck from the end of the contact on (both on the grid of the step).
+        k = torch.arange(0, t - self.stride)
+        start = k[None, :].expand(n, -1)
+        free_ctrl = (start >= post[:, None]) & (start + self.stride < first[:, None] - 1)
+        free_target = has_contact[:, None] & (start >= after[:, None])
+        xs, ys = [], []
+        for path, free in ((ctrl, free_ctrl), (target, free_target)):
+            now, later = path[:, k], path[:, k + self.stride]
+            keep = free & (now[..., 2:].norm(dim=-1) > self.rest_speed)
+            now, change = now[keep], (later - now)[keep]
+            heading = _unit(now[:, 2:])
+            xs.append(now[:, 2:].norm(dim=-1, keepdim=True))
+            ys.append(torch.cat([_to_frame(change[:, :2], heading),
+                                 _to_frame(change[:, 2:], heading)], -1))  # fmt: skip
+        self.data["slide"].append((torch.cat(xs), torch.cat(ys)))
+
+    def _training_set(self, name: str) -> tuple[torch.Tensor, torch.Tensor] | None:
+        parts = self.data[name]
+        if not parts:
+            return None
+        x = torch.cat([p[0] for p in parts])
+        y = torch.cat([p[1] for p in parts])
+        if name == "slide" and x.shape[0] > self.max_slide_points:
+            pick = torch.linspace(0, x.shape[0] - 1, self.max_slide_points).round().long()
+            x, y = x[pick], y[pick]
+        return (x, y) if x.shape[0] >= 3 else None
+
+    def fit(self) -> None:
+        """Refit each GP that has at least 3 training pairs (warm-started from its last fit)."""
+        from torchreps.models import GPForwardModel
+
+        for name in _NAMES:
+            data = self._training_set(name)
+            if data is None:
+                continue
+            if name not in self.gps:
+                self.gps[name] = GPForwardModel(**self.gp_options)
+            self.gps[name].fit(*data)
+
+    # ------------------------------------------------------------------ prediction
+
+    def expected_returns(
+        self, contexts: torch.Tensor, params: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        """Mean return of L model trajectories per pair (exact penalty outside the limits)."""
+        if "stick" not in self.gps or "slide" not in self.gps:
+            raise RuntimeError("HockeyForwardModels need training data first (add, then fit)")
+        contexts = contexts.to("cpu", torch.float64)
+        params = params.to("cpu", torch.float64)
+        m, L = params.shape[0], self.trajectories
+        b = contexts[:, :2].repeat_interleave(L, 0)
+        d_star = contexts[:, 2].repeat_interleave(L, 0)
+        ctrl = self.gps["stick"].sample(params.repeat_interleave(L, 0), generator=generator)
+        min_dist, target_rest = self.simulate(ctrl, b, generator)
+        returns = -(min_dist**2) - ((target_rest - b).norm(dim=-1) - d_star) ** 2
+        returns = returns.view(m, L).mean(1)
+        excess = self.task.limit_excess(params)
+        penalty = -self.task.invalid_penalty * (1.0 + excess.clamp(max=10.0))
+        return torch.where(excess <= self.task.shooter.executor.limit_tol, returns, penalty)
+
+    def simulate(
+        self, ctrl: torch.Tensor, b: torch.Tensor, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Roll the sliding and contact models out from post-hit control puck states.
+
+        Args:
+            ctrl: control puck states ``[x, y, v_x, v_y]``, `n x 4`. b: resting target
+                positions, `n x 2`.
+
+        Returns:
+            ``(min_distance, target_rest)``: closest approach of the control puck to b (m), `n`,
+            and where the target puck stops, `n x 2`.
+        """
+        n = ctrl.shape[0]
+        target = torch.cat([b, torch.zeros_like(b)], -1)
+        hit = torch.zeros(n, dtype=torch.bool)  # the target has been hit
+        min_dist = (ctrl[:, :2] - b).norm(dim=-1)
+        for _ in range(self.n_steps):
+            moving_c = ctrl[:, 2:].norm(dim=-1) > self.rest_speed
+            moving_t = hit & (target[:, 2:].norm(dim=-1) > self.rest_speed)
+            if not bool(moving_c.any() | moving_t.any()):
+                break
+            new_ctrl, new_target = ctrl.clone(), target.clone()
+            new_ctrl[moving_c] = ctrl[moving_c] + self._slide(ctrl[moving_c], generator)
+            new_target[moving_t] = target[moving_t] + self._slide(target[moving_t], generator)
+            frac = _first_approach(ctrl[:, :2], new_ctrl[:, :2], b, self.radius)
+            contact = moving_c & ~hit & (frac <= 1.0)
+            seg_end = torch.where(
+                contact[:, None], ctrl[:, :2] + frac.clamp(max=1.0)[:, None] *
+                (new_ctrl[:, :2] - ctrl[:, :2]), new_ctrl[:, :2],
+            )  # fmt: skip
+            closest = hc.closest_approach(ctrl[:, :2], seg_end, b)
+            min_dist = torch.where(moving_c, torch.minimum(min_dist, closest), min_dist)
+            if bool(contact.any()) and "contact" in self.gps:
+                idx = contact.nonzero().flatten()
+                f = frac[idx, None]
+                at = ctrl[idx] + f * (new_ctrl[idx] - ctrl[idx])  # state at the contact
+                normal = _unit(b[idx] - at[:, :2])
+                out = self.gps["contact"].sample(_to_frame(at[:, 2:], normal), generator=generator)
+                new_ctrl[idx] = torch.cat([at[:, :2], _from_frame(out[:, :2], normal)], -1)
+                new_target[idx] = torch.cat([b[idx], _from_frame(out[:, 2:], normal)], -1)
+                hit[idx] = True
+            ctrl, target = new_ctrl, new_target
+        # Whatever still moves slides on to its Coulomb rest point along a straight line.
+        ctrl_rest = hc.rest_position(ctrl[:, :2], ctrl[:, 2:], self.friction[0])
+        untouched = ~hit
+        tail = hc.closest_approach(ctrl[:, :2], ctrl_rest, b)
+        min_dist = torch.where(untouched, torch.minimum(min_dist, tail), min_dist)
+        rest = hc.rest_position(target[:, :2], target[:, 2:], self.friction[1])
+        return min_dist, torch.where(hit[:, None], rest, b)
+
+    def _slide(self, state: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """A sampled change of ``[x, y, v_x, v_y]`` over one step, `n x 4`."""
+        if state.shape[0] == 0:
+            return state.new_zeros(0, 4)
+        heading = _unit(state[:, 2:])
+        out = self.gps["slide"].sample(state[:, 2:].norm(dim=-1, keepdim=True), generator=generator)
+        return torch.cat([_from_frame(out[:, :2], heading), _from_frame(out[:, 2:], heading)], -1)
+
+    # ------------------------------------------------------------------ state
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "data": {k: [list(p) for p in v] for k, v in self.data.items()},
+            "gps": {k: gp.to_checkpoint() for k, gp in self.gps.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        from torchreps.models import GPForwardModel
+
+        self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
+        self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
+
+
+def _unit(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True)
+
+
+def _to_frame(v: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+    """Components of 2-D vectors ``v`` along unit vectors ``e`` and along ``e`` turned by +90°."""
+    return torch.stack([(v * e).sum(-1), e[..., 0] * v[..., 1] - e[..., 1] * v[..., 0]], -1)
+
+
+def _from_frame(c: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`_to_frame`."""
+    perp = torch.stack([-e[..., 1], e[..., 0]], -1)
+    return c[..., :1] * e + c[..., 1:] * perp
+
+
+def _first_approach(
+    start: torch.Tensor, end: torch.Tensor, point: torch.Tensor, radius: float
+) -> torch.Tensor:
+    """Smallest f ∈ [0, 1] with ‖start + f (end − start) − point‖ = radius, else inf; `n`."""
+    d = end - start
+    w = start - point
+    a = (d * d).sum(-1)
+    bq = 2.0 * (d * w).sum(-1)
+    c = (w * w).sum(-1) - radius**2
+    disc = bq * bq - 4.0 * a * c
+    root = (-bq - disc.clamp(min=0.0).sqrt()) / (2.0 * a.clamp(min=1e-300))
+    inside = c <= 0.0  # already within reach: contact at the start of the segment
+    hit = (disc >= 0.0) & (root >= 0.0) & (root <= 1.0) & (a > 0)
+    inf = torch.full_like(a, float("inf"))
+    return torch.where(inside, torch.zeros_like(a), torch.where(hit, root, inf))
+
