@@ -95,7 +95,7 @@ class BatchExactGP(gpytorch.models.ExactGP):
         return super().train(mode)
 
     @torch.no_grad()
-    def _posterior_cache(self) -> tuple[Tensor, Tensor]:
+    def _posterior_cache(self) -> tuple[Tensor, Tensor | None, Tensor]:
         cache = self.__dict__.get("_posterior")
         if cache is None:
             (x,) = self.train_inputs
@@ -106,11 +106,14 @@ class BatchExactGP(gpytorch.models.ExactGP):
             # α = (K + σ²_n I)⁻¹ (y − c) — GP weight vectors (R&W Eq. 2.25); shape [D, N, 1]
             residual = (self.train_targets - self.mean_module(x)).unsqueeze(-1)
             alpha = torch.cholesky_solve(residual, L)
-            # L⁻¹ once, so that each prediction's L⁻¹ k(X, x*) is a matrix product (several
-            # times faster than a triangular solve per batch of test points on CPU).
-            eye = torch.eye(L.shape[-1], dtype=L.dtype, device=L.device).expand_as(L)
-            L_inv = torch.linalg.solve_triangular(L, eye, upper=False)
-            cache = (L_inv, alpha)
+            # In float64, L⁻¹ once, so that each prediction's L⁻¹ k(X, x*) is a matrix product
+            # (several times faster than a triangular solve per batch of test points on CPU);
+            # in lower precision the explicit inverse loses too much, so solve each time.
+            L_inv = None
+            if L.dtype == torch.float64:
+                eye = torch.eye(L.shape[-1], dtype=L.dtype, device=L.device).expand_as(L)
+                L_inv = torch.linalg.solve_triangular(L, eye, upper=False)
+            cache = (L, L_inv, alpha)
             self.__dict__["_posterior"] = cache
         return cache
 
@@ -121,11 +124,14 @@ class BatchExactGP(gpytorch.models.ExactGP):
         Returns:
             Mean and variance, each `D x n`; the variance includes σ²_n if asked.
         """
-        L_inv, alpha = self._posterior_cache()
+        L, L_inv, alpha = self._posterior_cache()
         (x,) = self.train_inputs
         K_star = self.covar_module(z, x).to_dense()  # k(x*, X); shape [D, n, N]
         mean = self.mean_module(z) + (K_star @ alpha).squeeze(-1)
-        v = L_inv @ K_star.mT  # L⁻¹ k(X, x*)
+        if L_inv is None:  # L⁻¹ k(X, x*)
+            v = torch.linalg.solve_triangular(L, K_star.mT, upper=False)
+        else:
+            v = L_inv @ K_star.mT
         variance = self.covar_module(z, diag=True) - v.square().sum(-2)
         if observation_noise:
             variance = variance + self.likelihood.noise
