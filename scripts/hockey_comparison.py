@@ -1,0 +1,138 @@
+"""Robot hockey target shooting: learning curves over real episodes (SPEC §8, first result).
+
+Runs GPREPS (hockey forward models), GP direct, model-free contextual REPS and CrKR on the same
+task from the same demonstration, and evaluates each policy's mean on fixed test contexts after
+every update: mean return and median |d_T − d*| (how far the target puck's travel misses the
+desired distance). Writes ``curves.json`` and ``curves.png`` to ``--out`` and prints a table.
+
+    python scripts/hockey_comparison.py                       # about 10 minutes on 2 cores
+    python scripts/hockey_comparison.py --gpreps-updates 100  # the 120-episode budget
+
+Model-based learners use ``--initial-samples`` real episodes, then one per update; the
+model-free ones ``--samples`` per update.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import torch
+import tyro
+from tqdm import tqdm
+
+import torchreps
+from torchreps import envs
+from torchreps.envs.hockey_models import HockeyForwardModels
+
+
+@dataclasses.dataclass
+class Args:
+    gpreps_updates: int = 60
+    """updates of GPREPS and GP direct (one real episode each after the first)"""
+    initial_samples: int = 20
+    """real episodes of the model-based learners' first update"""
+    model_free_updates: int = 40
+    """updates of contextual REPS and CrKR"""
+    samples: int = 50
+    """real episodes per update of the model-free learners"""
+    epsilon: float = 0.5
+    """KL bound of the REPS updates"""
+    test_contexts: int = 100
+    """fixed contexts the policies are evaluated on"""
+    seed: int = 0
+    out: str = "results/hockey_comparison"
+    """output folder"""
+
+
+def evaluate(task, policy_mean, contexts) -> tuple[float, float]:
+    info = task.rollout(contexts, policy_mean(contexts))
+    miss = (info["travel"] - contexts[:, 2]).abs()
+    return float(info["return"].mean()), float(miss.median())
+
+
+def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    curve = {"episodes": [0], "return": [], "median_miss": []}
+    ret, miss = evaluate(task, learner.policy.mean, test)
+    curve["return"].append(ret)
+    curve["median_miss"].append(miss)
+    start = time.perf_counter()
+    episodes = 0
+    for _ in tqdm(range(updates), desc=name, unit="update"):
+        episodes += learner.batch_size(samples)
+        learner.step(task, samples, g)
+        ret, miss = evaluate(task, learner.policy.mean, test)
+        curve["episodes"].append(episodes)
+        curve["return"].append(ret)
+        curve["median_miss"].append(miss)
+    curve["seconds"] = time.perf_counter() - start
+    return curve
+
+
+def main(args: Args) -> dict:
+    task = envs.make("hockey")
+    test = task.sample_contexts(args.test_contexts, generator=torch.Generator().manual_seed(999))
+    common = {"init_mean": task.initial_params(), "init_std": task.exploration_std()}
+    d_s, d_w = task.context_dim, task.param_dim
+    learners = {
+        "GPREPS": (torchreps.GPREPS(d_s, d_w, HockeyForwardModels(task), epsilon=args.epsilon,
+                                    initial_samples=args.initial_samples, seed=args.seed,
+                                    **common), args.gpreps_updates, 1),
+        "GP direct": (torchreps.GPREPS(d_s, d_w, torchreps.GPDirect(), epsilon=args.epsilon,
+                                       initial_samples=args.initial_samples, seed=args.seed,
+                                       **common), args.gpreps_updates, 1),
+        "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
+                 args.model_free_updates, args.samples),
+        "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
+    }  # fmt: skip
+    curves = {
+        name: run(name, learner, task, updates, samples, test, args.seed)
+        for name, (learner, updates, samples) in learners.items()
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "curves.json").write_text(json.dumps({"args": dataclasses.asdict(args),
+                                                 "curves": curves}, indent=1))  # fmt: skip
+    _plot(curves, out / "curves.png")
+
+    print(f"{'learner':10s} {'episodes':>8s} {'return':>8s} {'median |d_T − d*|':>18s} "
+          f"{'at ~80 episodes':>16s} {'seconds':>8s}")  # fmt: skip
+    summary = {}
+    for name, c in curves.items():
+        k80 = min(range(len(c["episodes"])), key=lambda i: abs(c["episodes"][i] - 80))
+        print(f"{name:10s} {c['episodes'][-1]:8d} {c['return'][-1]:8.3f} "
+              f"{c['median_miss'][-1]:18.3f} {c['return'][k80]:16.3f} {c['seconds']:8.0f}")
+        summary[name] = {"episodes": c["episodes"][-1], "return": round(c["return"][-1], 4),
+                         "median_miss": round(c["median_miss"][-1], 4),
+                         "return_at_80": round(c["return"][k80], 4)}  # fmt: skip
+    print(f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
+          f"{curves['REPS']['median_miss'][0]:.3f} m; results in {out})")
+    print(json.dumps({"bench": "hockey_comparison", **summary}))
+    return curves
+
+
+def _plot(curves: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, c in curves.items():
+        axes[0].plot(c["episodes"], c["return"], label=name)
+        axes[1].plot(c["episodes"], c["median_miss"], label=name)
+    for ax, label in zip(axes, ("mean return", "median |d_T − d*| (m)"), strict=True):
+        ax.set_xscale("symlog", linthresh=100)
+        ax.set_xlabel("real episodes")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
