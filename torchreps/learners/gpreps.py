@@ -178,12 +178,9 @@ class GPREPS(Learner):
         self.features = make_features(features)
         self.artificial_samples = int(artificial_samples)
         self.initial_samples = int(initial_samples)
-        std = torch.as_tensor(init_std, dtype=dtype).expand(self.param_dim)
-        if not (std > 0).all():
-            raise ValueError(f"init_std must be > 0, got {init_std}")
-        self.policy = LinearGaussianPolicy(
-            self.context_dim, self.param_dim, mean=init_mean, cov=torch.diag(std**2),
-            ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+        self.policy = LinearGaussianPolicy.with_std(
+            self.context_dim, self.param_dim, init_mean, init_std, ridge=policy_ridge,
+            min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
         )  # fmt: skip
         self.generator = torch.Generator().manual_seed(int(seed))
         self.real_contexts = torch.zeros(0, self.context_dim, dtype=torch.float64)

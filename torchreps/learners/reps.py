@@ -59,19 +59,10 @@ class ContextualREPS(Learner):
         self.epsilon = float(epsilon)
         self.features = make_features(features)
         self.dual_ridge = float(dual_ridge)
-        std = torch.as_tensor(init_std, dtype=dtype).expand(self.param_dim)
-        if not (std > 0).all():
-            raise ValueError(f"init_std must be > 0, got {init_std}")
-        self.policy = LinearGaussianPolicy(
-            self.context_dim,
-            self.param_dim,
-            mean=init_mean,
-            cov=torch.diag(std**2),
-            ridge=policy_ridge,
-            min_eigenvalue=min_eigenvalue,
-            dtype=dtype,
-            device=device,
-        )
+        self.policy = LinearGaussianPolicy.with_std(
+            self.context_dim, self.param_dim, init_mean, init_std, ridge=policy_ridge,
+            min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+        )  # fmt: skip
         self.buffer = SampleBuffer(history)
         self.iteration = 0
 

@@ -22,6 +22,7 @@ from typing import Any
 import torch
 
 from ..warnings import NumericalWarning
+from .linear_gaussian import as_contexts
 
 __all__ = ["CrKRPolicy"]
 
@@ -86,14 +87,7 @@ class CrKRPolicy:
         return self.contexts.shape[0]
 
     def _as_contexts(self, contexts: torch.Tensor | int) -> torch.Tensor:
-        if isinstance(contexts, int):
-            if self.context_dim != 0:
-                raise ValueError("an integer batch size is only valid for context_dim = 0")
-            return self.prior_mean.new_zeros(contexts, 0)
-        if not isinstance(contexts, torch.Tensor) or contexts.shape[-1:] != (self.context_dim,):
-            shape = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
-            raise ValueError(f"contexts must have shape (..., {self.context_dim}), got {shape}")
-        return contexts.to(self.prior_mean)
+        return as_contexts(contexts, self.context_dim, self.prior_mean)
 
     def gram(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """k(x_i, y_j), `... x n x m`."""

@@ -28,6 +28,19 @@ def _floored_cholesky(
     return cov, torch.linalg.cholesky(cov)
 
 
+def as_contexts(contexts: torch.Tensor | int, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
+    """Contexts `* x d_s` on ``ref``'s device and dtype; an int n stands for n empty contexts
+    (only when ``context_dim`` is 0)."""
+    if isinstance(contexts, int):
+        if context_dim != 0:
+            raise ValueError("an integer batch size is only valid for context_dim = 0")
+        return ref.new_zeros(contexts, 0)
+    if not isinstance(contexts, torch.Tensor) or contexts.shape[-1:] != (context_dim,):
+        shape = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
+        raise ValueError(f"contexts must have shape (..., {context_dim}), got {shape}")
+    return contexts.to(ref)
+
+
 class LinearGaussianPolicy(nn.Module):
     """π(ω | s) = N(ω | a + A s, Σ); with ``context_dim = 0`` a plain Gaussian search distribution.
 
@@ -83,16 +96,26 @@ class LinearGaussianPolicy(nn.Module):
         self.register_buffer("cov", cov)
         self.register_buffer("scale_tril", chol)
 
+    @classmethod
+    def with_std(
+        cls,
+        context_dim: int,
+        param_dim: int,
+        mean: torch.Tensor | None,
+        std: float | torch.Tensor,
+        **kwargs,
+    ) -> LinearGaussianPolicy:
+        """N(mean, diag(std²)) with A = 0; ``std`` a scalar or `d_ω`, all > 0 (the initial
+        policy of the learners); ``kwargs`` as for the constructor."""
+        std = torch.as_tensor(std, dtype=kwargs.get("dtype", torch.float64))
+        std = std.expand(int(param_dim))
+        if not (std > 0).all():
+            raise ValueError(f"init_std must be > 0, got {std.tolist()}")
+        return cls(context_dim, param_dim, mean=mean, cov=torch.diag(std**2), **kwargs)
+
     # -- evaluation -------------------------------------------------------------------------
     def _contexts(self, contexts: torch.Tensor | int) -> torch.Tensor:
-        if isinstance(contexts, int):
-            if self.context_dim != 0:
-                raise ValueError("an integer batch size is only valid for context_dim = 0")
-            return self.a.new_zeros(contexts, 0)
-        if not isinstance(contexts, torch.Tensor) or contexts.shape[-1:] != (self.context_dim,):
-            shape = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
-            raise ValueError(f"contexts must have shape (..., {self.context_dim}), got {shape}")
-        return contexts.to(self.a)
+        return as_contexts(contexts, self.context_dim, self.a)
 
     def mean(self, contexts: torch.Tensor | int) -> torch.Tensor:
         """a + A s for contexts `* x d_s` (or a batch size for context-free policies); `* x d_ω`."""

@@ -1,0 +1,112 @@
+"""Robot tetherball with HiREPS: are both solutions found? (SPEC §8, second result.)
+
+HiREPS with 15 options and 15 rollouts per iteration for 50 iterations on the tetherball task,
+which has two mirror-image solutions (the ball winds to the left or to the right around the
+pole). The options start at ``neutral_params() + z · winding_direction()``, z ~ N(0, 1), i.e.
+spread along the line between the two demonstrated solutions (see
+:meth:`~torchreps.envs.Tetherball.neutral_params`). After training, each surviving option's
+mean movement is executed and classified by its winding; the run "finds both solutions" when at
+least one option winds each way. The same is run with one Gaussian (contextual REPS started at
+the neutral movement) for comparison: it can only keep one.
+
+    python scripts/tetherball_options.py --seeds 3     # about 2 minutes per seed on 2 cores
+
+Prints one line per seed and a JSON summary; the winding of every option goes to ``--out``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+import tyro
+from tqdm import tqdm
+
+import torchreps
+from torchreps import envs
+from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
+
+
+@dataclasses.dataclass
+class Args:
+    options: int = 15
+    """initial number of options"""
+    rollouts: int = 15
+    """episodes per iteration"""
+    iterations: int = 50
+    epsilon: float = 0.5
+    """KL bound per update"""
+    entropy_fraction: float = 0.8
+    """κ as a fraction of the current responsibility entropy"""
+    history: int = 3
+    """iterations whose samples are reused"""
+    seeds: int = 3
+    out: str = "results/tetherball_options"
+
+
+def initial_policy(task, num_options: int, seed: int) -> HierarchicalPolicy:
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randn(num_options, 1, generator=g, dtype=torch.float64)
+    means = task.neutral_params() + z * task.winding_direction()
+    cov = torch.diag((0.5 * task.exploration_std()) ** 2)
+    options = [LinearGaussianPolicy(0, task.param_dim, mean=m, cov=cov) for m in means]
+    return HierarchicalPolicy(0, task.param_dim, gating=GaussianGating(0, num_options),
+                              options=options)  # fmt: skip
+
+
+def windings(task, policy) -> list[dict]:
+    """Execute each option's mean movement once; its winding, return and prior."""
+    means = policy.option_means(1)[0]  # O x d_ω (no context)
+    info = task.rollout(task.sample_contexts(means.shape[0]), means)
+    prior = policy.gating.prior
+    return [{"winding": int(info["winding"][o]), "return": round(float(info["return"][o]), 3),
+             "prior": round(float(prior[o]), 4)} for o in range(means.shape[0])]  # fmt: skip
+
+
+def main(args: Args) -> dict:
+    task = envs.make("tetherball")
+    results = []
+    for seed in range(args.seeds):
+        learner = torchreps.HiREPS(
+            0, task.param_dim, epsilon=args.epsilon, entropy_fraction=args.entropy_fraction,
+            features="constant", history=args.history,
+            policy=initial_policy(task, args.options, seed),
+        )  # fmt: skip
+        g = torch.Generator().manual_seed(seed)
+        for _ in tqdm(range(args.iterations), desc=f"HiREPS seed {seed}", unit="it"):
+            info = learner.step(task, args.rollouts, g)
+        options = windings(task, learner.policy)
+        sides = {o["winding"] for o in options if o["return"] > 0}
+        reps = torchreps.REPS(task.param_dim, epsilon=args.epsilon, history=args.history,
+                              init_mean=task.neutral_params(),
+                              init_std=task.exploration_std())  # fmt: skip
+        for _ in tqdm(range(args.iterations), desc=f"REPS seed {seed}", unit="it"):
+            reps.step(task, args.rollouts, g)
+        reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
+        row = {
+            "seed": seed,
+            "both_found": sides >= {-1, 1},
+            "options": options,
+            "last_mean_return": info["mean_return"],
+            "reps_winding": int(reps_info["winding"][0]),
+            "reps_return": round(float(reps_info["return"][0]), 3),
+        }
+        results.append(row)
+        print(f"seed {seed}: {len(options)} options left, windings "
+              f"{[o['winding'] for o in options]}, returns {[o['return'] for o in options]}; "
+              f"both solutions: {row['both_found']}; one Gaussian (REPS): winding "
+              f"{row['reps_winding']}, return {row['reps_return']}")  # fmt: skip
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "options.json").write_text(json.dumps({"args": dataclasses.asdict(args),
+                                                  "runs": results}, indent=1))  # fmt: skip
+    summary = {"bench": "tetherball_options", "seeds": args.seeds,
+               "both_found": sum(r["both_found"] for r in results)}  # fmt: skip
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
