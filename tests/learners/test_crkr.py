@@ -88,12 +88,16 @@ def test_log_prob_entropy_and_kl_match_torch_distributions():
     assert_close(a.kl(b, q), torch.distributions.kl_divergence(dist(a), dist(b)).mean())
 
 
-def test_costs_are_invariant_to_affine_changes_of_the_returns():
-    r = torch.tensor([-3.0, 0.5, 2.0, 1.0], dtype=torch.float64)
-    c = returns_to_costs(r, 10.0)
-    assert_close(returns_to_costs(1e6 * r - 7.0, 10.0), c)
-    assert float(c.min()) == 1.0 and c[0] == pytest.approx(np.exp(10.0))
-    assert torch.equal(returns_to_costs(torch.full((3,), 2.0), 10.0), torch.ones(3))
+def test_costs_come_from_ranks():
+    r = torch.tensor([-3.0, 0.5, 2.0, 1.0, 0.5], dtype=torch.float64)
+    c = returns_to_costs(r, 4.0)
+    better = torch.tensor([4.0, 2.0, 0.0, 1.0, 2.0], dtype=torch.float64)  # ties share a rank
+    assert_close(c, torch.exp(4.0 * better / 4))
+    assert_close(returns_to_costs(torch.exp(r) * 1e6 - 7.0, 4.0), c)  # any increasing map
+    outlier = r.clone()
+    outlier[0] = -1e9  # a penalised episode changes nobody else's cost
+    assert_close(returns_to_costs(outlier, 4.0), c)
+    assert torch.equal(returns_to_costs(torch.full((3,), 2.0), 4.0), torch.ones(3))
 
 
 @pytest.mark.parametrize("seed", range(3))

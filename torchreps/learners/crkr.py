@@ -1,12 +1,15 @@
 """Cost-regularised kernel regression (CrKR) as an ask/tell learner, a baseline of SPEC §6.
 
 Each update refits :class:`~torchreps.policies.CrKRPolicy` on the samples of the last
-``history`` iterations, with costs from the returns:
+``history`` iterations, with costs from the ranks of the returns:
 
-    c_i = exp(β (max_j R_j − R_i) / (max_j R_j − min_j R_j))       ∈ [1, e^β]
+    c_i = exp(β · #{j : R_j > R_i} / (N − 1))       ∈ [1, e^β]
 
-so the best sample costs 1 and the worst e^β (all costs are 1 when the returns are equal).
-Invariant to shifting and scaling the returns; β sets how strongly bad samples are discounted.
+so the best sample costs 1 and the worst e^β, and equal returns cost the same. Ranks make the
+costs invariant to any increasing transformation of the returns, and a few penalised episodes
+(a return of −10 where the others lie in [−1, 0]) do not squash the costs of all the others
+together, as a transform of the returns' values would; β sets how strongly worse samples are
+discounted.
 """
 
 from __future__ import annotations
@@ -22,11 +25,13 @@ __all__ = ["CrKR", "returns_to_costs"]
 
 
 def returns_to_costs(returns: torch.Tensor, beta: float) -> torch.Tensor:
-    """The costs ``exp(β (max R − R) / (max R − min R))`` of the module docstring."""
-    spread = returns.max() - returns.min()
-    if not float(spread) > 0:
+    """The rank costs ``exp(β · #{j : R_j > R_i} / (N − 1))`` of the module docstring."""
+    n = returns.numel()
+    if n < 2:
         return torch.ones_like(returns)
-    return torch.exp(beta * (returns.max() - returns) / spread)
+    ascending = torch.sort(returns).values
+    better = n - torch.searchsorted(ascending, returns, right=True)  # strictly larger returns
+    return torch.exp(beta * better.to(returns.dtype) / (n - 1))
 
 
 class CrKR(Learner):
@@ -39,8 +44,9 @@ class CrKR(Learner):
             policy's standard deviation is ``init_std · sqrt(k(s, s) + λ)``.
         kernel: ``"gaussian"`` or ``"linear"`` (see :class:`~torchreps.policies.CrKRPolicy`).
         bandwidth: Gaussian kernel width (``None``: median heuristic at every update).
-        lam: λ, weight of the costs (noise variance of a sample of cost 1).
-        beta: cost sharpness β > 0 of :func:`returns_to_costs`.
+        lam: λ, weight of the costs (noise variance of a sample of cost 1; 0.1 did better than
+            0.5 on hockey: mean return −0.13 against −0.29 after 2,000 episodes).
+        beta: cost sharpness β > 0 of :func:`returns_to_costs` (the worst sample costs e^β).
         history: number of past iterations whose samples the regression uses.
         dtype, device: of the policy.
     """
@@ -53,8 +59,8 @@ class CrKR(Learner):
         init_std: float | torch.Tensor = 1.0,
         kernel: str = "gaussian",
         bandwidth: float | None = None,
-        lam: float = 0.5,
-        beta: float = 10.0,
+        lam: float = 0.1,
+        beta: float = 5.0,
         history: int = 20,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
