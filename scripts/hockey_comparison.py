@@ -124,7 +124,7 @@ def _plot(curves: dict, path: Path) -> None:
     for name, c in curves.items():
         axes[0].plot(c["episodes"], c["return"], label=name)
         axes[1].plot(c["episodes"], c["median_miss"], label=name)
-    for ax, label in zip(axes, ("mean return", "median |d_T − d*| (m)"), strict=True):
+    for ax, label in zip(axes, ("mean return", r"median $|d_T - d^*|$ (m)"), strict=True):
         ax.set_xscale("symlog", linthresh=100)
         ax.set_xlabel("real episodes")
         ax.set_ylabel(label)
