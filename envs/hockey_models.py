@@ -141,7 +141,7 @@ class HockeyForwardModels(ReturnModel):
 
         # Free slides: the control puck from its release to shortly before the contact, the
         # target puck from the end of the contact on (both on the grid of the step).
-        k = torch.arange(0, t - self.stride)
+        k = torch.arange(0, t - self.stride, self.stride)
         start = k[None, :].expand(n, -1)
         free_ctrl = (start >= post[:, None]) & (start + self.stride < first[:, None] - 1)
         free_target = has_contact[:, None] & (start >= after[:, None])
