@@ -5,8 +5,9 @@ task from the same demonstration, and evaluates each policy's mean on fixed test
 every update: mean return and median |d_T − d*| (how far the target puck's travel misses the
 desired distance). Writes ``curves.json`` and ``curves.png`` to ``--out`` and prints a table.
 
-    python scripts/hockey_comparison.py                       # about 10 minutes on 2 cores
+    python scripts/hockey_comparison.py                       # about 6 minutes on 2 cores
     python scripts/hockey_comparison.py --gpreps-updates 100  # the 120-episode budget
+    python scripts/hockey_comparison.py --seeds 3             # mean of three runs each
 
 Model-based learners use ``--initial-samples`` real episodes, then one per update; the
 model-free ones ``--samples`` per update.
@@ -42,7 +43,8 @@ class Args:
     """KL bound of the REPS updates"""
     test_contexts: int = 100
     """fixed contexts the policies are evaluated on"""
-    seed: int = 0
+    seeds: int = 1
+    """independent runs of every learner (seeds 0 .. seeds − 1); the table shows their mean"""
     out: str = "results/hockey_comparison"
     """output folder"""
 
@@ -72,46 +74,66 @@ def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -
     return curve
 
 
-def main(args: Args) -> dict:
-    task = envs.make("hockey")
-    test = task.sample_contexts(args.test_contexts, generator=torch.Generator().manual_seed(999))
+def learners(task, args: Args, seed: int) -> dict:
+    """name -> (learner, updates, real episodes per update after the first)."""
     common = {"init_mean": task.initial_params(), "init_std": task.exploration_std()}
     d_s, d_w = task.context_dim, task.param_dim
-    learners = {
+    return {
         "GPREPS": (torchreps.GPREPS(d_s, d_w, HockeyForwardModels(task), epsilon=args.epsilon,
-                                    initial_samples=args.initial_samples, seed=args.seed,
+                                    initial_samples=args.initial_samples, seed=seed,
                                     **common), args.gpreps_updates, 1),
         "GP direct": (torchreps.GPREPS(d_s, d_w, torchreps.GPDirect(), epsilon=args.epsilon,
-                                       initial_samples=args.initial_samples, seed=args.seed,
+                                       initial_samples=args.initial_samples, seed=seed,
                                        **common), args.gpreps_updates, 1),
         "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
                  args.model_free_updates, args.samples),
         "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
     }  # fmt: skip
-    curves = {
-        name: run(name, learner, task, updates, samples, test, args.seed)
-        for name, (learner, updates, samples) in learners.items()
-    }
+
+
+def main(args: Args) -> dict:
+    task = envs.make("hockey")
+    test = task.sample_contexts(args.test_contexts, generator=torch.Generator().manual_seed(999))
+    runs: dict[str, list[dict]] = {}
+    for seed in range(args.seeds):
+        for name, (learner, updates, samples) in learners(task, args, seed).items():
+            curve = run(f"{name} (seed {seed})", learner, task, updates, samples, test, seed)
+            runs.setdefault(name, []).append(curve)
+    curves = {name: _mean_curve(c) for name, c in runs.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "curves.json").write_text(json.dumps({"args": dataclasses.asdict(args),
-                                                 "curves": curves}, indent=1))  # fmt: skip
+    (out / "curves.json").write_text(json.dumps({"args": dataclasses.asdict(args), "mean": curves,
+                                                 "runs": runs}, indent=1))  # fmt: skip
     _plot(curves, out / "curves.png")
 
-    print(f"{'learner':10s} {'episodes':>8s} {'return':>8s} {'median |d_T − d*|':>18s} "
-          f"{'at ~80 episodes':>16s} {'seconds':>8s}")  # fmt: skip
+    print(f"mean over {args.seeds} seed(s); spread = (min, max) over seeds")
+    print(f"{'learner':10s} {'episodes':>8s} {'return':>8s} {'spread':>17s} "
+          f"{'median |d_T − d*|':>18s} {'return at ~80':>14s} {'s/seed':>7s}")  # fmt: skip
     summary = {}
     for name, c in curves.items():
         k80 = min(range(len(c["episodes"])), key=lambda i: abs(c["episodes"][i] - 80))
+        finals = [r["return"][-1] for r in runs[name]]
         print(f"{name:10s} {c['episodes'][-1]:8d} {c['return'][-1]:8.3f} "
-              f"{c['median_miss'][-1]:18.3f} {c['return'][k80]:16.3f} {c['seconds']:8.0f}")
+              f"({min(finals):6.3f}, {max(finals):6.3f}) {c['median_miss'][-1]:18.3f} "
+              f"{c['return'][k80]:14.3f} {c['seconds']:7.0f}")  # fmt: skip
         summary[name] = {"episodes": c["episodes"][-1], "return": round(c["return"][-1], 4),
+                         "return_min": round(min(finals), 4),
+                         "return_max": round(max(finals), 4),
                          "median_miss": round(c["median_miss"][-1], 4),
                          "return_at_80": round(c["return"][k80], 4)}  # fmt: skip
     print(f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
           f"{curves['REPS']['median_miss'][0]:.3f} m; results in {out})")
-    print(json.dumps({"bench": "hockey_comparison", **summary}))
+    print(json.dumps({"bench": "hockey_comparison", "seeds": args.seeds, **summary}))
     return curves
+
+
+def _mean_curve(runs: list[dict]) -> dict:
+    """Pointwise mean over seeds (the runs of one learner share their episode grid)."""
+    mean = {"episodes": runs[0]["episodes"]}
+    for key in ("return", "median_miss"):
+        mean[key] = [sum(r[key][i] for r in runs) / len(runs) for i in range(len(mean["episodes"]))]
+    mean["seconds"] = sum(r["seconds"] for r in runs) / len(runs)
+    return mean
 
 
 def _plot(curves: dict, path: Path) -> None:
