@@ -3,9 +3,14 @@
 Three GPs (:class:`~torchreps.models.GPForwardModel`, ARD squared exponential, standardised,
 hyperparameters by marginal likelihood), each learned from the real episodes' ``info``:
 
-(a) **stick → control puck**: ω (15) → the control puck's state ``[x, y, v_x, v_y]`` at
-    ``release`` seconds after it first moved (the mallet contact has ended by then; a swing
-    that misses leaves it at rest where it was);
+(a) **stick → control puck**: ω → the control puck's state ``[x, y, v_x, v_y]`` at ``release``
+    seconds after it first moved (the mallet contact has ended by then; a swing that misses
+    leaves it at rest where it was). The GP's inputs are not the 15 raw numbers of ω but what
+    they plan for the mallet (:meth:`HockeyForwardModels.stick_features`): the horizontal
+    position and velocity of the mallet's centre at the end of the movement, where the DMP
+    reaches (g, ġ), by forward kinematics of the arm, plus τ. That map is known exactly; with
+    it, 20 episodes suffice where a GP on the raw ω (15 inputs) takes most of the variation
+    for noise;
 (b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
     seconds, along and across its direction of motion (the table has no rails and the pucks do
     not spin, so the slide depends neither on where the puck is nor on its heading);
@@ -38,11 +43,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+import mujoco
 import torch
 
 from torchreps.learners.gpreps import ReturnModel
 
 from . import _hockey_common as hc
+from .arm import TOOL_SITE, Kinematics
 from .hockey import HockeyTargetShooting
 
 __all__ = ["HockeyForwardModels"]
@@ -96,6 +103,25 @@ class HockeyForwardModels(ReturnModel):
         self.friction = (task.shooter.ctrl_puck.friction, task.shooter.target_puck.friction)
         self.data: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {k: [] for k in _NAMES}
         self.gps: dict[str, Any] = {}
+        self.kinematics = Kinematics()
+        self._mallet_offset = _mallet_offset(task.model)
+
+    def stick_features(self, params: torch.Tensor) -> torch.Tensor:
+        """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`.
+
+        Position and linear velocity of the point ``mallet_offset`` (tool frame) for the joint
+        state (g, ġ): ``p = p_tool + R o``, ``v = J_p ġ + (J_r ġ) × R o``.
+        """
+        parts = self.task.layout.split(params.to("cpu", torch.float64))
+        g, gd = parts["goal"], parts["goal_vel"]
+        pose = self.kinematics.forward(g)
+        jac = self.kinematics.jacobian(g)
+        arm = pose[:, :3, :3] @ self._mallet_offset  # R o, n x 3
+        pos = pose[:, :3, 3] + arm
+        vel = (jac[:, :3] @ gd[..., None])[..., 0] + torch.linalg.cross(
+            (jac[:, 3:] @ gd[..., None])[..., 0], arm
+        )
+        return torch.cat([pos[:, :2], vel[:, :2], parts["tau"]], -1)
 
     # ------------------------------------------------------------------ learning
 
@@ -114,7 +140,7 @@ class HockeyForwardModels(ReturnModel):
             return
         cpu = {k: info[k][ok].to("cpu", torch.float64) for k in
                ("ctrl_path", "target_path", "ctrl_vel", "target_vel")}  # fmt: skip
-        omega = params[ok].to("cpu", torch.float64)
+        features = self.stick_features(params[ok])
         n, t = cpu["ctrl_path"].shape[:2]
         rows = torch.arange(n)
         ctrl = torch.cat([cpu["ctrl_path"], cpu["ctrl_vel"]], -1)  # n x T x 4
@@ -123,7 +149,7 @@ class HockeyForwardModels(ReturnModel):
         moved = ctrl[..., 2:].norm(dim=-1) > 1e-2
         hit = torch.where(moved.any(1), moved.to(torch.int8).argmax(1), 0)
         post = (hit + self.release_steps).clamp(max=t - 1)
-        self.data["stick"].append((omega, ctrl[rows, post]))
+        self.data["stick"].append((features, ctrl[rows, post]))
 
         gap = (ctrl[..., :2] - target[..., :2]).norm(dim=-1) - self.radius
         touched = gap < 1e-3
@@ -192,7 +218,8 @@ class HockeyForwardModels(ReturnModel):
         m, L = params.shape[0], self.trajectories
         b = contexts[:, :2].repeat_interleave(L, 0)
         d_star = contexts[:, 2].repeat_interleave(L, 0)
-        ctrl = self.gps["stick"].sample(params.repeat_interleave(L, 0), generator=generator)
+        features = self.stick_features(params).repeat_interleave(L, 0)
+        ctrl = self.gps["stick"].sample(features, generator=generator)
         min_dist, target_rest = self.simulate(ctrl, b, generator)
         returns = -(min_dist**2) - ((target_rest - b).norm(dim=-1) - d_star) ** 2
         returns = returns.view(m, L).mean(1)
@@ -272,6 +299,15 @@ class HockeyForwardModels(ReturnModel):
 
         self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
+
+
+def _mallet_offset(model: mujoco.MjModel) -> torch.Tensor:
+    """The mallet's centre in the tool site's frame (from the compiled model), `3`."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    tool, mallet = (data.site(name) for name in (TOOL_SITE, "mallet_center"))
+    offset = tool.xmat.reshape(3, 3).T @ (mallet.xpos - tool.xpos)
+    return torch.from_numpy(offset.copy())
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:

@@ -68,6 +68,31 @@ def test_frames_round_trip():
     assert_close(_to_frame(e, e), torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(100, 2))
 
 
+def test_stick_features_are_the_mallets_planned_state(task):
+    """Mallet centre position and velocity at (g, ġ) equal MuJoCo's (mj_kinematics, mj_jacSite)."""
+    import mujoco
+    import numpy as np
+
+    model = HockeyForwardModels(task)
+    g = torch.Generator().manual_seed(5)
+    w = task.initial_params() + task.exploration_std() * torch.randn(6, 15, generator=g,
+                                                                     dtype=torch.float64)
+    features = model.stick_features(w)
+    m = task.model
+    data = mujoco.MjData(m)
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "mallet_center")
+    arm = task.shooter.executor
+    for i in range(6):
+        data.qpos[arm.arm_qpos_adr] = w[i, :7].numpy()
+        mujoco.mj_kinematics(m, data)
+        mujoco.mj_comPos(m, data)
+        jacp = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, data, jacp, None, site)
+        vel = jacp[:, arm.arm_qvel_adr] @ w[i, 7:14].numpy()
+        expected = np.r_[data.site_xpos[site][:2], vel[:2], w[i, 14]]
+        assert_close(features[i], torch.from_numpy(expected), rtol=0, atol=1e-7)  # 7e-9 seen
+
+
 def test_sliding_model_reproduces_coulomb_friction(task, fitted):
     """Free slides of the learned model stop, on average over sampled trajectories, where
     v² / (2 μ g) puts them (36 real episodes of training data)."""
