@@ -22,17 +22,16 @@ information to :meth:`GPREPS.tell`.
 
 from __future__ import annotations
 
-import copy
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
 
-from ..duals import solve_creps
 from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
 from .base import Learner, check_episodes
+from .reps import reps_update
 
 __all__ = ["GPREPS", "GPDirect", "ReturnModel"]
 
@@ -227,20 +226,12 @@ class GPREPS(Learner):
             raise RuntimeError(
                 f"model.expected_returns gave shape {tuple(r_hat.shape)} or non-finite values"
             )
-        phi = self.features.fit(s)(s)
-        result = solve_creps(r_hat, phi, self.epsilon, ridge=self.dual_ridge)
-        old = copy.deepcopy(self.policy)
-        self.policy.fit(s, omega, result.weights)
+        update = reps_update(self.policy, self.features, s, omega, r_hat, self.epsilon,
+                             self.dual_ridge)  # fmt: skip
         self.iteration += 1
-        return {
-            "kl": float(result.kl),
-            "eta": float(result.eta),
-            "converged": float(result.converged),
-            "iterations": float(result.iterations),
+        return update | {
             "mean_return": float(returns.mean()),
             "model_return": float(r_hat.mean()),
-            "entropy": float(self.policy.entropy()),
-            "policy_kl": float(self.policy.kl(old, s)),
             "real_samples": float(self.real_returns.numel()),
         }
 

@@ -17,7 +17,34 @@ from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
 from .base import Learner, SampleBuffer, check_episodes
 
-__all__ = ["REPS", "ContextualREPS"]
+__all__ = ["REPS", "ContextualREPS", "reps_update"]
+
+
+def reps_update(
+    policy: LinearGaussianPolicy,
+    features: FeatureMap,
+    contexts: torch.Tensor,
+    params: torch.Tensor,
+    returns: torch.Tensor,
+    epsilon: float,
+    ridge: float = 0.0,
+) -> dict[str, float]:
+    """One contextual REPS step on samples (s_i, ω_i, R_i): solve the dual for the weights p_i,
+    then refit ``policy`` in place by weighted ML. Returns ``kl``, ``eta``, ``converged``,
+    ``iterations`` (of the dual), ``entropy`` (new policy) and ``policy_kl`` (KL(new ‖ old),
+    mean over the contexts)."""
+    phi = features.fit(contexts)(contexts)
+    result = solve_creps(returns, phi, epsilon, ridge=ridge)
+    old = copy.deepcopy(policy)
+    policy.fit(contexts, params, result.weights)
+    return {
+        "kl": float(result.kl),
+        "eta": float(result.eta),
+        "converged": float(result.converged),
+        "iterations": float(result.iterations),
+        "entropy": float(policy.entropy()),
+        "policy_kl": float(policy.kl(old, contexts)),
+    }
 
 
 class ContextualREPS(Learner):
@@ -84,21 +111,9 @@ class ContextualREPS(Learner):
         )
         self.buffer.add(contexts, params, returns)
         s, omega, r = self.buffer.data()
-        phi = self.features.fit(s)(s)
-        result = solve_creps(r, phi, self.epsilon, ridge=self.dual_ridge)
-        old = copy.deepcopy(self.policy)
-        self.policy.fit(s, omega, result.weights)
+        info = reps_update(self.policy, self.features, s, omega, r, self.epsilon, self.dual_ridge)
         self.iteration += 1
-        return {
-            "kl": float(result.kl),
-            "eta": float(result.eta),
-            "entropy": float(self.policy.entropy()),
-            "mean_return": float(returns.mean()),
-            "policy_kl": float(self.policy.kl(old, s)),
-            "converged": float(result.converged),
-            "iterations": float(result.iterations),
-            "samples": float(len(r)),
-        }
+        return info | {"mean_return": float(returns.mean()), "samples": float(len(r))}
 
 
 
