@@ -1,0 +1,35 @@
+"""The SPEC §8 result scripts run end to end (tiny settings) and print their JSON summary."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CASES = {
+    "hockey_comparison.py": (
+        ["--gpreps-updates", "1", "--initial-samples", "5", "--model-free-updates", "1",
+         "--samples", "5", "--test-contexts", "4"],
+        {"GPREPS", "GP direct", "REPS", "CrKR"},
+    ),
+    "tetherball_options.py": (["--seeds", "1", "--iterations", "1"], {"both_found", "seeds"}),
+    "sequential_hockey_comparison.py": (
+        ["--iterations", "1", "--episodes", "6", "--test-episodes", "4"],
+        {"hireps", "episodic_reps", "initial"},
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("script", sorted(CASES))
+def test_result_script_runs(tmp_path, script):
+    args, keys = CASES[script]
+    cmd = [sys.executable, str(ROOT / "scripts" / script), *args, "--out", str(tmp_path)]
+    done = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert keys <= set(summary)
+    assert any(tmp_path.iterdir())  # results written
