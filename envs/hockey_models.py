@@ -14,12 +14,15 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
 (b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
     seconds, along and across its direction of motion (the table has no rails and the pucks do
     not spin, so the slide depends neither on where the puck is nor on its heading);
-(c) **puck–puck contact**: the control puck's velocity just before contact, in the contact
-    frame (along the normal n from its centre to the target's, and across it) → both pucks'
-    velocities in that frame ``release`` seconds after it (the target puck rests until hit).
+(c) **puck–puck contact**: the angle of incidence of the control puck just before contact (the
+    sine of the angle between its velocity and the normal n from its centre to the target's)
+    → both pucks' velocities ``release`` seconds after it, in the contact frame (along n and
+    across it) and in units of the incoming speed (the target puck rests until hit).
 
-The frames encode the symmetries of the table, not its physics: what happens along and across
-the motion (b) or the normal (c) is learned.
+The frames encode symmetries, not physics: the table's (no rails, pucks do not spin) in (b) and
+(c), and in (c) also that an impact's outcome scales with the incoming speed (the contacts'
+spring-damper restitution does not depend on it, see :mod:`._hockey_common`). What happens
+along and across the motion or the normal, and how much, is learned.
 
 Expected returns of artificial pairs (s, ω) come from L sampled trajectories each, drawn from
 the predictive distributions at every prediction step, all M · L advanced together:
@@ -160,9 +163,11 @@ class HockeyForwardModels(ReturnModel):
             c = has_contact.nonzero().flatten()
             before = (first[c] - 1).clamp(min=0)
             normal = _unit(target[c, first[c], :2] - ctrl[c, first[c], :2])
-            x = _to_frame(ctrl[c, before, 2:], normal)
+            incoming = ctrl[c, before, 2:]
+            speed = incoming.norm(dim=-1, keepdim=True)
+            x = _to_frame(incoming, normal)[:, 1:] / speed  # sine of the angle of incidence
             y = torch.cat([_to_frame(ctrl[c, after[c], 2:], normal),
-                           _to_frame(target[c, after[c], 2:], normal)], -1)  # fmt: skip
+                           _to_frame(target[c, after[c], 2:], normal)], -1) / speed  # fmt: skip
             self.data["contact"].append((x, y))
 
         # Free slides: the control puck from its release to shortly before the contact, the
@@ -265,7 +270,9 @@ class HockeyForwardModels(ReturnModel):
                 f = frac[idx, None]
                 at = ctrl[idx] + f * (new_ctrl[idx] - ctrl[idx])  # state at the contact
                 normal = _unit(b[idx] - at[:, :2])
-                out = self.gps["contact"].sample(_to_frame(at[:, 2:], normal), generator=generator)
+                speed = at[:, 2:].norm(dim=-1, keepdim=True)
+                sine = _to_frame(at[:, 2:], normal)[:, 1:] / speed
+                out = speed * self.gps["contact"].sample(sine, generator=generator)
                 new_ctrl[idx] = torch.cat([at[:, :2], _from_frame(out[:, :2], normal)], -1)
                 new_target[idx] = torch.cat([b[idx], _from_frame(out[:, 2:], normal)], -1)
                 hit[idx] = True

@@ -115,11 +115,10 @@ def test_sliding_model_reproduces_coulomb_friction(task, fitted):
 def test_contact_model_learns_the_restitution_law(task, fitted):
     """Target velocity after a frictionless impact of equal masses: (1 + e)/2 (v·n) n."""
     assert sum(x.shape[0] for x, _ in fitted.data["contact"]) >= 8
-    v_n = torch.linspace(0.8, 1.1, 5, dtype=torch.float64)
-    v_t = torch.linspace(-0.1, 0.1, 5, dtype=torch.float64)
-    mean, _ = fitted.gps["contact"].predict(torch.stack([v_n, v_t], -1))
-    e = 0.8
-    assert_close(mean[:, 2], (1 + e) / 2 * v_n, rtol=0.1, atol=0.0)
+    sine = torch.linspace(-0.3, 0.3, 5, dtype=torch.float64)[:, None]  # incidence up to 17°
+    mean, _ = fitted.gps["contact"].predict(sine)  # velocities per unit incoming speed
+    e, cosine = 0.8, (1 - sine[:, 0] ** 2).sqrt()
+    assert_close(mean[:, 2], (1 + e) / 2 * cosine, rtol=0.1, atol=0.0)
     assert (mean[:, 3].abs() < 0.1).all()  # no tangential impulse
 
 
