@@ -52,7 +52,7 @@ class Args:
 def evaluate(task, policy_mean, contexts) -> tuple[float, float]:
     info = task.rollout(contexts, policy_mean(contexts))
     miss = (info["travel"] - contexts[:, 2]).abs()
-    return float(info["return"].mean()), float(miss.median())
+    return float(info["return"].mean()), float(miss.nanmedian())  # NaN: not simulated
 
 
 def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -> dict:
