@@ -187,8 +187,8 @@ def test_sample_weights_equal_duplicated_samples():
     per_sample = torch.zeros(60, dtype=torch.float64).index_add_(
         0, torch.arange(60).repeat_interleave(counts), res_dup.weights
     )
-    assert_close(res_w.weights, per_sample, rtol=1e-6, atol=1e-12)
-    assert_close(res_w.weights, torch.from_numpy(p_ref), rtol=1e-6, atol=1e-12)
+    torch.testing.assert_close(res_w.weights, per_sample, rtol=1e-6, atol=1e-12)
+    torch.testing.assert_close(res_w.weights, torch.from_numpy(p_ref), rtol=1e-6, atol=1e-12)
 
 
 def test_dual_gradients_pass_gradcheck_and_equal_constraint_violations():
@@ -218,7 +218,8 @@ def test_closed_form_hessian_equals_autograd_hessian():
     log_q = torch.log_softmax(torch.randn(80, dtype=torch.float64), 0)
     problem, _ = _standardise(returns, phi, log_q, 0.5, 0.01, None)
     x = torch.tensor([0.8, 0.3, -0.4, 0.2], dtype=torch.float64)
-    assert_close(problem.hessian(x), torch.func.hessian(problem.dual)(x), rtol=1e-10, atol=1e-12)
+    expected = torch.func.hessian(problem.dual)(x)
+    torch.testing.assert_close(problem.hessian(x), expected, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("weighted", [False, True])

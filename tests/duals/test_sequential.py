@@ -164,7 +164,7 @@ def test_next_features_default_is_features_of_the_next_step():
     a = solve_sequential_hireps(rewards, features, final, resp, 0.5, 0.5)
     b = solve_sequential_hireps(rewards, features, final, resp, 0.5, 0.5,
                                 next_features=features[1:])  # fmt: skip
-    assert_close(a.weights, b.weights)
+    torch.testing.assert_close(a.weights, b.weights)
 
 
 def test_gradcheck_of_the_joint_dual():
@@ -216,7 +216,7 @@ def test_per_step_reward_shifts_leave_weights_unchanged():
     a = solve_sequential_hireps(rewards, features, final, resp, 0.5, 0.5)
     shift = torch.tensor([1e5, -3.0, 7e3], dtype=F64)[:, None]
     b = solve_sequential_hireps(rewards + shift, features, final + 2.0, resp, 0.5, 0.5)
-    assert_close(b.weights, a.weights, atol=1e-9, rtol=1e-6)
+    torch.testing.assert_close(b.weights, a.weights, atol=1e-9, rtol=1e-6)
 
 
 def test_no_entropy_bound_and_single_option():

@@ -113,7 +113,8 @@ def test_forward_kinematics_matches_mujoco(model, kin):
 def test_zero_configuration_height(kin):
     """Arm straight up: the flange is 1.306 m above the base (iiwa 14 R820)."""
     p = kin.position(torch.zeros(7))
-    assert_close(p, torch.tensor([0.0, 0.0, sum(IIWA14_OFFSETS) + 0.045], dtype=torch.float64))
+    expected = torch.tensor([0.0, 0.0, sum(IIWA14_OFFSETS) + 0.045], dtype=torch.float64)
+    torch.testing.assert_close(p, expected)
 
 
 def test_trajectory_batching_and_gradient(kin):

@@ -64,8 +64,9 @@ def test_frames_round_trip():
     v = torch.randn(100, 2, generator=g, dtype=torch.float64)
     e = torch.randn(100, 2, generator=g, dtype=torch.float64)
     e = e / e.norm(dim=-1, keepdim=True)
-    assert_close(_from_frame(_to_frame(v, e), e), v)
-    assert_close(_to_frame(e, e), torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(100, 2))
+    torch.testing.assert_close(_from_frame(_to_frame(v, e), e), v)
+    along = torch.tensor([[1.0, 0.0]], dtype=torch.float64).expand(100, 2)
+    torch.testing.assert_close(_to_frame(e, e), along)
 
 
 def test_stick_features_are_the_mallets_planned_state(task):
@@ -90,7 +91,9 @@ def test_stick_features_are_the_mallets_planned_state(task):
         mujoco.mj_jacSite(m, data, jacp, None, site)
         vel = jacp[:, arm.arm_qvel_adr] @ w[i, 7:14].numpy()
         expected = np.r_[data.site_xpos[site][:2], vel[:2], w[i, 14]]
-        assert_close(features[i], torch.from_numpy(expected), rtol=0, atol=1e-7)  # 7e-9 seen
+        torch.testing.assert_close(
+            features[i], torch.from_numpy(expected), rtol=0, atol=1e-7
+        )  # 7e-9 seen
 
 
 def test_sliding_model_reproduces_coulomb_friction(task, fitted):

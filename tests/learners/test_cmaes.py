@@ -52,12 +52,13 @@ def test_is_pycma_in_scaled_coordinates():
         draws.append(torch.randn(7, 3, generator=torch.Generator().manual_seed(it),
                                  dtype=torch.float64).numpy())  # fmt: skip
         z = np.asarray(es.ask())
-        assert_close(params, mean + std * torch.from_numpy(z), rtol=0, atol=1e-12)
+        torch.testing.assert_close(params, mean + std * torch.from_numpy(z), rtol=0, atol=1e-12)
         returns = _bowl(params)
         learner.tell(None, params, returns)
         es.tell(list(z), list(-returns.numpy()))
-    assert_close(learner.policy.mean(1)[0], mean + std * torch.from_numpy(es.mean), atol=1e-12,
-                 rtol=0)  # fmt: skip
+    torch.testing.assert_close(
+        learner.policy.mean(1)[0], mean + std * torch.from_numpy(es.mean), atol=1e-12, rtol=0
+    )
 
 
 def test_policy_mirrors_the_search_distribution():
