@@ -10,8 +10,11 @@ decision and a final reward.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Any
 
 import torch
+
+from torchreps.models import ReturnModel
 
 __all__ = ["ContextualTask", "SequentialTask", "check_batch"]
 
@@ -83,6 +86,12 @@ class ContextualTask(ABC):
 
     def optimum(self, contexts: torch.Tensor) -> torch.Tensor | None:
         """The best achievable return per context (`n`), where the task knows it."""
+        return None
+
+    def return_model(self, **options: Any) -> ReturnModel | None:
+        """The task's learned model for model-based policy search (GPREPS), e.g. GP forward
+        models of its dynamics; ``None`` if the task has none (then only a model of the return
+        itself, GP direct, applies)."""
         return None
 
 

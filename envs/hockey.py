@@ -32,9 +32,12 @@ Parameters whose DMP leaves the joint position or velocity limits are not simula
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
+from torchreps.models import ReturnModel
 from torchreps.primitives import DMP, ParamLayout
 
 from . import _hockey_common as hc
@@ -316,6 +319,13 @@ class HockeyTargetShooting(ContextualTask):
                 torch.full((1,), 0.05, dtype=torch.float64),
             ]
         )
+
+    def return_model(self, **options: Any) -> ReturnModel:
+        """GPREPS's forward models of this task (stick → puck, free slide, puck–puck contact):
+        a :class:`~torchreps.envs.hockey_models.HockeyForwardModels` with ``options``."""
+        from .hockey_models import HockeyForwardModels  # that module builds on this one
+
+        return HockeyForwardModels(self, **options)
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Uniform contexts in the box ``context_low`` – ``context_high``; `n x 3`."""

@@ -49,7 +49,7 @@ from typing import Any
 import mujoco
 import torch
 
-from torchreps.learners.gpreps import ReturnModel
+from torchreps.models import GPForwardModel, ReturnModel
 
 from . import _hockey_common as hc
 from .arm import TOOL_SITE, Kinematics
@@ -200,7 +200,6 @@ class HockeyForwardModels(ReturnModel):
 
     def fit(self) -> None:
         """Refit each GP that has at least 3 training pairs (warm-started from its last fit)."""
-        from torchreps.models import GPForwardModel
 
         for name in _NAMES:
             data = self._training_set(name)
@@ -302,7 +301,6 @@ class HockeyForwardModels(ReturnModel):
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        from torchreps.models import GPForwardModel
 
         self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}

@@ -1,11 +1,17 @@
-"""The forward-model concept: ``fit`` and ``predict``; sampling is composed on top."""
+"""The model interfaces: a one-step :class:`ForwardModel` (``fit``/``predict``, sampling composed
+on top) and a :class:`ReturnModel` (what model-based policy search needs: learn from real episodes,
+predict expected returns)."""
 
 from __future__ import annotations
 
 import abc
+from collections.abc import Mapping
+from typing import Any
 
 import torch
 from torch import Tensor, nn
+
+__all__ = ["ForwardModel", "ReturnModel"]
 
 
 class ForwardModel(nn.Module, abc.ABC):
@@ -44,3 +50,41 @@ class ForwardModel(nn.Module, abc.ABC):
         shape = torch.Size(sample_shape) + mean.shape
         eps = torch.randn(shape, generator=generator, dtype=mean.dtype, device=mean.device)
         return mean + variance.clamp_min(0.0).sqrt() * eps
+
+
+class ReturnModel(abc.ABC):
+    """What GPREPS needs from a model: learn from real episodes, predict expected returns.
+
+    Implementations: :class:`~torchreps.models.GPDirect` (one GP from (s, ω) to R) and the
+    trajectory models of a task (e.g. ``torchreps.envs.hockey_models.HockeyForwardModels``),
+    which learn the task's dynamics from the episodes' ``info`` and set :attr:`needs_info`.
+    """
+
+    #: Whether :meth:`add` needs the episodes' ``info`` (``task.rollout``'s dict).
+    needs_info: bool = False
+
+    @abc.abstractmethod
+    def add(
+        self,
+        contexts: torch.Tensor,
+        params: torch.Tensor,
+        returns: torch.Tensor,
+        info: Mapping[str, torch.Tensor] | None,
+    ) -> None:
+        """Store a batch of real episodes (`n x d_s`, `n x d_ω`, `n`, per-episode ``info``)."""
+
+    @abc.abstractmethod
+    def fit(self) -> None:
+        """(Re)fit on everything stored."""
+
+    @abc.abstractmethod
+    def expected_returns(
+        self, contexts: torch.Tensor, params: torch.Tensor, generator: torch.Generator
+    ) -> torch.Tensor:
+        """R̂(s_j, ω_j) for `M x d_s`, `M x d_ω`; `M`."""
+
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, Any]: ...
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from ._checks import as_tensor, check_matrix
+from .base import ReturnModel
 from .gp import FitResult, GPForwardModel
 
-__all__ = ["GPRewardModel"]
+__all__ = ["GPDirect", "GPRewardModel"]
 
 _FORMAT = "torchreps.models.GPRewardModel/1"
 
@@ -137,3 +139,47 @@ class GPRewardModel(nn.Module):
             raise RuntimeError(
                 "GPRewardModel is not fitted yet; call fit(contexts, params, returns)"
             )
+
+
+class GPDirect(ReturnModel):
+    """The "GP direct" baseline: one GP from x = [s, ω] to R (a :class:`GPRewardModel`).
+
+    R̂ is the GP's posterior mean, which is the mean of infinitely many draws of R.
+
+    Args:
+        gp_options: keyword arguments of :class:`~torchreps.models.GPForwardModel` (e.g.
+            ``max_iter``, ``max_fit_points``, ``device``).
+    """
+
+    def __init__(self, gp_options: dict[str, Any] | None = None) -> None:
+        self.gp_options = dict(gp_options or {})
+        self.model = GPRewardModel(GPForwardModel(**self.gp_options))
+        self._data: list[tuple[torch.Tensor, ...]] = []
+
+    def add(self, contexts, params, returns, info=None) -> None:
+        self._data.append(tuple(t.detach().to("cpu", torch.float64) for t in (contexts, params,
+                                                                            returns)))  # fmt: skip
+
+    def fit(self) -> None:
+        s, omega, r = (torch.cat(parts) for parts in zip(*self._data, strict=True))
+        self.model.fit(s, omega, r)
+
+    def expected_returns(self, contexts, params, generator) -> torch.Tensor:
+        mean, _ = self.model.predict(contexts, params, observation_noise=False)
+        return mean
+
+    def state_dict(self) -> dict[str, Any]:
+        fitted = self.model.context_dim is not None
+        return {
+            "data": [list(d) for d in self._data],
+            "gp": self.model.gp.to_checkpoint() if fitted else None,
+            "context_dim": self.model.context_dim,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._data = [tuple(d) for d in state["data"]]
+        if state["gp"] is None:
+            self.model = GPRewardModel(GPForwardModel(**self.gp_options))
+        else:
+            self.model = GPRewardModel(GPForwardModel.from_checkpoint(state["gp"]))
+            self.model.context_dim = state["context_dim"]

@@ -27,6 +27,7 @@ from tqdm import tqdm
 import torchreps
 from torchreps import envs
 from torchreps.envs.hockey_models import HockeyForwardModels
+from torchreps.models import GPDirect
 
 
 @dataclasses.dataclass
@@ -82,7 +83,7 @@ def learners(task, args: Args, seed: int) -> dict:
         "GPREPS": (torchreps.GPREPS(d_s, d_w, HockeyForwardModels(task), epsilon=args.epsilon,
                                     initial_samples=args.initial_samples, seed=seed,
                                     **common), args.gpreps_updates, 1),
-        "GP direct": (torchreps.GPREPS(d_s, d_w, torchreps.GPDirect(), epsilon=args.epsilon,
+        "GP direct": (torchreps.GPREPS(d_s, d_w, GPDirect(), epsilon=args.epsilon,
                                        initial_samples=args.initial_samples, seed=seed,
                                        **common), args.gpreps_updates, 1),
         "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),

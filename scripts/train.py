@@ -100,7 +100,7 @@ def main(args: Args) -> None:
         )  # fmt: skip
     elif args.algo in ("gpdirect", "gpreps"):
         if args.algo == "gpdirect":
-            model = torchreps.GPDirect()
+            model = torchreps.models.GPDirect()
         else:
             from torchreps.envs.hockey_models import HockeyForwardModels
 

@@ -56,7 +56,7 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
         ("creps", {"reps/kl", "reps/eta"}),
         ("cmaes", {"info/sigma", "policy/kl_to_previous"}),
         ("crkr", {"info/bandwidth", "policy/kl_to_previous"}),
-        ("gpdirect", {"reps/kl", "info/model_return", "info/real_samples"}),
+        ("gpdirect", {"reps/kl", "info/model_return", "info/samples"}),
     ],
 )
 def test_train_script_writes_tensorboard_events(tmp_path, algo, tags):
@@ -72,4 +72,4 @@ def test_train_script_writes_tensorboard_events(tmp_path, algo, tags):
     assert {"charts/return", "policy/entropy"} | tags <= set(events.Tags()["scalars"])
     assert len(events.Scalars("charts/return")) == 3
     if algo == "gpdirect":  # 20 real episodes before the first update, then 10 per update
-        assert events.Scalars("info/real_samples")[-1].value == 20 + 2 * 10
+        assert events.Scalars("info/samples")[-1].value == 20 + 2 * 10

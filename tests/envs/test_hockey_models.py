@@ -174,5 +174,5 @@ def test_gpreps_improves_the_demonstration_from_few_real_episodes(task):
 
     initial = score()
     history = learner.optimize(task, 30, 1, generator=torch.Generator().manual_seed(0))
-    assert history[-1]["real_samples"] == 20 + 29
+    assert history[-1]["samples"] == 20 + 29
     assert score() > 0.6 * initial  # returns are negative: the loss shrank by 40% or more

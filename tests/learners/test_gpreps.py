@@ -8,7 +8,7 @@ from torch.testing import assert_close
 
 import torchreps
 from torchreps.envs import make
-from torchreps.learners import ReturnModel
+from torchreps.models import GPDirect, ReturnModel
 from torchreps.training import train
 
 
@@ -21,10 +21,10 @@ def test_gp_direct_learns_from_few_real_episodes():
     """20 + 24 real episodes bring GPREPS (GP direct) within 1% of the optimum's regret, where
     model-free contextual REPS on the same episodes barely moves."""
     task = make("linear-quadratic", context_dim=1, param_dim=2, seed=0)
-    learner = torchreps.GPREPS(1, 2, torchreps.GPDirect(), epsilon=1.0, seed=0)
+    learner = torchreps.GPREPS(1, 2, GPDirect(), epsilon=1.0, seed=0)
     initial = _regret(task, learner.policy)
     history = learner.optimize(task, 25, 1, generator=torch.Generator().manual_seed(0))
-    assert history[-1]["real_samples"] == 44
+    assert history[-1]["samples"] == 44
     assert all(h["converged"] == 1.0 for h in history)
     assert _regret(task, learner.policy) <= 0.01 * initial
     creps = torchreps.ContextualREPS(1, 2, epsilon=1.0, history=4)
@@ -84,7 +84,7 @@ def test_resume_continues_exactly(tmp_path):
     task = make("linear-quadratic", context_dim=1, param_dim=2, seed=1)
 
     def learner():
-        return torchreps.GPREPS(1, 2, torchreps.GPDirect(), initial_samples=8,
+        return torchreps.GPREPS(1, 2, GPDirect(), initial_samples=8,
                                 artificial_samples=100)  # fmt: skip
 
     whole = learner()
@@ -93,7 +93,7 @@ def test_resume_continues_exactly(tmp_path):
     train(learner(), task, 3, 1, seed=3, checkpoint_path=ckpt)
     resumed = learner()
     history = train(resumed, task, 5, 1, seed=3, checkpoint_path=ckpt)
-    assert len(history) == 2 and history[-1]["real_samples"] == 8 + 4
+    assert len(history) == 2 and history[-1]["samples"] == 8 + 4
     assert_close(resumed.policy.a, whole.policy.a, rtol=0, atol=1e-10)
     assert_close(resumed.policy.cov, whole.policy.cov, rtol=0, atol=1e-10)
 
@@ -102,10 +102,10 @@ def test_bad_input():
     with pytest.raises(TypeError, match="model"):
         torchreps.GPREPS(1, 2, object())
     with pytest.raises(ValueError, match="density"):
-        torchreps.GPREPS(1, 2, torchreps.GPDirect(), density="kde")
+        torchreps.GPREPS(1, 2, GPDirect(), density="kde")
     with pytest.raises(ValueError, match="epsilon"):
-        torchreps.GPREPS(1, 2, torchreps.GPDirect(), epsilon=0.0)
-    learner = torchreps.GPREPS(1, 2, torchreps.GPDirect())
+        torchreps.GPREPS(1, 2, GPDirect(), epsilon=0.0)
+    learner = torchreps.GPREPS(1, 2, GPDirect())
     with pytest.raises(ValueError, match="NaN"):
         learner.tell(torch.zeros(3, 1), torch.zeros(3, 2), torch.tensor([0.0, 1.0, float("inf")]))
     with pytest.raises(ValueError, match="contexts"):

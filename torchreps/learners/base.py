@@ -1,14 +1,31 @@
-"""The ask/tell learner base class and the plain optimisation loop on top of it."""
+"""The ask/tell learner contract and the one ``tell`` template every learner shares.
+
+A learner says only what its update is (:meth:`Learner._update`); checking the batch, adding it
+to the sample set, counting iterations and merging the common diagnostics happen once, here
+(the shape of MushroomRL's ``BlackBoxOptimization.fit`` and pycma's ``OOOptimizer.optimize``).
+"""
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
 
 __all__ = ["Learner", "SampleBuffer", "check_episodes"]
+
+#: ``task.rollout``'s per-episode information, passed to learners that learn models from it.
+EpisodeInfo = Mapping[str, torch.Tensor]
+
+
+def _as_batch_tensor(name: str, value: Any) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        return value.detach()
+    try:
+        return torch.as_tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{name} must be a tensor (or a nested list of numbers): {err}") from None
 
 
 def check_episodes(
@@ -19,43 +36,51 @@ def check_episodes(
     param_dim: int,
     ref: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Checks one ``tell`` batch (`n x d_s`, `n x d_ω`, finite `n`, n ≥ 1); returns it on
-    ``ref``'s device and dtype."""
-    if not isinstance(params, torch.Tensor) or params.ndim != 2 or params.shape[0] == 0:
+    """Checks one ``tell`` batch (`n x d_s`, `n x d_ω`, `n`, all finite, n ≥ 1) and returns it
+    detached, on ``ref``'s device and dtype. Lists are accepted like tensors."""
+    params = _as_batch_tensor("params", params)
+    if params.ndim != 2 or params.shape[0] == 0:
         raise ValueError(f"params must have shape (n, {param_dim}) with n >= 1 (an empty batch?)")
     n = params.shape[0]
     if params.shape[1] != param_dim:
         raise ValueError(f"params must have shape ({n}, {param_dim}), got {tuple(params.shape)}")
-    if not isinstance(contexts, torch.Tensor) or contexts.shape != (n, context_dim):
-        got = tuple(contexts.shape) if isinstance(contexts, torch.Tensor) else contexts
+    contexts = _as_batch_tensor("contexts", contexts)
+    if contexts.numel() == 0 and context_dim == 0:
+        contexts = contexts.reshape(n, 0)
+    if tuple(contexts.shape) != (n, context_dim):
+        got = tuple(contexts.shape)
         raise ValueError(f"contexts must have shape ({n}, {context_dim}), got {got}")
-    returns = torch.as_tensor(returns)
+    returns = _as_batch_tensor("returns", returns)
     if returns.shape != (n,):
         raise ValueError(f"returns must have shape ({n},), got {tuple(returns.shape)}")
-    if not torch.isfinite(returns).all():
-        raise ValueError("returns contains NaN/inf; every episode needs a finite return")
+    for name, t in (("params", params), ("contexts", contexts), ("returns", returns)):
+        if not torch.isfinite(t).all():
+            raise ValueError(f"{name} contains NaN/inf; every episode needs finite values")
     return contexts.to(ref), params.to(ref), returns.to(ref)
 
 
 class SampleBuffer:
-    """The sample set q(s, ω) of Eq. 3: the data of the last ``history`` iterations.
+    """The sample set q(s, ω) of Eq. 3 of the seed paper: the data of the last ``history``
+    iterations, reused without importance weights.
 
-    Samples are reused without importance weights (SPEC §3). Each :meth:`add` appends one
-    iteration's batch; :meth:`data` returns all kept batches concatenated.
+    Each :meth:`add` appends one iteration's batch; :meth:`data` returns all kept batches
+    concatenated along the first dimension.
 
     Args:
-        history: number of iterations H to keep (≥ 1).
+        history: number of iterations H to keep (≥ 1), or ``None`` to keep every batch (the real
+            episodes of a model-based learner).
     """
 
-    def __init__(self, history: int = 1) -> None:
-        if int(history) < 1:
-            raise ValueError(f"history must be >= 1, got {history}")
-        self.history = int(history)
+    def __init__(self, history: int | None = 1) -> None:
+        if history is not None and int(history) < 1:
+            raise ValueError(f"history must be >= 1 (or None for all), got {history}")
+        self.history = None if history is None else int(history)
         self._batches: list[tuple[torch.Tensor, ...]] = []
 
     def add(self, *tensors: torch.Tensor) -> None:
         self._batches.append(tuple(t.detach() for t in tensors))
-        del self._batches[: -self.history]
+        if self.history is not None:
+            del self._batches[: -self.history]
 
     def data(self) -> tuple[torch.Tensor, ...]:
         return tuple(torch.cat(parts) for parts in zip(*self._batches, strict=True))
@@ -67,23 +92,40 @@ class SampleBuffer:
         return {"history": self.history, "batches": [list(b) for b in self._batches]}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.history = int(state["history"])
+        history = state["history"]
+        self.history = None if history is None else int(history)
         self._batches = [tuple(b) for b in state["batches"]]
 
 
 class Learner(ABC):
     """A policy-search algorithm in ask/tell form (the interface pycma users know).
 
-    ``ask`` proposes parameters for given contexts from the current search distribution; ``tell``
-    takes the outcome of those episodes and updates the distribution, returning a dict of scalar
-    diagnostics: at least ``mean_return`` and a KL that measures the step, ``kl`` (the achieved
-    KL of the REPS sample weights, with ``eta``) or ``policy_kl`` (KL(new ‖ old) of the policy).
+    ``ask`` proposes parameters for given contexts from the current search distribution;
+    ``tell`` takes the outcome of those episodes and updates the distribution, returning a dict
+    of scalar diagnostics. ``tell`` is a template: it checks the batch (:meth:`_check`), adds it
+    to :attr:`buffer`, calls the learner's one update method :meth:`_update`, counts the
+    iteration and merges the diagnostics every learner reports (``mean_return`` of the batch and
+    ``samples``, the size of the sample set the update used). A ``tell`` that raises leaves the
+    learner's sample set as it was. Updates report a KL that measures the step: ``kl`` (the
+    achieved KL of the REPS sample weights, with ``eta``) or ``policy_kl`` (KL(new ‖ old) of the
+    policy).
+
+    Attributes:
+        context_dim, param_dim: d_s and d_ω.
+        policy: the search distribution π(ω | s) (an ``nn.Module``-like object with
+            ``state_dict``/``load_state_dict``).
+        buffer: the sample set q of the update, or ``None`` for learners that keep their own
+            state (CMA-ES).
+        iteration: number of completed updates.
+        needs_info: whether ``tell`` wants ``info=task.rollout(...)`` (model-based learners);
+            the loops then call ``task.rollout`` instead of ``task.evaluate``.
     """
 
     context_dim: int
     param_dim: int
-    #: Whether ``tell`` wants ``info=task.rollout(...)`` (model-based learners); the loops
-    #: then call ``task.rollout`` instead of ``task.evaluate``.
+    policy: Any
+    buffer: SampleBuffer | None
+    iteration: int
     needs_info: bool = False
 
     def batch_size(self, requested: int) -> int:
@@ -96,30 +138,86 @@ class Learner(ABC):
         """Sample ω ~ π(ω | s) for `n x context_dim` contexts; returns `n x param_dim`."""
 
     @abstractmethod
-    def tell(
-        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
+    def _update(
+        self, batch: tuple[torch.Tensor, ...], info: EpisodeInfo | None
     ) -> dict[str, float]:
-        """Update from one batch of episodes; returns diagnostics."""
+        """Update the policy; :attr:`buffer` already holds ``batch`` (the checked new episodes).
+        Returns the update's own diagnostics."""
+
+    def _check(
+        self, contexts: Any, params: Any, returns: Any
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The checked ``(contexts, params, returns)`` on the policy's device and dtype."""
+        return check_episodes(
+            contexts, params, returns, self.context_dim, self.param_dim, self._reference()
+        )
+
+    def _reference(self) -> torch.Tensor:
+        """A tensor with the policy's device and dtype."""
+        for t in self.policy.state_dict().values():
+            if isinstance(t, torch.Tensor) and t.is_floating_point():
+                return t
+        raise TypeError(f"{type(self.policy).__name__} holds no floating-point tensor")
+
+    def tell(
+        self,
+        contexts: torch.Tensor,
+        params: torch.Tensor,
+        returns: torch.Tensor,
+        info: EpisodeInfo | None = None,
+    ) -> dict[str, float]:
+        """Update from one batch of episodes.
+
+        Args:
+            contexts: s_i, `n x d_s` (context-free learners accept ``None``).
+            params: ω_i, `n x d_ω`.
+            returns: R_i, `n`, finite.
+            info: ``task.rollout``'s per-episode information, for learners with
+                :attr:`needs_info`.
+
+        Returns:
+            The update's diagnostics plus ``mean_return`` (of this batch) and ``samples``.
+        """
+        batch = self._check(contexts, params, returns)
+        return self._record(batch, batch[2], info)
+
+    def _record(
+        self, batch: tuple[torch.Tensor, ...], returns: torch.Tensor, info: EpisodeInfo | None
+    ) -> dict[str, float]:
+        """The template shared by every ``tell``: buffer, update, count, merge diagnostics."""
+        saved = None
+        if self.buffer is not None:
+            saved = list(self.buffer._batches)
+            self.buffer.add(*batch)
+        try:
+            out = self._update(batch, info)
+        except BaseException:
+            if saved is not None:
+                self.buffer._batches = saved
+            raise
+        self.iteration += 1
+        samples = len(self.buffer) if self.buffer is not None else returns.shape[0]
+        return out | {"mean_return": float(returns.mean()), "samples": float(samples)}
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume: the ``policy`` module, the sample ``buffer`` and the
+        """Everything needed to resume: the ``policy``, the sample ``buffer`` and the
         ``iteration`` counter (learners with more state extend this)."""
-        return {
-            "policy": self.policy.state_dict(),
-            "buffer": self.buffer.state_dict(),
-            "iteration": self.iteration,
-        }
+        state = {"policy": self.policy.state_dict(), "iteration": self.iteration}
+        if self.buffer is not None:
+            state["buffer"] = self.buffer.state_dict()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])
-        self.buffer.load_state_dict(state["buffer"])
+        if self.buffer is not None:
+            self.buffer.load_state_dict(state["buffer"])
         self.iteration = int(state["iteration"])
 
     def step(
         self, task: Any, samples: int, generator: torch.Generator | None = None
     ) -> dict[str, float]:
-        """One round on ``task``: sample ``batch_size(samples)`` contexts, ask, run the
-        episodes (``task.rollout`` when :attr:`needs_info`, else ``task.evaluate``), tell."""
+        """One round on a contextual ``task``: sample ``batch_size(samples)`` contexts, ask, run
+        the episodes (``task.rollout`` when :attr:`needs_info`, else ``task.evaluate``), tell."""
         contexts = task.sample_contexts(self.batch_size(samples), generator=generator)
         params = self.ask(contexts, generator=generator)
         if self.needs_info:
@@ -135,10 +233,11 @@ class Learner(ABC):
         generator: torch.Generator | None = None,
         callback: Callable[[int, dict[str, float]], None] | None = None,
     ) -> list[dict[str, float]]:
-        """Run ``iterations`` rounds of sample contexts → ask → evaluate → tell on ``task``.
+        """Run ``iterations`` rounds of :meth:`step` on ``task``.
 
         Args:
-            task: a :class:`torchreps.envs.ContextualTask`.
+            task: a :class:`torchreps.envs.ContextualTask` (a
+                :class:`~torchreps.envs.SequentialTask` for sequential learners).
             iterations: number of policy updates.
             samples_per_iteration: episodes per update.
             generator: random generator for contexts and exploration.

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from ..policies import LinearGaussianPolicy
-from .base import Learner
+from .base import Learner, check_episodes
 
 __all__ = ["CMAES"]
 
@@ -102,6 +102,7 @@ class CMAES(Learner):
         )
         self.generator = torch.Generator().manual_seed(int(seed))
         self.es: cma.CMAEvolutionStrategy | None = None  # built at the first ask
+        self.buffer = None  # pycma keeps the search state
         self.iteration = 0
 
     def _scaled_bounds(self, bounds) -> list | None:
@@ -158,37 +159,37 @@ class CMAES(Learner):
         omega = self._x0 + self._std * z
         return torch.from_numpy(omega).to(self.policy.a)
 
-    def tell(
-        self, contexts: torch.Tensor | None, params: torch.Tensor, returns: torch.Tensor
-    ) -> dict[str, float]:
-        """One CMA-ES update from the λ asked parameters and their returns (contexts ignored).
-
-        Returns ``policy_kl`` (KL(new ‖ old) of the search distribution), ``entropy`` (of the new
-        one), ``mean_return``, ``sigma`` (step size), ``best_return`` (best so far) and ``stopped``
-        (1.0 once one of pycma's termination criteria holds; updates go on regardless).
-        """
+    def _check(self, contexts, params, returns):
+        """The λ asked parameters and their returns (contexts ignored)."""
         if self.es is None:
             raise RuntimeError("tell() before ask(): CMA-ES updates the population it asked for")
-        if not isinstance(params, torch.Tensor) or params.shape != (self.popsize, self.param_dim):
-            got = tuple(params.shape) if isinstance(params, torch.Tensor) else type(params)
-            want = (self.popsize, self.param_dim)
-            raise ValueError(f"params must have shape {want}, got {got}")
-        returns = torch.as_tensor(returns)
-        if returns.shape != (self.popsize,):
-            raise ValueError(f"returns must have shape ({self.popsize},), got {returns.shape}")
-        r = returns.detach().to("cpu", torch.float64)
-        omega = params.detach().to("cpu", torch.float64).numpy()
-        if not (np.isfinite(omega).all() and torch.isfinite(r).all()):
-            raise ValueError("params and returns must be finite (NaN/inf found)")
-        z = (omega - self._x0) / self._std
+        n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
+        _, params, returns = check_episodes(
+            self.policy.a.new_zeros(n, 0), params, returns, 0, self.param_dim, self.policy.a
+        )
+        if params.shape[0] != self.popsize:
+            raise ValueError(
+                f"params must have shape {(self.popsize, self.param_dim)} (the asked population), "
+                f"got {tuple(params.shape)}"
+            )
+        return params.new_zeros(params.shape[0], 0), params, returns
+
+    def _update(self, batch, info=None) -> dict[str, float]:
+        """One CMA-ES update from the asked population.
+
+        Returns ``policy_kl`` (KL(new ‖ old) of the search distribution), ``entropy`` (of the new
+        one), ``sigma`` (step size), ``best_return`` (best so far) and ``stopped`` (1.0 once one
+        of pycma's termination criteria holds; updates go on regardless).
+        """
+        _, params, returns = batch
+        r = returns.to("cpu", torch.float64)
+        z = (params.to("cpu", torch.float64).numpy() - self._x0) / self._std
         old = copy.deepcopy(self.policy)
         self.es.tell(list(z), (-r).tolist())
         self._sync_policy()
-        self.iteration += 1
         return {
             "policy_kl": float(self.policy.kl(old, 1)),
             "entropy": float(self.policy.entropy()),
-            "mean_return": float(r.mean()),
             "sigma": self.sigma,
             "best_return": -float(self.es.best.f),
             "stopped": float(bool(self.es.stop())),
@@ -212,13 +213,11 @@ class CMAES(Learner):
             "es": None if self.es is None else pickle.dumps(self.es),
             "generator": self.generator.get_state(),
             "popsize": self.popsize,
-            "policy": self.policy.state_dict(),
-            "iteration": self.iteration,
+            **super().state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.es = None if state["es"] is None else pickle.loads(state["es"])
         self.generator.set_state(state["generator"])
         self.popsize = state["popsize"]
-        self.policy.load_state_dict(state["policy"])
-        self.iteration = int(state["iteration"])
+        super().load_state_dict(state)

@@ -19,7 +19,7 @@ import copy
 import torch
 
 from ..policies.kernel import CrKRPolicy
-from .base import Learner, SampleBuffer, check_episodes
+from .base import Learner, SampleBuffer
 
 __all__ = ["CrKR", "returns_to_costs"]
 
@@ -79,24 +79,15 @@ class CrKR(Learner):
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.policy.sample(contexts, generator=generator)
 
-    def tell(
-        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
-    ) -> dict[str, float]:
-        """Refit on the kept samples. Returns ``mean_return`` (this batch), ``policy_kl`` (mean
-        KL(new ‖ old) over this batch's contexts), ``entropy`` (mean over them), ``bandwidth``,
-        ``samples``."""
-        contexts, params, returns = check_episodes(
-            contexts, params, returns, self.context_dim, self.param_dim, self.policy.prior_mean
-        )
-        self.buffer.add(contexts, params, returns)
+    def _update(self, batch, info=None) -> dict[str, float]:
+        """Refit on the kept samples. Returns ``policy_kl`` (mean KL(new ‖ old) over this
+        batch's contexts), ``entropy`` (mean over them) and ``bandwidth``."""
+        contexts = batch[0]
         s, omega, r = self.buffer.data()
         old = copy.deepcopy(self.policy)
         self.policy.fit(s, omega, returns_to_costs(r, self.beta))
-        self.iteration += 1
         return {
-            "mean_return": float(returns.mean()),
             "policy_kl": float(self.policy.kl(old, contexts)),
             "entropy": float(self.policy.entropy(contexts)),
             "bandwidth": float(self.policy.bandwidth),
-            "samples": float(len(r)),
         }

@@ -13,8 +13,9 @@ One update from a batch of *real* episodes:
 The real data is never forgotten; it only trains the model. Few real episodes per update
 (``initial_samples`` for the first, then whatever the loop passes, typically 1) is the point.
 
-Return models. :class:`ReturnModel` is the interface; :class:`GPDirect` is the "GP direct"
-baseline (one GP from (s, ω) to R, its posterior mean as R̂); trajectory models of a task (e.g.
+Return models. :class:`torchreps.models.ReturnModel` is the interface;
+:class:`torchreps.models.GPDirect` is the "GP direct" baseline (one GP from (s, ω) to R, its
+posterior mean as R̂); trajectory models of a task (e.g.
 :class:`torchreps.envs.hockey_models.HockeyForwardModels`) learn the task's dynamics from the
 episodes' ``info`` and set ``needs_info = True``, so the training loops pass ``task.rollout``'s
 information to :meth:`GPREPS.tell`.
@@ -22,99 +23,25 @@ information to :meth:`GPREPS.tell`.
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
 
 import torch
 
 from ..features import FeatureMap, make_features
+from ..models import (
+    ContextDensity,
+    GaussianContextDensity,
+    ReturnModel,
+    UniformBoxContextDensity,
+)
 from ..policies import LinearGaussianPolicy
-from .base import Learner, check_episodes
+from .base import Learner, SampleBuffer
 from .reps import reps_update
 
-__all__ = ["GPREPS", "GPDirect", "ReturnModel"]
+__all__ = ["GPREPS"]
 
-
-class ReturnModel(ABC):
-    """What GPREPS needs from a model: learn from real episodes, predict expected returns."""
-
-    #: Whether :meth:`add` needs the episodes' ``info`` (``task.rollout``'s dict).
-    needs_info: bool = False
-
-    @abstractmethod
-    def add(
-        self,
-        contexts: torch.Tensor,
-        params: torch.Tensor,
-        returns: torch.Tensor,
-        info: Mapping[str, torch.Tensor] | None,
-    ) -> None:
-        """Store a batch of real episodes (`n x d_s`, `n x d_ω`, `n`, per-episode ``info``)."""
-
-    @abstractmethod
-    def fit(self) -> None:
-        """(Re)fit on everything stored."""
-
-    @abstractmethod
-    def expected_returns(
-        self, contexts: torch.Tensor, params: torch.Tensor, generator: torch.Generator
-    ) -> torch.Tensor:
-        """R̂(s_j, ω_j) for `M x d_s`, `M x d_ω`; `M`."""
-
-    @abstractmethod
-    def state_dict(self) -> dict[str, Any]: ...
-
-    @abstractmethod
-    def load_state_dict(self, state: dict[str, Any]) -> None: ...
-
-
-class GPDirect(ReturnModel):
-    """The "GP direct" baseline: one GP from x = [s, ω] to R (a ``torchreps.models.GPRewardModel``).
-
-    R̂ is the GP's posterior mean, which is the mean of infinitely many draws of R.
-
-    Args:
-        gp_options: keyword arguments of :class:`~torchreps.models.GPForwardModel` (e.g.
-            ``max_iter``, ``max_fit_points``, ``device``).
-    """
-
-    def __init__(self, gp_options: dict[str, Any] | None = None) -> None:
-        from torchreps.models import GPForwardModel, GPRewardModel  # gpytorch: imported lazily
-
-        self.gp_options = dict(gp_options or {})
-        self.model = GPRewardModel(GPForwardModel(**self.gp_options))
-        self._data: list[tuple[torch.Tensor, ...]] = []
-
-    def add(self, contexts, params, returns, info=None) -> None:
-        self._data.append(tuple(t.detach().to("cpu", torch.float64) for t in (contexts, params,
-                                                                            returns)))  # fmt: skip
-
-    def fit(self) -> None:
-        s, omega, r = (torch.cat(parts) for parts in zip(*self._data, strict=True))
-        self.model.fit(s, omega, r)
-
-    def expected_returns(self, contexts, params, generator) -> torch.Tensor:
-        mean, _ = self.model.predict(contexts, params, observation_noise=False)
-        return mean
-
-    def state_dict(self) -> dict[str, Any]:
-        fitted = self.model.context_dim is not None
-        return {
-            "data": [list(d) for d in self._data],
-            "gp": self.model.gp.to_checkpoint() if fitted else None,
-            "context_dim": self.model.context_dim,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        from torchreps.models import GPForwardModel, GPRewardModel
-
-        self._data = [tuple(d) for d in state["data"]]
-        if state["gp"] is None:
-            self.model = GPRewardModel(GPForwardModel(**self.gp_options))
-        else:
-            self.model = GPRewardModel(GPForwardModel.from_checkpoint(state["gp"]))
-            self.model.context_dim = state["context_dim"]
+DENSITIES = {"gaussian": GaussianContextDensity, "uniform": UniformBoxContextDensity}
 
 
 class GPREPS(Learner):
@@ -122,7 +49,8 @@ class GPREPS(Learner):
 
     Args:
         context_dim, param_dim: d_s, d_ω.
-        model: the :class:`ReturnModel` (e.g. :class:`GPDirect`, or a task's trajectory models).
+        model: the :class:`~torchreps.models.ReturnModel` (e.g.
+            :class:`~torchreps.models.GPDirect`, or a task's trajectory models).
         epsilon: KL bound ε per update.
         features: value-function features of the REPS update (name, FeatureMap or callable).
         artificial_samples: M, artificial (s, ω) pairs per update.
@@ -154,8 +82,6 @@ class GPREPS(Learner):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
-        from torchreps import models
-
         if not isinstance(model, ReturnModel):
             raise TypeError(f"model must be a ReturnModel, got {type(model).__name__}")
         if not float(epsilon) > 0:
@@ -163,12 +89,10 @@ class GPREPS(Learner):
         if int(artificial_samples) < 2 or int(initial_samples) < 1:
             raise ValueError("artificial_samples must be >= 2 and initial_samples >= 1")
         if isinstance(density, str):
-            kinds = {"gaussian": models.GaussianContextDensity,
-                     "uniform": models.UniformBoxContextDensity}  # fmt: skip
-            if density not in kinds:
-                raise ValueError(f"density must be one of {sorted(kinds)} or a ContextDensity")
-            density = kinds[density]()
-        elif not isinstance(density, models.ContextDensity):
+            if density not in DENSITIES:
+                raise ValueError(f"density must be one of {sorted(DENSITIES)} or a ContextDensity")
+            density = DENSITIES[density]()
+        elif not isinstance(density, ContextDensity):
             raise TypeError(f"density must be a name or a ContextDensity, got {density!r}")
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)
         self.model, self.density = model, density
@@ -182,8 +106,7 @@ class GPREPS(Learner):
             min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
         )  # fmt: skip
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.real_contexts = torch.zeros(0, self.context_dim, dtype=torch.float64)
-        self.real_returns = torch.zeros(0, dtype=torch.float64)
+        self.buffer = SampleBuffer(history=None)  # every real episode; it only trains the model
         self.iteration = 0
 
     def batch_size(self, requested: int) -> int:
@@ -193,30 +116,24 @@ class GPREPS(Learner):
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.policy.sample(contexts, generator=generator)
 
-    def tell(
-        self,
-        contexts: torch.Tensor,
-        params: torch.Tensor,
-        returns: torch.Tensor,
-        info: Mapping[str, torch.Tensor] | None = None,
-    ) -> dict[str, float]:
+    def tell(self, contexts, params, returns, info=None) -> dict[str, float]:
         """One GPREPS update from real episodes (``info``: ``task.rollout``'s dict, required
         when ``model.needs_info``).
 
         Returns ``kl``, ``eta``, ``converged``, ``iterations`` (of the dual on the artificial
         samples), ``mean_return`` (of the real batch), ``model_return`` (mean R̂ of the
-        artificial samples), ``entropy``, ``policy_kl`` and ``real_samples`` (all so far).
+        artificial samples), ``entropy``, ``policy_kl`` and ``samples`` (real episodes so far).
         """
-        contexts, params, returns = check_episodes(
-            contexts, params, returns, self.context_dim, self.param_dim, self.policy.a
-        )
         if self.model.needs_info and info is None:
             raise ValueError("info: this model learns from task.rollout()'s info; pass it")
+        return super().tell(contexts, params, returns, info=info)
+
+    def _update(self, batch, info=None) -> dict[str, float]:
+        contexts, params, returns = batch
         self.model.add(contexts, params, returns, info)
         self.model.fit()
-        self.real_contexts = torch.cat([self.real_contexts, contexts.to("cpu", torch.float64)])
-        self.real_returns = torch.cat([self.real_returns, returns.to("cpu", torch.float64)])
-        self.density.fit(self.real_contexts)
+        real_contexts = self.buffer.data()[0].to("cpu", torch.float64)
+        self.density.fit(real_contexts)
 
         g = self.generator
         s = self.density.sample(self.artificial_samples, generator=g).to(self.policy.a)
@@ -226,30 +143,21 @@ class GPREPS(Learner):
             raise RuntimeError(
                 f"model.expected_returns gave shape {tuple(r_hat.shape)} or non-finite values"
             )
-        update = reps_update(self.policy, self.features, s, omega, r_hat, self.epsilon,
-                             self.dual_ridge)  # fmt: skip
-        self.iteration += 1
-        return update | {
-            "mean_return": float(returns.mean()),
-            "model_return": float(r_hat.mean()),
-            "real_samples": float(self.real_returns.numel()),
-        }
+        update = reps_update(
+            self.policy, self.features, s, omega, r_hat, self.epsilon, self.dual_ridge
+        )
+        return update | {"model_return": float(r_hat.mean())}
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "policy": self.policy.state_dict(),
+            **super().state_dict(),
             "model": self.model.state_dict(),
             "density": self.density.state_dict(),
             "generator": self.generator.get_state(),
-            "real_contexts": self.real_contexts,
-            "real_returns": self.real_returns,
-            "iteration": self.iteration,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.policy.load_state_dict(state["policy"])
+        super().load_state_dict(state)
         self.model.load_state_dict(state["model"])
         self.density.load_state_dict(state["density"])
         self.generator.set_state(state["generator"])
-        self.real_contexts, self.real_returns = state["real_contexts"], state["real_returns"]
-        self.iteration = int(state["iteration"])

@@ -15,7 +15,8 @@ entropy of the current responsibilities, so options are pushed apart at a fixed 
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -24,9 +25,9 @@ from ..duals import responsibility_entropy, solve_hireps
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
 from ..warnings import ConvergenceWarning
-from .base import Learner, SampleBuffer, check_episodes
+from .base import Learner, SampleBuffer
 
-__all__ = ["HiREPS"]
+__all__ = ["HiREPS", "OptionsLearner", "em_update"]
 
 
 def relaxing_entropy_bound(solve: Callable[[Any], Any], kappa) -> tuple[Any, bool]:
@@ -60,7 +61,99 @@ def check_entropy_fraction(entropy_fraction: float | None) -> float | None:
     return value
 
 
-class HiREPS(Learner):
+@dataclass
+class EMOutcome:
+    """What :func:`em_update` did: the last M-step's dual result, the entropy bound used
+    (``None`` if unbounded) and the totals over the EM iterations."""
+
+    result: Any
+    kappa: torch.Tensor | None
+    iterations: int
+    converged: bool
+    relaxed: bool
+
+
+def em_update(
+    policies: Sequence[HierarchicalPolicy],
+    contexts: Sequence[torch.Tensor],
+    params: Sequence[torch.Tensor],
+    solve: Callable[[list[torch.Tensor], torch.Tensor | None], Any],
+    weights: Callable[[Any, list[torch.Tensor]], list[torch.Tensor]],
+    entropy_fraction: float | None,
+    em_iterations: int,
+) -> EMOutcome:
+    """The EM loop of HiREPS (Sec. 3.2 of the seed paper), for one policy or one per step.
+
+    Each iteration: E-step, the responsibilities p̃(o | s, ω) of every policy on its samples
+    (Eq. 9, log space); M-step, ``solve(resps, kappa)`` (the dual), whose per-policy weights
+    p(s, ω, o) ``weights(result, resps)`` gives (each `N x O_k`), then weighted ML of each
+    policy (gating and options, with pruning). The entropy bound κ_k (Eq. 10) is set once, at
+    the first E-step, to ``entropy_fraction`` × the expected entropy of policy k's
+    responsibilities; if the bounded dual cannot be solved, the M-step drops the bound
+    (:func:`relaxing_entropy_bound`).
+
+    Args:
+        policies: the K hierarchical policies (K = 1 for HiREPS).
+        contexts, params: their samples, each `N x d_s` and `N x d_ω`.
+        solve: the M-step's dual, ``solve(resps, kappa) -> result`` (kappa `K` or ``None``).
+        weights: ``weights(result, resps)``, the list of the K policies' sample weights.
+        entropy_fraction: see above; ``None`` for no bound.
+        em_iterations: number of EM iterations.
+    """
+    kappa, iterations, converged, relaxed, result = None, 0, True, False, None
+    for em in range(int(em_iterations)):
+        resps = [torch.exp(pol.log_responsibilities(s, w))
+                 for pol, s, w in zip(policies, contexts, params, strict=True)]  # fmt: skip
+        if em == 0 and entropy_fraction is not None:
+            kappa = entropy_fraction * torch.stack([responsibility_entropy(rp) for rp in resps])
+        result, dropped = relaxing_entropy_bound(lambda kap, resps=resps: solve(resps, kap), kappa)
+        relaxed |= dropped
+        p_all = weights(result, resps)
+        for pol, s, w, p in zip(policies, contexts, params, p_all, strict=True):
+            pol.fit(s, w, p)
+        iterations += result.iterations
+        converged &= bool(result.converged)
+    return EMOutcome(result, kappa, iterations, converged, relaxed)
+
+
+class OptionsLearner(Learner):
+    """What HiREPS and time-indexed HiREPS share: the settings of the EM update
+    (:func:`em_update`), the sample set and the random option initialisation."""
+
+    def __init__(
+        self,
+        context_dim: int,
+        param_dim: int,
+        epsilon: float,
+        entropy_fraction: float | None,
+        history: int,
+        em_iterations: int,
+        dual_ridge: float,
+    ) -> None:
+        if not float(epsilon) > 0:
+            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if int(em_iterations) < 1:
+            raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
+        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        self.epsilon = float(epsilon)
+        self.entropy_fraction = check_entropy_fraction(entropy_fraction)
+        self.em_iterations = int(em_iterations)
+        self.dual_ridge = float(dual_ridge)
+        self.buffer = SampleBuffer(history)
+        self.iteration = 0
+
+    def _random_policy(self, num_options: int, **options: Any) -> HierarchicalPolicy:
+        """:meth:`HierarchicalPolicy.random` with the learner's dimensions."""
+        return HierarchicalPolicy.random(self.context_dim, self.param_dim, int(num_options),
+                                         **options)  # fmt: skip
+
+    def _check_policy(self, policy: HierarchicalPolicy) -> HierarchicalPolicy:
+        if (policy.context_dim, policy.param_dim) != (self.context_dim, self.param_dim):
+            raise ValueError("policy must have the learner's context_dim and param_dim")
+        return policy
+
+
+class HiREPS(OptionsLearner):
     """Hierarchical REPS with a Gaussian gating over linear-Gaussian options.
 
     Args:
@@ -107,79 +200,52 @@ class HiREPS(Learner):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
-        if not float(epsilon) > 0:
-            raise ValueError(f"epsilon must be > 0, got {epsilon}")
-        if int(em_iterations) < 1:
-            raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
-        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
-        self.epsilon = float(epsilon)
-        self.entropy_fraction = check_entropy_fraction(entropy_fraction)
+        super().__init__(context_dim, param_dim, epsilon, entropy_fraction, history,
+                         em_iterations, dual_ridge)  # fmt: skip
         self.features = make_features(features)
-        self.em_iterations = int(em_iterations)
-        self.dual_ridge = float(dual_ridge)
         if policy is None:
-            policy = HierarchicalPolicy.random(
-                self.context_dim, self.param_dim, int(num_options), mean=init_mean,
-                spread=init_spread, init_std=init_std, context_mean=context_mean,
-                context_std=context_std, generator=torch.Generator().manual_seed(int(seed)),
+            policy = self._random_policy(
+                num_options, mean=init_mean, spread=init_spread, init_std=init_std,
+                context_mean=context_mean, context_std=context_std,
+                generator=torch.Generator().manual_seed(int(seed)),
                 prune_threshold=prune_threshold, dtype=dtype, device=device,
             )  # fmt: skip
-        elif (policy.context_dim, policy.param_dim) != (self.context_dim, self.param_dim):
-            raise ValueError("policy must have the learner's context_dim and param_dim")
-        self.policy = policy
-        self.buffer = SampleBuffer(history)
-        self.iteration = 0
+        self.policy = self._check_policy(policy)
 
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.policy.sample(contexts, generator=generator)[0]
 
-    def tell(
-        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
-    ) -> dict[str, float]:
-        """One HiREPS update (EM on the sample set).
+    def _update(self, batch, info=None) -> dict[str, float]:
+        """One HiREPS update (EM on the sample set, :func:`em_update`).
 
         Returns:
             ``kl``, ``eta``, ``xi``, ``kappa`` (the entropy bound used, inf if none),
             ``responsibility_entropy`` (achieved −Σ p log p̃ of the last M-step),
             ``active_options``, ``entropy`` (Monte-Carlo entropy of the new mixture),
             ``entropy_bound_relaxed`` (1 if an infeasible bound was dropped, see
-            :func:`relaxing_entropy_bound`),
-            ``mean_return`` (of this batch), ``converged``, ``iterations`` and ``samples``.
+            :func:`relaxing_entropy_bound`), ``converged`` and ``iterations``.
         """
-        contexts, params, returns = check_episodes(
-            contexts, params, returns, self.context_dim, self.param_dim, self.policy.gating.means
-        )
-        self.buffer.add(contexts, params, returns)
         s, omega, r = self.buffer.data()
         phi = self.features.fit(s)(s)
-        kappa, iterations, converged, relaxed = None, 0, True, False
-        for em in range(self.em_iterations):
-            resp = torch.exp(self.policy.log_responsibilities(s, omega))  # E-step (Eq. 9)
-            if em == 0 and self.entropy_fraction is not None:
-                kappa = self.entropy_fraction * float(responsibility_entropy(resp))
-            result, dropped = relaxing_entropy_bound(
-                lambda kap, resp=resp: solve_hireps(r, phi, resp, self.epsilon, kap,
-                                                    ridge=self.dual_ridge),
-                kappa,
-            )
-            relaxed |= dropped
-            self.policy.fit(s, omega, result.weights)  # M-step: weighted ML + pruning
-            iterations += result.iterations
-            converged &= result.converged
-        self.iteration += 1
-        g = torch.Generator().manual_seed(self.iteration)
-        return {
-            "kl": float(result.kl),
-            "eta": float(result.eta),
-            "xi": float(result.xi),
-            "kappa": float("inf") if kappa is None else float(kappa),
-            "responsibility_entropy": float(result.entropy),
-            "active_options": float(self.policy.num_options),
-            "entropy": float(self.policy.entropy(contexts, num_samples=4, generator=g)),
-            "mean_return": float(returns.mean()),
-            "converged": float(converged),
-            "entropy_bound_relaxed": float(relaxed),
-            "iterations": float(iterations),
-            "samples": float(len(r)),
-        }
 
+        def solve(resps, kappa):
+            kap = None if kappa is None else float(kappa[0])
+            return solve_hireps(r, phi, resps[0], self.epsilon, kap, ridge=self.dual_ridge)
+
+        em = em_update(
+            [self.policy], [s], [omega], solve, lambda res, resps: [res.weights],
+            self.entropy_fraction, self.em_iterations,
+        )  # fmt: skip
+        g = torch.Generator().manual_seed(self.iteration + 1)
+        return {
+            "kl": float(em.result.kl),
+            "eta": float(em.result.eta),
+            "xi": float(em.result.xi),
+            "kappa": float("inf") if em.kappa is None else float(em.kappa[0]),
+            "responsibility_entropy": float(em.result.entropy),
+            "active_options": float(self.policy.num_options),
+            "entropy": float(self.policy.entropy(batch[0], num_samples=4, generator=g)),
+            "converged": float(em.converged),
+            "entropy_bound_relaxed": float(em.relaxed),
+            "iterations": float(em.iterations),
+        }

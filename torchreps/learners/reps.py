@@ -15,7 +15,7 @@ import torch
 from ..duals import solve_creps
 from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
-from .base import Learner, SampleBuffer, check_episodes
+from .base import Learner, SampleBuffer
 
 __all__ = ["REPS", "ContextualREPS", "reps_update"]
 
@@ -100,21 +100,12 @@ class ContextualREPS(Learner):
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.policy.sample(contexts, generator=generator)
 
-    def tell(
-        self, contexts: torch.Tensor, params: torch.Tensor, returns: torch.Tensor
-    ) -> dict[str, float]:
-        """One REPS update. Returns ``kl`` (achieved dual KL), ``eta``, ``entropy`` (of the new
-        policy), ``mean_return`` (of this batch), ``policy_kl`` (mean KL(new ‖ old) over the
-        sample contexts), ``converged``, ``iterations``, ``samples``."""
-        contexts, params, returns = check_episodes(
-            contexts, params, returns, self.context_dim, self.param_dim, self.policy.a
-        )
-        self.buffer.add(contexts, params, returns)
+    def _update(self, batch, info=None) -> dict[str, float]:
+        """One REPS update on the sample set. Returns ``kl`` (achieved dual KL), ``eta``,
+        ``entropy`` (of the new policy), ``policy_kl`` (mean KL(new ‖ old) over the sample
+        contexts), ``converged`` and ``iterations``."""
         s, omega, r = self.buffer.data()
-        info = reps_update(self.policy, self.features, s, omega, r, self.epsilon, self.dual_ridge)
-        self.iteration += 1
-        return info | {"mean_return": float(returns.mean()), "samples": float(len(r))}
-
+        return reps_update(self.policy, self.features, s, omega, r, self.epsilon, self.dual_ridge)
 
 
 class REPS(ContextualREPS):
@@ -155,8 +146,7 @@ class REPS(ContextualREPS):
         n = contexts if isinstance(contexts, int) else int(torch.as_tensor(contexts).shape[0])
         return self.policy.sample(n, generator=generator)
 
-    def tell(
-        self, contexts: torch.Tensor | None, params: torch.Tensor, returns: torch.Tensor
-    ) -> dict[str, float]:
+    def _check(self, contexts, params, returns):
+        """Contexts are ignored (``None`` or any width)."""
         n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
-        return super().tell(self.policy.a.new_zeros(n, 0), params, returns)
+        return super()._check(self.policy.a.new_zeros(n, 0), params, returns)

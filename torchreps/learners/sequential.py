@@ -11,21 +11,51 @@ policy by weighted ML, with a few EM iterations as in :class:`~torchreps.learner
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Callable
 from typing import Any
 
 import torch
 
-from ..duals import responsibility_entropy, solve_sequential_hireps
+from ..duals import solve_sequential_hireps
 from ..features import FeatureMap, RBFFeatures, make_features
 from ..policies import HierarchicalPolicy
-from .base import SampleBuffer
-from .hireps import check_entropy_fraction, relaxing_entropy_bound
+from .hireps import OptionsLearner, em_update
 
-__all__ = ["SequentialHiREPS"]
+__all__ = ["PolicySequence", "SequentialHiREPS"]
 
 
-class SequentialHiREPS:
+class PolicySequence:
+    """The K per-step hierarchical policies of time-indexed HiREPS, as one policy object.
+
+    Indexable and iterable like a list; ``state_dict``/``load_state_dict`` go through every
+    step's :class:`~torchreps.policies.HierarchicalPolicy` (whose option counts change with
+    pruning, which ``nn.ModuleList`` could not restore).
+    """
+
+    def __init__(self, policies: list[HierarchicalPolicy]) -> None:
+        self.steps = list(policies)
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def __getitem__(self, k: int) -> HierarchicalPolicy:
+        return self.steps[k]
+
+    def __iter__(self):
+        return iter(self.steps)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {f"step{k}": pol.state_dict() for k, pol in enumerate(self.steps)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if len(state) != len(self.steps):
+            raise ValueError(f"state holds {len(state)} steps, the sequence has {len(self.steps)}")
+        for k, pol in enumerate(self.steps):
+            pol.load_state_dict(state[f"step{k}"])
+
+
+class SequentialHiREPS(OptionsLearner):
     """Time-indexed HiREPS with one gated mixture of linear-Gaussian options per step.
 
     The interface follows ask/tell, per step: :meth:`ask` takes the step index; :meth:`tell`
@@ -85,16 +115,9 @@ class SequentialHiREPS:
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
-        if not float(epsilon) > 0:
-            raise ValueError(f"epsilon must be > 0, got {epsilon}")
-        if int(em_iterations) < 1:
-            raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
-        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
+        super().__init__(context_dim, param_dim, epsilon, entropy_fraction, history,
+                         em_iterations, dual_ridge)  # fmt: skip
         self.horizon = int(horizon)
-        self.epsilon = float(epsilon)
-        self.entropy_fraction = check_entropy_fraction(entropy_fraction)
-        self.em_iterations = int(em_iterations)
-        self.dual_ridge = float(dual_ridge)
         base = RBFFeatures(n_centers=int(rbf_centers)) if features is None \
             else make_features(features)
         self.features = [copy.deepcopy(base) for _ in range(self.horizon)]
@@ -104,22 +127,22 @@ class SequentialHiREPS:
             means = self._per_step(init_mean, self.param_dim, kw)
             c_means = self._per_step(context_mean, self.context_dim, kw)
             policies = [
-                HierarchicalPolicy.random(
-                    self.context_dim, self.param_dim, int(num_options), mean=means[k],
-                    spread=init_spread, init_std=init_std, context_mean=c_means[k],
-                    context_std=context_std, generator=g, prune_threshold=prune_threshold, **kw,
+                self._random_policy(
+                    num_options, mean=means[k], spread=init_spread, init_std=init_std,
+                    context_mean=c_means[k], context_std=context_std, generator=g,
+                    prune_threshold=prune_threshold, **kw,
                 )
                 for k in range(self.horizon)
             ]
         policies = list(policies)
         if len(policies) != self.horizon:
             raise ValueError(f"policies must hold one policy per step ({self.horizon})")
-        for pol in policies:
-            if (pol.context_dim, pol.param_dim) != (self.context_dim, self.param_dim):
-                raise ValueError("every policy must have the learner's context_dim and param_dim")
-        self.policies = policies
-        self.buffer = SampleBuffer(history)
-        self.iteration = 0
+        self.policy = PolicySequence([self._check_policy(pol) for pol in policies])
+
+    @property
+    def policies(self) -> PolicySequence:
+        """The K step policies (:attr:`policy`)."""
+        return self.policy
 
     def _per_step(self, value, dim: int, kw) -> torch.Tensor:
         if value is None:
@@ -196,6 +219,7 @@ class SequentialHiREPS:
         rewards: torch.Tensor,
         next_contexts: torch.Tensor,
         final_rewards: torch.Tensor,
+        info: Any = None,
     ) -> dict[str, float]:
         """One time-indexed HiREPS update from a batch of n episodes.
 
@@ -205,6 +229,7 @@ class SequentialHiREPS:
             rewards: r_k, `K x n`.
             next_contexts: s'_k (s_{k+1} of the same episode), `K x n x d_s`.
             final_rewards: r_F(s_{K+1}), `n`.
+            info: unused (the learner learns no model).
 
         Returns:
             ``kl`` (largest step KL), ``eta``, ``xi``, ``responsibility_entropy`` (step means),
@@ -212,10 +237,14 @@ class SequentialHiREPS:
             batch), ``converged``, ``entropy_bound_relaxed`` (1 if an infeasible entropy bound
             was dropped in an M-step, see
             :func:`~torchreps.learners.hireps.relaxing_entropy_bound`),
-            ``iterations``, ``samples``.
+            ``iterations``, ``samples`` (episodes in the sample set).
         """
         batch = self._check_episodes(contexts, params, rewards, next_contexts, final_rewards)
-        self.buffer.add(*(t.transpose(0, 1) if t.ndim > 1 else t for t in batch))
+        returns = batch[2].sum(0) + batch[4]
+        episodes_first = tuple(t.transpose(0, 1) if t.ndim > 1 else t for t in batch)
+        return self._record(episodes_first, returns, info)
+
+    def _update(self, batch, info=None) -> dict[str, float]:
         s, omega, r, s_next, r_final = self.buffer.data()  # episodes first
         s, omega, r, s_next = (t.transpose(0, 1) for t in (s, omega, r, s_next))
         k_steps = self.horizon
@@ -224,45 +253,33 @@ class SequentialHiREPS:
         width = max(p.shape[1] for p in phis)
         phi = torch.stack([_pad(p, width) for p in phis])
         phi_next = torch.stack([_pad(p, width) for p in nxt]) if nxt else phi[:0]
-        kappa, iterations, converged, relaxed = None, 0, True, False
-        for em in range(self.em_iterations):
-            resps = [torch.exp(pol.log_responsibilities(s[k], omega[k]))
-                     for k, pol in enumerate(self.policies)]  # fmt: skip
+
+        def solve(resps, kappa):
             n_opt = max(rp.shape[1] for rp in resps)
             resp = torch.stack([_pad(rp, n_opt) for rp in resps])
-            if em == 0 and self.entropy_fraction is not None:
-                kappa = self.entropy_fraction * torch.stack(
-                    [responsibility_entropy(rp) for rp in resps]
-                )
-            result, dropped = relaxing_entropy_bound(
-                lambda kap, resp=resp: solve_sequential_hireps(
-                    r, phi, r_final, resp, self.epsilon, kap, next_features=phi_next,
-                    ridge=self.dual_ridge,
-                ),
-                kappa,
+            return solve_sequential_hireps(
+                r, phi, r_final, resp, self.epsilon, kappa, next_features=phi_next,
+                ridge=self.dual_ridge,
             )  # fmt: skip
-            relaxed |= dropped
-            for k, pol in enumerate(self.policies):
-                pol.fit(s[k], omega[k], result.weights[k][:, : resps[k].shape[1]])
-            iterations += result.iterations
-            converged &= result.converged
-        self.iteration += 1
-        returns = batch[2].sum(0) + batch[4]
+
+        def weights(result, resps):
+            return [result.weights[k][:, : rp.shape[1]] for k, rp in enumerate(resps)]
+
+        em = em_update(list(self.policy), list(s), list(omega), solve, weights,
+                       self.entropy_fraction, self.em_iterations)  # fmt: skip
         return {
-            "kl": float(result.kl.max()),
-            "eta": float(result.eta.mean()),
-            "xi": float(result.xi.mean()),
-            "responsibility_entropy": float(result.entropy.mean()),
-            "active_options": float(sum(p.num_options for p in self.policies)),
-            "mean_return": float(returns.mean()),
-            "converged": float(converged),
-            "entropy_bound_relaxed": float(relaxed),
-            "iterations": float(iterations),
-            "samples": float(r.shape[1]),
+            "kl": float(em.result.kl.max()),
+            "eta": float(em.result.eta.mean()),
+            "xi": float(em.result.xi.mean()),
+            "responsibility_entropy": float(em.result.entropy.mean()),
+            "active_options": float(sum(p.num_options for p in self.policy)),
+            "converged": float(em.converged),
+            "entropy_bound_relaxed": float(em.relaxed),
+            "iterations": float(em.iterations),
         }
 
     def _check_episodes(self, contexts, params, rewards, next_contexts, final_rewards):
-        k, ref = self.horizon, self.policies[0].gating.means
+        k, ref = self.horizon, self.policy[0].gating.means
         if not isinstance(params, torch.Tensor) or params.ndim != 3 or params.shape[0] != k \
                 or params.shape[2] != self.param_dim or params.shape[1] == 0:
             raise ValueError(f"params must have shape ({k}, n, {self.param_dim}) with n >= 1")
@@ -280,40 +297,37 @@ class SequentialHiREPS:
                 raise ValueError(f"{name} contains NaN/inf values")
         return tuple(t.to(ref) for t in (contexts, params, rewards, next_contexts, final_rewards))
 
+    def step(
+        self, task: Any, samples: int, generator: torch.Generator | None = None
+    ) -> dict[str, float]:
+        """One round on a :class:`~torchreps.envs.SequentialTask`: :meth:`run_episodes` of
+        ``samples`` episodes, then :meth:`tell`."""
+        ep = self.run_episodes(task, int(samples), generator)
+        return self.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
+                         ep["final_rewards"])  # fmt: skip
+
     def optimize(
         self,
         task: Any,
         iterations: int,
-        episodes_per_iteration: int,
+        samples_per_iteration: int | None = None,
         generator: torch.Generator | None = None,
         callback: Callable[[int, dict[str, float]], None] | None = None,
+        episodes_per_iteration: int | None = None,
     ) -> list[dict[str, float]]:
-        """``iterations`` rounds of :meth:`run_episodes` → :meth:`tell`; returns the infos."""
-        if int(iterations) < 0 or int(episodes_per_iteration) < 1:
-            raise ValueError("iterations must be >= 0 and episodes_per_iteration >= 1")
-        history = []
-        for it in range(int(iterations)):
-            ep = self.run_episodes(task, int(episodes_per_iteration), generator)
-            info = self.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
-                             ep["final_rewards"])  # fmt: skip
-            history.append(info)
-            if callback is not None:
-                callback(it, info)
-        return history
-
-    # -- persistence -----------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "policies": [p.state_dict() for p in self.policies],
-            "buffer": self.buffer.state_dict(),
-            "iteration": self.iteration,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        for pol, sd in zip(self.policies, state["policies"], strict=True):
-            pol.load_state_dict(sd)
-        self.buffer.load_state_dict(state["buffer"])
-        self.iteration = int(state["iteration"])
+        """``iterations`` rounds of :meth:`step` (``samples_per_iteration`` episodes each);
+        ``episodes_per_iteration`` is its deprecated name."""
+        if episodes_per_iteration is not None:
+            warnings.warn(
+                "optimize(episodes_per_iteration=...) is now samples_per_iteration=... (as for "
+                "every learner); the old name goes away in the next release",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            samples_per_iteration = episodes_per_iteration
+        if samples_per_iteration is None:
+            raise TypeError("optimize() needs samples_per_iteration (episodes per update)")
+        return super().optimize(task, iterations, samples_per_iteration, generator, callback)
 
 
 def _pad(x: torch.Tensor, width: int) -> torch.Tensor:
