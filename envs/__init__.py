@@ -4,13 +4,14 @@ Build a task by name with :func:`make`; :func:`registered` lists the names.
 """
 
 from .analytic import ContextualRosenbrock, LinearQuadratic
-from .base import ContextualTask, SequentialTask
+from .base import ContextualTask, MujocoTask, SequentialTask
 from .hockey import HockeyTargetShooting
 from .multimodal import Bimodal
 from .registry import make, register, registered
 from .sequential_hockey import SequentialHockey
-from .sequential_toy import OpenLoopTask, SequentialPush
+from .sequential_toy import SequentialPush
 from .tetherball import Tetherball
+from .wrappers import GymWrapper, OpenLoopTask
 
 register("linear-quadratic", LinearQuadratic)
 register("rosenbrock", ContextualRosenbrock)
@@ -24,8 +25,10 @@ __all__ = [
     "Bimodal",
     "ContextualRosenbrock",
     "ContextualTask",
+    "GymWrapper",
     "HockeyTargetShooting",
     "LinearQuadratic",
+    "MujocoTask",
     "OpenLoopTask",
     "SequentialHockey",
     "SequentialPush",

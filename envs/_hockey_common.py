@@ -35,8 +35,8 @@ import mujoco
 import numpy as np
 import torch
 
-from ._physics import add_contact_pair, minimum_jerk_hit, restitution_solref, solve_ik
-from .arm import N_DOFS, VELOCITY_LIMITS, arm_spec
+from .sim.arm import N_DOFS, VELOCITY_LIMITS, arm_spec
+from .sim.physics import add_contact_pair, minimum_jerk_hit, restitution_solref, solve_ik
 
 __all__ = [
     "GRAVITY",

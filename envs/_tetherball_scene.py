@@ -10,8 +10,8 @@ import math
 import mujoco
 import numpy as np
 
-from . import _physics as ph
-from .arm import arm_spec
+from .sim import physics as ph
+from .sim.arm import arm_spec
 
 __all__ = [
     "BALL_MASS",

@@ -16,7 +16,9 @@ import torch
 
 from torchreps.models import ReturnModel
 
-__all__ = ["ContextualTask", "SequentialTask", "check_batch"]
+from .sim.base import MujocoTask
+
+__all__ = ["ContextualTask", "MujocoTask", "SequentialTask", "check_batch"]
 
 
 def check_batch(task: ContextualTask, contexts: torch.Tensor, params: torch.Tensor) -> None:

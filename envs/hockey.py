@@ -42,9 +42,9 @@ from torchreps.primitives import DMP, ParamLayout
 
 from . import _hockey_common as hc
 from ._hockey_common import hit_demonstration
-from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
-from .base import ContextualTask, check_batch
-from .execution import Execution, Executor
+from .base import ContextualTask, MujocoTask, check_batch
+from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .sim.execution import Execution, Executor
 
 __all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
 
@@ -224,7 +224,7 @@ def check_inputs(
     return contexts, params
 
 
-class HockeyTargetShooting(ContextualTask):
+class HockeyTargetShooting(ContextualTask, MujocoTask):
     """Contextual hockey target shooting: 3 context and 15 parameter dimensions (module doc).
 
     Args:

@@ -52,8 +52,8 @@ import torch
 from torchreps.models import GPForwardModel, ReturnModel
 
 from . import _hockey_common as hc
-from .arm import TOOL_SITE, Kinematics
 from .hockey import HockeyTargetShooting
+from .sim.arm import TOOL_SITE, Kinematics
 
 __all__ = ["HockeyForwardModels"]
 

@@ -43,9 +43,9 @@ import torch
 from torchreps.primitives import ParamLayout
 
 from . import _hockey_common as hc
-from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
-from .base import ContextualTask, SequentialTask
+from .base import ContextualTask, MujocoTask, SequentialTask
 from .hockey import CTRL_START, HockeyShooter, hit_demonstration
+from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
 
 __all__ = ["ZONES", "EpisodicSequentialHockey", "SequentialHockey", "zone_reward"]
 
@@ -62,7 +62,7 @@ def zone_reward(target_xy: torch.Tensor) -> torch.Tensor:
     return torch.where(torch.isfinite(dist), reward, torch.zeros_like(dist))
 
 
-class SequentialHockey(SequentialTask):
+class SequentialHockey(SequentialTask, MujocoTask):
     """Three-shot hockey with the :class:`SequentialTask` protocol (reset, step, final_reward).
 
     Args:
@@ -258,6 +258,10 @@ class SequentialHockey(SequentialTask):
                 f"({n}, {self.horizon * self.param_dim}), got {tuple(params.shape)}"
             )
         return params.detach().to("cpu", torch.float64)
+
+    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Whole episodes at once (:meth:`run_episodes`), the :class:`MujocoTask` contract."""
+        return self.run_episodes(contexts, params)
 
     def run_episodes(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
         """Run whole episodes with one parameter vector per shot.

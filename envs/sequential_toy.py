@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .base import ContextualTask, SequentialTask
+from .base import SequentialTask
 
-__all__ = ["OpenLoopTask", "SequentialPush"]
+__all__ = ["SequentialPush"]
 
 
 class SequentialPush(SequentialTask):
@@ -144,39 +144,17 @@ def _interp(xs: torch.Tensor, values: torch.Tensor, at: torch.Tensor) -> torch.T
     return values[i] * (1 - t) + values[(i + 1).clamp_max(len(xs) - 1)] * t
 
 
-class OpenLoopTask(ContextualTask):
-    """A :class:`SequentialTask` as one contextual episode: ω = [ω_1, …, ω_K] chosen at s_1.
+def __getattr__(name: str):
+    if name == "OpenLoopTask":
+        import warnings
 
-    This is the episodic baseline of the sequential experiments (SPEC §6: one parameter vector
-    for all steps). :meth:`sample_contexts` starts a batch of episodes; :meth:`evaluate` must then
-    be called with those contexts and runs all K steps, returning the total reward.
+        from .wrappers import OpenLoopTask
 
-    Args:
-        task: the sequential task.
-    """
-
-    def __init__(self, task: SequentialTask) -> None:
-        self.task = task
-        self.context_dim = task.context_dim
-        self.param_dim = task.horizon * task.param_dim
-        self._contexts: torch.Tensor | None = None
-
-    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        self._contexts = self.task.reset(n, generator)
-        return self._contexts.clone()
-
-    def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        if self._contexts is None or contexts.shape != self._contexts.shape or not torch.equal(
-            contexts.to(self._contexts), self._contexts
-        ):
-            raise ValueError("contexts must be the ones returned by the last sample_contexts()")
-        n = contexts.shape[0]
-        if params.shape != (n, self.param_dim):
-            raise ValueError(f"params must have shape ({n}, {self.param_dim})")
-        total = torch.zeros(n, dtype=torch.float64)
-        per_step = params.reshape(n, self.task.horizon, self.task.param_dim)
-        for k in range(self.task.horizon):
-            rewards, _ = self.task.step(per_step[:, k])
-            total = total + rewards
-        self._contexts = None
-        return total + self.task.final_reward()
+        warnings.warn(
+            "torchreps.envs.sequential_toy.OpenLoopTask moved to torchreps.envs.wrappers "
+            "(also torchreps.envs.OpenLoopTask); the old path goes away in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return OpenLoopTask
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -45,7 +45,6 @@ import torch
 
 from torchreps.primitives import DMP, ParamLayout
 
-from . import _physics as ph
 from ._tetherball_scene import (
     BALL_RADIUS,
     PADDLE_HALF_THICKNESS,
@@ -55,9 +54,10 @@ from ._tetherball_scene import (
     build_tetherball_model,
     tether_quat,
 )
-from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
-from .base import ContextualTask
-from .execution import Execution, Executor
+from .base import ContextualTask, MujocoTask
+from .sim import physics as ph
+from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .sim.execution import Execution, Executor
 
 __all__ = ["POLE_XY", "STRING_LENGTH", "Tetherball", "build_tetherball_model", "mirror_params"]
 
@@ -73,7 +73,7 @@ def mirror_params(params: torch.Tensor) -> torch.Tensor:
     return params * sign.to(params)
 
 
-class Tetherball(ContextualTask):
+class Tetherball(ContextualTask, MujocoTask):
     """Robot tetherball: no context, 29 parameters, two solutions (module docstring).
 
     Args:

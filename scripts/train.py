@@ -13,14 +13,17 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import tyro
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-import torchreps
-from torchreps import envs
+from torchreps import envs, learners
+from torchreps.envs.wrappers import OpenLoopTask
 from torchreps.training import train
+
+Algo = Literal[tuple(learners.registered())]  # the learner registry's names
 
 
 @dataclass
@@ -29,11 +32,12 @@ class Args:
     """task name (see torchreps.envs.registered())"""
     task_config: str = "{}"
     """task keyword arguments as JSON, e.g. '{"duration": 2.0}'"""
-    algo: str = "creps"
-    """learner: creps (contextual REPS), reps (episodic REPS), cmaes (CMA-ES; reps and cmaes
-    ignore the context), crkr (cost-regularised kernel regression), gpdirect (contextual REPS on
-    a GP of the return) or gpreps (GPREPS with the hockey forward models; task hockey). The two
-    model-based ones run --initial-samples real episodes first, then --samples per update"""
+    algo: Algo = "creps"
+    """learner (torchreps.learners.registered()): creps, reps, hireps, sequential-hireps (for
+    sequential tasks), gpreps (the task's learned forward models, e.g. hockey), gpdirect, crkr,
+    cmaes. reps and cmaes ignore the context; on a sequential task the others run open loop (one
+    ω for all steps). gpreps and gpdirect run --initial-samples real episodes first, then
+    --samples per update"""
     iterations: int = 30
     """number of policy updates"""
     samples: int = 50
@@ -58,9 +62,30 @@ class Args:
     """torch device of the learner"""
 
 
-def common_model_based(common: dict) -> dict:
-    """The REPS settings that GPREPS shares (it keeps all real data: no ``history``)."""
-    return {k: v for k, v in common.items() if k != "history"}
+#: The settings of :class:`Args` each learner takes (as its constructor arguments).
+SETTINGS: dict[str, tuple[str, ...]] = {
+    "creps": ("epsilon", "features", "history"),
+    "reps": ("epsilon", "history"),
+    "hireps": ("epsilon", "features", "history", "seed"),
+    "sequential-hireps": ("epsilon", "history", "seed"),
+    "gpreps": ("epsilon", "features", "initial_samples", "artificial_samples", "seed"),
+    "gpdirect": ("epsilon", "features", "initial_samples", "artificial_samples", "seed"),
+    "crkr": ("history",),
+    "cmaes": ("seed",),
+}
+#: Learners whose initial exploration is a per-coordinate standard deviation (the task's
+#: exploration_std() scaled by --init-std); the option learners spread random options instead.
+SCALED_STD = ("creps", "reps", "gpreps", "gpdirect", "crkr", "cmaes")
+
+
+def learner_config(args: Args, task: Any) -> dict[str, Any]:
+    """The constructor arguments of ``args.algo`` from the command line."""
+    config = {key: getattr(args, key) for key in SETTINGS[args.algo]}
+    if args.algo in SCALED_STD:
+        config["init_std"] = args.init_std * task.exploration_std()
+    if args.algo == "cmaes":
+        config["popsize"] = args.samples
+    return config | {"device": args.device}
 
 
 def main(args: Args) -> None:
@@ -74,46 +99,9 @@ def main(args: Args) -> None:
     table = "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items())
     writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
 
-    init_mean = task.initial_params()
-    common = {
-        "epsilon": args.epsilon,
-        "history": args.history,
-        "init_mean": init_mean,
-        "init_std": args.init_std * task.exploration_std(),
-        "device": args.device,
-    }
-    if args.algo == "creps":
-        learner = torchreps.ContextualREPS(
-            task.context_dim, task.param_dim, features=args.features, **common
-        )
-    elif args.algo == "reps":
-        learner = torchreps.REPS(task.param_dim, **common)
-    elif args.algo == "cmaes":  # ε and history are REPS settings
-        learner = torchreps.CMAES(
-            task.param_dim, init_mean=init_mean, init_std=common["init_std"],
-            popsize=args.samples, bounds=task.param_bounds, seed=args.seed, device=args.device,
-        )  # fmt: skip
-    elif args.algo == "crkr":  # keeps the samples of the last `history` iterations
-        learner = torchreps.CrKR(
-            task.context_dim, task.param_dim, init_mean=init_mean,
-            init_std=common["init_std"], history=args.history, device=args.device,
-        )  # fmt: skip
-    elif args.algo in ("gpdirect", "gpreps"):
-        if args.algo == "gpdirect":
-            model = torchreps.models.GPDirect()
-        else:
-            from torchreps.envs.hockey_models import HockeyForwardModels
-
-            model = HockeyForwardModels(task)
-        learner = torchreps.GPREPS(
-            task.context_dim, task.param_dim, model, features=args.features,
-            artificial_samples=args.artificial_samples, initial_samples=args.initial_samples,
-            seed=args.seed, **common_model_based(common),
-        )  # fmt: skip
-    else:
-        raise ValueError(
-            f"unknown algo {args.algo!r}; valid: creps, reps, cmaes, crkr, gpdirect, gpreps"
-        )
+    if hasattr(task, "horizon") and args.algo != "sequential-hireps":
+        task = OpenLoopTask(task)  # one ω for all steps, chosen at the first context
+    learner = learners.make(args.algo, task, **learner_config(args, task))
 
     bar = tqdm(total=args.iterations, desc=f"{args.algo} on {args.task}", unit="it")
 

@@ -169,7 +169,7 @@ def test_episodic_view_matches_the_sequential_episode(task):
 
 
 def test_gym_wrapper_pays_the_zone_at_the_last_shot(task):
-    from torchreps.envs.gym import GymWrapper
+    from torchreps.envs.wrappers import GymWrapper
 
     env = GymWrapper(task)
     obs, _ = env.reset(options={"context": START})

@@ -165,7 +165,7 @@ def test_unknown_name_lists_valid_names():
 
 @pytest.mark.parametrize("name", NAMES)
 def test_gym_wrapper_runs_one_episode(name):
-    from torchreps.envs.gym import GymWrapper
+    from torchreps.envs.wrappers import GymWrapper
 
     env = GymWrapper(make(name), seed=3)
     obs, info = env.reset()
@@ -186,7 +186,7 @@ def test_gym_wrapper_runs_one_episode(name):
 
 
 def test_render_image_strip(tmp_path):
-    from torchreps.envs.render import render
+    from torchreps.envs.sim.render import render
 
     task = make("tetherball")
     try:

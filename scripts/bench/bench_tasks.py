@@ -5,7 +5,7 @@ limit checks → batched execution → rewards) and, in the same run, the very s
 states and controls are simulated by a bare ``mujoco.rollout`` call with the same number of
 threads. Goal: task ≥ 0.8 × raw. Prints a table, then one JSON line ``{"bench": "tasks", ...}``.
 
-    python scripts/bench_tasks.py --batch 64 --threads 2 --repeats 3
+    python scripts/bench/bench_tasks.py --batch 64 --threads 2 --repeats 3
 """
 
 from __future__ import annotations

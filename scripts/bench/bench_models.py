@@ -5,8 +5,8 @@ each N, then M × L trajectories of T steps sampled in one batched call per step
 loop over single trajectories on the same model, in the same run. The last line printed is one
 JSON object with every figure: ``{"bench": "models", ...}``.
 
-    python scripts/bench_models.py                 # defaults of the issue
-    python scripts/bench_models.py --device cuda   # on a GPU
+    python scripts/bench/bench_models.py                 # defaults of the issue
+    python scripts/bench/bench_models.py --device cuda   # on a GPU
 """
 
 from __future__ import annotations

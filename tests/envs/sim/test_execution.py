@@ -1,4 +1,4 @@
-"""Tests of torchreps.envs.execution: batched mujoco.rollout execution of arm trajectories."""
+"""Tests of torchreps.envs.sim.execution: batched mujoco.rollout execution of arm trajectories."""
 
 import mujoco
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 import torch
 from torch.testing import assert_close
 
-from torchreps.envs.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
-from torchreps.envs.execution import Executor
+from torchreps.envs.sim.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
+from torchreps.envs.sim.execution import Executor
 from torchreps.primitives import DMP
 from torchreps.warnings import NumericalWarning
 

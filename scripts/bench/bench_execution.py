@@ -17,7 +17,7 @@ stick + table + two free pucks, i.e. with contacts). Plus the DMP alone (B = 102
 D = 7) and forward kinematics of 100k configurations.
 Prints a table and, last, one JSON line ``{"bench": "execution", ...}``.
 
-Run: ``python scripts/bench_execution.py`` (``--help`` for the options).
+Run: ``python scripts/bench/bench_execution.py`` (``--help`` for the options).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ import torch
 import tyro
 from mujoco import rollout as mj_rollout
 
-from torchreps.envs.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
-from torchreps.envs.execution import Executor
+from torchreps.envs.sim.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
+from torchreps.envs.sim.execution import Executor
 from torchreps.primitives import DMP, ParamLayout
 
 

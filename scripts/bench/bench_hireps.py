@@ -7,8 +7,8 @@ sequential dual with K = 3 the median time per solve of both and the constraints
 (|KL − ε|/ε, entropy against κ, feature mismatch). The last line printed is one JSON object with
 every figure: ``{"bench": "hireps", ...}``.
 
-    python scripts/bench_hireps.py
-    python scripts/bench_hireps.py --n 100000 --repeats 1
+    python scripts/bench/bench_hireps.py
+    python scripts/bench/bench_hireps.py --n 100000 --repeats 1
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Tests of torchreps.envs.arm: the model file, its limits and pytorch-kinematics FK."""
+"""Tests of torchreps.envs.sim.arm: the model file, its limits and pytorch-kinematics FK."""
 
 import math
 
@@ -9,8 +9,8 @@ import pytorch_kinematics.mjcf as pk_mjcf
 import torch
 from torch.testing import assert_close
 
-from torchreps.envs import _pk_compat
-from torchreps.envs.arm import (
+from torchreps.envs.sim import _pk_compat
+from torchreps.envs.sim.arm import (
     JOINT_NAMES,
     MODEL_PATH,
     POSITION_LIMITS,

@@ -8,9 +8,9 @@ numpy dual with its analytic gradient, returns divided by their spread, L-BFGS-B
 Prints wall times (best of ``--repeats`` calls, or of as many as fit in one second), their
 ratio and the achieved |KL − ε|/ε of both, then one JSON line.
 
-    python scripts/bench_duals.py            # full grid
-    python scripts/bench_duals.py --quick    # N ≤ 1e5
-    python scripts/bench_duals.py --no-hireps  # only the contextual REPS dual
+    python scripts/bench/bench_duals.py            # full grid
+    python scripts/bench/bench_duals.py --quick    # N ≤ 1e5
+    python scripts/bench/bench_duals.py --no-hireps  # only the contextual REPS dual
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ class Args:
     quick: bool = False
     """skip N = 1e6"""
     hireps: bool = True
-    """also run scripts/bench_hireps.py (HiREPS N = 1e4, O ∈ {1, 15}; sequential K = 3)"""
+    """also run scripts/bench/bench_hireps.py (HiREPS N = 1e4, O ∈ {1, 15}; sequential K = 3)"""
     scipy_budget: float = 120.0
     """wall-time budget of one scipy solve (s); a capped solve reports the KL it reached"""
     seed: int = 0
@@ -152,7 +152,7 @@ def main(args: Args) -> None:
                 figures[f"kl_relerr_{key}"] = float(f"{err_ours:.3e}")
                 figures[f"scipy_kl_relerr_{key}"] = float(f"{err_scipy:.3e}")
     if args.hireps:
-        import bench_hireps  # the sibling script (scripts/ is on sys.path when run as a script)
+        import bench_hireps  # the sibling script (its folder is on sys.path when run as a script)
 
         print()
         threads = torch.get_num_threads()
