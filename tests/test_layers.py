@@ -74,7 +74,7 @@ def test_simulation_layer_never_imports_tasks():
     envs_modules = set(_modules("torchreps.envs")) - set(
         m for m in _modules("torchreps.envs") if m.startswith("torchreps.envs.sim")
     )
-    forbidden = tuple(sorted(envs_modules - {"torchreps.envs"})) + ("torchreps.learners",)
+    forbidden = (*sorted(envs_modules - {"torchreps.envs"}), "torchreps.learners")
     bad = []
     for module, path in _modules("torchreps.envs").items():
         if not module.startswith("torchreps.envs.sim"):
