@@ -89,7 +89,7 @@ def test_a_bad_batch_leaves_the_learner_as_it_was(name):
     for what, bad in _bad_batches(s, omega, r).items():
         if name in ("reps", "cmaes") and what == "contexts":
             continue  # context-blind learners ignore the contexts
-        with pytest.raises(ValueError, match="params|returns|contexts"):
+        with pytest.raises(ValueError, match=r"params|returns|contexts"):
             learner.tell(*bad)
         assert _equal(learner.state_dict(), before), f"{name}: state changed by a bad {what}"
     learner.tell(s, omega, r)  # the valid batch is still accepted

@@ -3,8 +3,8 @@
 Episodic and contextual REPS (:func:`solve_reps`, :func:`solve_creps`) take value, gradient and
 Hessian in closed form from two passes over the samples; ``derivatives="autograd"`` takes value
 and gradient from ``torch.autograd`` instead (the reference the closed forms are tested
-against). The HiREPS and time-indexed HiREPS duals take value and gradient from ``torch.func`` autograd
-and a closed-form Hessian (checked against ``torch.func.hessian``).
+against). The HiREPS and time-indexed HiREPS duals take value and gradient from
+``torch.func`` autograd and a closed-form Hessian (checked against ``torch.func.hessian``).
 """
 
 from .hireps import hireps_dual, responsibility_entropy, solve_hireps
