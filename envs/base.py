@@ -90,6 +90,11 @@ class ContextualTask(ABC):
         """The best achievable return per context (`n`), where the task knows it."""
         return None
 
+    def metrics(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, float]:
+        """Summary figures of the episodes (for evaluation logs): ``return`` (the mean) and
+        whatever the task measures besides (hockey: the median miss of the desired travel)."""
+        return {"return": float(self.evaluate(contexts, params).mean())}
+
     def return_model(self, **options: Any) -> ReturnModel | None:
         """The task's learned model for model-based policy search (GPREPS), e.g. GP forward
         models of its dynamics; ``None`` if the task has none (then only a model of the return

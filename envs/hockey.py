@@ -320,6 +320,19 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
             ]
         )
 
+    def metrics(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, float]:
+        """Mean ``return``, ``median_miss`` (median |d_T − d*| over the simulated episodes, m),
+        ``contact_rate`` (fraction of episodes whose control puck touches the target) and
+        ``valid_rate`` (fraction within the joint limits)."""
+        info = self.rollout(contexts, params)
+        miss = (info["travel"] - contexts[:, 2].to(info["travel"])).abs()
+        return {
+            "return": float(info["return"].mean()),
+            "median_miss": float(miss.nanmedian()),
+            "contact_rate": float(torch.isfinite(info["contact_time"]).double().mean()),
+            "valid_rate": float(info["valid"].double().mean()),
+        }
+
     def return_model(self, **options: Any) -> ReturnModel:
         """GPREPS's forward models of this task (stick → puck, free slide, puck–puck contact):
         a :class:`~torchreps.envs.hockey_models.HockeyForwardModels` with ``options``."""

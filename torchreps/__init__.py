@@ -14,10 +14,11 @@ from .learners import (
     Learner,
     SequentialHiREPS,
 )
+from .training import load_policy
 from .warnings import ConvergenceWarning, NumericalWarning
 
 __all__ = ["REPS", "ContextualREPS", "ConvergenceWarning", "Learner", "NumericalWarning"]
-__all__ += ["CMAES", "GPREPS", "CrKR", "GPDirect", "HiREPS", "SequentialHiREPS"]
+__all__ += ["CMAES", "GPREPS", "CrKR", "GPDirect", "HiREPS", "SequentialHiREPS", "load_policy"]
 __version__ = "0.1.0"
 
 

@@ -18,7 +18,9 @@ import torch
 
 from .learners.base import Learner
 
-__all__ = ["load_checkpoint", "save_checkpoint", "train"]
+__all__ = ["load_checkpoint", "load_policy", "save_checkpoint", "save_policy", "train"]
+
+POLICY_FORMAT = "torchreps.policy/1"
 
 LogFn = Callable[[str, float, int], Any]
 
@@ -34,6 +36,7 @@ TAGS = {
     "active_options": "options/active",
     "responsibility_entropy": "options/responsibility_entropy",
     "xi": "options/xi",
+    "episodes": "charts/episodes",
 }
 
 
@@ -57,6 +60,31 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return torch.load(Path(path), map_location="cpu", weights_only=False)
 
 
+def save_policy(path: str | Path, policy: Any, metadata: dict[str, Any] | None = None) -> None:
+    """Save ``policy`` (the object itself) atomically, loadable by :func:`load_policy`."""
+    save_checkpoint(path, {"format": POLICY_FORMAT, "policy": policy,
+                           "metadata": dict(metadata or {})})  # fmt: skip
+
+
+def load_policy(path: str | Path, device: torch.device | str | None = None) -> Any:
+    """The policy saved by a training run (``RUN/policy.pt``), moved to ``device``.
+
+    Returns the policy object (a :class:`~torchreps.policies.LinearGaussianPolicy`, a
+    :class:`~torchreps.policies.HierarchicalPolicy`, a CrKR policy, or the per-step sequence of
+    time-indexed HiREPS) with ``sample``/``mean`` as in training; no learner is needed. The
+    file is a pickle: load only files you trust.
+    """
+    state = load_checkpoint(path)
+    if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
+        raise ValueError(f"path: {path} is not a torchreps policy file")
+    policy = state["policy"]
+    if device is not None:
+        for part in getattr(policy, "steps", [policy]):
+            if isinstance(part, torch.nn.Module):
+                part.to(device)
+    return policy
+
+
 def train(
     learner: Learner,
     task: Any,
@@ -67,6 +95,7 @@ def train(
     checkpoint_every: int = 1,
     log: LogFn | None = None,
     progress: Callable[[int, dict[str, float]], Any] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> list[dict[str, float]]:
     """Train ``learner`` on a contextual ``task`` for ``iterations`` updates in total.
 
@@ -82,10 +111,14 @@ def train(
         checkpoint_path: where to save/resume (``None``: no checkpoints).
         checkpoint_every: save every this many updates (and after the last).
         log: ``log(tag, value, step)`` for scalars; ``step`` is the number of episodes so far.
-        progress: called as ``progress(iteration, info)`` after each update.
+        progress: called as ``progress(iteration, info)`` after each update (and its
+            checkpoint).
+        stop: polled after each update and its checkpoint; ``True`` ends the run there (e.g. a
+            Ctrl-C handler's flag), to be resumed later from the checkpoint.
 
     Returns:
-        The info dicts of the updates run in this call.
+        The info dicts of the updates run in this call; each also holds ``episodes``, the real
+        episodes of the run so far.
     """
     if int(iterations) < 0 or int(samples_per_iteration) < 1 or int(checkpoint_every) < 1:
         raise ValueError(
@@ -103,14 +136,15 @@ def train(
         n = learner.batch_size(int(samples_per_iteration))
         info = learner.step(task, int(samples_per_iteration), generator)
         episodes += n
+        info = info | {"episodes": float(episodes)}
         history.append(info)
         if log is not None:
             for key, value in info.items():
                 log(TAGS.get(key, f"info/{key}"), float(value), episodes)
-        if progress is not None:
-            progress(it, info)
         last = it + 1 == int(iterations)
-        if checkpoint_path is not None and ((it + 1) % int(checkpoint_every) == 0 or last):
+        stopping = stop is not None and bool(stop())
+        due = (it + 1) % int(checkpoint_every) == 0 or last or stopping
+        if checkpoint_path is not None and due:
             save_checkpoint(
                 checkpoint_path,
                 {
@@ -120,4 +154,8 @@ def train(
                     "episodes": episodes,
                 },
             )
+        if progress is not None:
+            progress(it, info)
+        if stopping:
+            break
     return history

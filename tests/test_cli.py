@@ -1,0 +1,156 @@
+"""``torchreps-train`` (torchreps.cli) end to end, in-process and as scripts."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import torchreps
+from torchreps import cli
+from torchreps.training import load_checkpoint, train
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST = ["--iterations", "3", "--samples", "12", "--eval-every", "2", "--eval-contexts", "8"]
+
+
+def _run(argv, capsys=None):
+    code = cli.main([str(a) for a in argv])
+    out = capsys.readouterr() if capsys is not None else None
+    return code, out
+
+
+def test_a_run_is_self_describing(tmp_path, capsys):
+    run = tmp_path / "run"
+    code, out = _run([*FAST, "--run-dir", run], capsys)
+    assert code == 0, out.err
+    for name in ("config.json", "checkpoint.pt", "policy.pt", "curve.png", "curve.json"):
+        assert (run / name).is_file(), name
+    config = json.loads((run / "config.json").read_text())
+    assert config["algo"] == "creps" and config["samples"] == 12 and config["iterations"] == 3
+    assert "done: 3 updates, 36 real episodes" in out.out and str(run / "policy.pt") in out.out
+    curve = json.loads((run / "curve.json").read_text())
+    assert curve["episodes"] == [12, 24, 36] and len(curve["eval_return"]) == 2  # at 2 and 3
+
+
+def test_resume_uses_the_saved_settings_refuses_contradictions_and_extends(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert _run([*FAST, "--epsilon", "0.3", "--run-dir", run], capsys)[0] == 0
+    code, out = _run(["--resume", run], capsys)
+    assert code == 2 and "the run is complete (3 updates)" in out.err
+    code, out = _run(["--resume", run, "--iterations", "5", "--epsilon", "0.5"], capsys)
+    assert code == 2 and out.err.count("\n") == 1 and "--epsilon (run: 0.3)" in out.err
+    code, out = _run(["--resume", run, "--iterations", "5", "--epsilon", "0.3"], capsys)
+    assert code == 0, out.err
+    assert load_checkpoint(run / "checkpoint.pt")["iteration"] == 5
+    assert json.loads((run / "config.json").read_text())["epsilon"] == 0.3
+    # the resumed run equals an uninterrupted one with the same settings
+    whole = tmp_path / "whole"
+    assert _run([*FAST, "--iterations", "5", "--epsilon", "0.3", "--run-dir", whole])[0] == 0
+    a = load_checkpoint(run / "checkpoint.pt")["learner"]["policy"]
+    b = load_checkpoint(whole / "checkpoint.pt")["learner"]["policy"]
+    for key in a:
+        torch.testing.assert_close(a[key], b[key])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--task", "nope"], "unknown task name 'nope'; valid names"),
+        (["--task-config", "{bad"], "--task-config is not valid JSON"),
+        (["--task-config", "[1]"], "--task-config must be a JSON object"),
+        (["--task-config", '{"nope": 1}'], "does not fit task"),
+        (["--device", "cuda:7"], "CUDA is not available"),
+        (["--resume", "no/such/run"], "no run there"),
+        (["--samples", "2"], "needs at least 5 samples"),
+        (["--algo", "cmaes", "--samples", "2"], "popsize must be >= 3"),
+        (["--algo", "gpreps"], "has none (pass model=..., or use 'gpdirect')"),
+        (["--algo", "sequential-hireps"], "needs a sequential task"),
+    ],
+)
+def test_user_errors_are_one_line_and_leave_nothing_behind(tmp_path, capsys, argv, message):
+    if "cuda" in argv[-1] and torch.cuda.device_count() > 7:
+        pytest.skip("this machine has the device")
+    run = tmp_path / "run"
+    code, out = _run([*FAST, *argv, *([] if "--resume" in argv else ["--run-dir", run])], capsys)
+    assert code == 2
+    assert out.err.startswith("error: ") and out.err.count("\n") == 1 and message in out.err
+    assert "Traceback" not in out.err
+    assert not run.exists()
+
+
+def test_an_existing_run_is_not_overwritten_and_a_damaged_checkpoint_is_reported(
+    tmp_path, capsys
+):
+    run = tmp_path / "run"
+    assert _run([*FAST, "--run-dir", run], capsys)[0] == 0
+    code, out = _run([*FAST, "--run-dir", run], capsys)
+    assert code == 2 and f"continue it with --resume {run}" in out.err
+    (run / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    code, out = _run(["--resume", run, "--iterations", "4"], capsys)
+    assert code == 2 and "checkpoint.pt cannot be read" in out.err
+
+
+@pytest.mark.parametrize("algo", ["sequential-hireps", "reps"])
+def test_sequential_tasks_run_per_step_or_open_loop(tmp_path, capsys, algo):
+    run = tmp_path / "run"
+    argv = ["--task", "sequential-toy", "--algo", algo, "--hireps.num-options", "2", *FAST]
+    code, out = _run([*argv, "--samples", "20", "--run-dir", run], capsys)
+    assert code == 0, out.err
+    policy = torchreps.load_policy(run / "policy.pt")
+    metrics = cli.evaluate(
+        cli.OpenLoopTask(torchreps.envs.make("sequential-toy")) if algo == "reps"
+        else torchreps.envs.make("sequential-toy"),
+        policy, 8, 0,
+    )  # fmt: skip
+    assert set(metrics) >= {"return"}
+
+
+def test_saved_policy_round_trip_and_evaluate_script(tmp_path):
+    run = tmp_path / "run"
+    assert _run([*FAST, "--algo", "hireps", "--hireps.num-options", "3", "--run-dir", run])[0] == 0
+    policy = torchreps.load_policy(run / "policy.pt")
+    state = load_checkpoint(run / "checkpoint.pt")["learner"]["policy"]
+    assert policy.num_options >= 1
+    for key, value in policy.state_dict().items():
+        torch.testing.assert_close(value, state[key])
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run), "--contexts", "8"],
+        check=True, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["algo"] == "hireps" and "return" in summary
+    with pytest.raises(ValueError, match="not a torchreps policy file"):
+        torchreps.load_policy(run / "checkpoint.pt")
+
+
+def test_stop_request_ends_after_the_update_with_a_checkpoint(tmp_path):
+    task = torchreps.envs.make("linear-quadratic")
+    learner = torchreps.ContextualREPS(2, 3)
+    calls = []
+
+    def stop() -> bool:
+        calls.append(1)
+        return len(calls) >= 2
+
+    history = train(learner, task, 10, 20, checkpoint_path=tmp_path / "c.pt",
+                    checkpoint_every=5, stop=stop)  # fmt: skip
+    assert len(history) == 2 and history[-1]["episodes"] == 40
+    assert load_checkpoint(tmp_path / "c.pt")["iteration"] == 2  # saved although not due
+    flag = cli._StopFlag()
+    flag._handle(2, None)
+    assert flag()
+    with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C stops at once
+        flag._handle(2, None)
+
+
+def test_console_script_and_script_are_the_same_program():
+    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), "--help"],
+                          check=True, capture_output=True, text=True, timeout=120)  # fmt: skip
+    for name in torchreps.learners.registered():
+        assert name in done.stdout
+    assert "--hireps.num-options" in done.stdout and "--resume" in done.stdout
