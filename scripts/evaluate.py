@@ -49,7 +49,7 @@ def main(args: Args) -> int:
     policy = torchreps.load_policy(run / "policy.pt", device=args.device)
     metrics = cli.evaluate(task, policy, args.contexts, args.seed)
     if args.render is not None:
-        why_not = cli._video(Path(args.render), task, policy, args.seed)
+        _, why_not = cli._video(Path(args.render), task, policy, args.seed)
         metrics["rendered"] = why_not is None
         if why_not is not None:
             print(f"no rendering: {why_not}", file=sys.stderr)

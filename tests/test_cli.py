@@ -154,3 +154,14 @@ def test_console_script_and_script_are_the_same_program():
     for name in torchreps.learners.registered():
         assert name in done.stdout
     assert "--hireps.num-options" in done.stdout and "--resume" in done.stdout
+
+
+def test_mujoco_run_writes_a_video_of_the_greedy_policy(tmp_path, capsys):
+    run = tmp_path / "run"
+    argv = ["--task", "hockey", "--iterations", "1", "--samples", "10", "--eval-contexts", "4"]
+    code, out = _run([*argv, "--run-dir", run], capsys)
+    assert code == 0, out.err
+    if "no video: offscreen rendering unavailable" in out.out:
+        pytest.skip("no offscreen OpenGL context on this machine (e.g. Debian's libegl1)")
+    assert (run / "episode.gif").stat().st_size > 1000
+    assert "median_miss" in out.out and f"video: {run / 'episode.gif'}" in out.out

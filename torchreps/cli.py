@@ -389,22 +389,35 @@ def _plot(path: Path, curve: dict[str, list[float]], title: str) -> None:
     plt.close(fig)
 
 
-def _video(path: Path, task: Any, policy: Any, seed: int) -> str | None:
-    """Render the greedy policy on two held-out contexts; the reason if that is impossible."""
+def _video(path: Path, task: Any, policy: Any, seed: int) -> tuple[Any, str | None]:
+    """Render the greedy policy on two held-out contexts into ``path``; returns the frames
+    (`2 x F x H x W x 3`) and ``None``, or ``None`` and the reason rendering is impossible."""
     from .envs.sim.base import MujocoTask
     from .envs.sim.render import render
 
     base = task.task if isinstance(task, OpenLoopTask) else task
-    if not isinstance(base, MujocoTask) or is_sequential(base):
-        return "the task is not a single-episode MuJoCo task"
+    if not isinstance(base, MujocoTask):
+        return None, "the task is not simulated in MuJoCo"
     g = torch.Generator().manual_seed(seed)
-    s = task.sample_contexts(2, generator=g)
-    omega = greedy(policy, s.to(_reference(policy))).to("cpu")
+    if is_sequential(task):  # closed loop: each step's parameters from where the target is now
+        s0 = task.reset(2, g)
+        s, steps = s0, []
+        for k in range(task.horizon):
+            steps.append(greedy(policy, s, k).to("cpu"))
+            _, s = task.step(steps[-1])
+        contexts, omega = s0, torch.stack(steps, dim=1)
+    else:
+        contexts = task.sample_contexts(2, generator=g)
+        omega = greedy(policy, contexts.to(_reference(policy))).to("cpu")
+        if is_sequential(base):  # open loop: one vector holds every step's parameters
+            omega = omega.reshape(2, base.horizon, base.param_dim)
     try:
-        render(base, s, omega, path, width=240, height=180)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # GLFW's complaints when no display is there
+            frames = render(base, contexts, omega, path, width=240, height=180)
     except Exception as err:  # no offscreen OpenGL context on this machine
-        return f"offscreen rendering unavailable ({type(err).__name__}: {err})"
-    return None
+        return None, f"offscreen rendering unavailable ({type(err).__name__}: {err})"
+    return frames, None
 
 
 def run(args: Args, argv: list[str]) -> dict[str, Any]:
@@ -532,10 +545,12 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
     summary["plot"] = str(run_dir / "curve.png")
     summary["policy"] = str(run_dir / "policy.pt")
     if args.video:
-        why_not = _video(run_dir / "episode.gif", task, learner.policy, args.seed + 10_000)
+        frames, why_not = _video(run_dir / "episode.gif", task, learner.policy, args.seed + 10_000)
         summary["video"] = str(run_dir / "episode.gif") if why_not is None else None
         if why_not is not None:
             print(f"no video: {why_not}")
+        else:  # the first episode's frames, in TensorBoard's image tab
+            writer.add_images("video/greedy_episode", frames[0], reached, dataformats="NHWC")
     writer.close()
     metrics = ", ".join(f"{k} {v:.4g}" for k, v in last_eval.items())
     print(
