@@ -499,3 +499,35 @@ def test_random_problems_near_the_greedy_limit_all_converge():
         if not res.converged or res.kl > eps * (1 + KL_TOL) or mismatch > 1e-6:
             failed.append((k, len(returns), phi.shape[1], eps, res.kl, mismatch))
     assert not failed
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e-100, 1e100, 1e200, 1e300])
+def test_weights_are_invariant_to_the_returns_scale_over_float64s_range(scale):
+    """An absolute threshold or a square of the returns would underflow or overflow here."""
+    g = torch.Generator().manual_seed(0)
+    returns = torch.randn(500, dtype=torch.float64, generator=g)
+    contexts = torch.rand(500, 2, dtype=torch.float64, generator=g)
+    phi = torch.cat([torch.ones(500, 1, dtype=torch.float64), contexts], 1)
+    for solve, args in ((solve_reps, ()), (solve_creps, (phi,))):
+        ref = solve(returns, *args, 0.5)
+        res = solve(returns * scale, *args, 0.5)
+        assert res.converged and abs(res.kl - 0.5) <= 1e-3 * 0.5
+        torch.testing.assert_close(res.weights, ref.weights, rtol=1e-9, atol=1e-12)
+        assert res.eta == pytest.approx(ref.eta * scale, rel=1e-9)
+
+
+def test_returns_spanning_float64s_whole_range_give_the_scaled_answer():
+    wide = solve_reps(torch.tensor([-1e308, 0.0, 1e308], dtype=torch.float64), 0.5)
+    unit = solve_reps(torch.tensor([-1.0, 0.0, 1.0], dtype=torch.float64), 0.5)
+    torch.testing.assert_close(wide.weights, unit.weights, rtol=1e-9, atol=1e-12)
+
+
+def test_lists_and_returns_that_require_grad_are_accepted():
+    g = torch.Generator().manual_seed(1)
+    returns = torch.randn(50, dtype=torch.float64, generator=g)
+    phi = torch.rand(50, 2, dtype=torch.float64, generator=g)
+    ref = solve_creps(returns, phi, 0.5)
+    for r, f in ((returns.tolist(), phi.tolist()), (returns.requires_grad_(), phi)):
+        res = solve_creps(r, f, 0.5)
+        torch.testing.assert_close(res.weights, ref.weights)
+        assert not res.weights.requires_grad

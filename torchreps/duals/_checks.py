@@ -14,9 +14,11 @@ __all__ = [
 ]
 
 def check_returns(returns: torch.Tensor, name: str = "returns") -> torch.Tensor:
-    """Returns as a float64 vector; rejects non-tensors, wrong rank, N = 0 and NaN/inf."""
+    """Returns as a detached float64 vector (lists and tensors that require grad are accepted;
+    the dual's solution is not differentiated through); rejects wrong rank, N = 0 and NaN/inf."""
     if not isinstance(returns, torch.Tensor):
         returns = torch.as_tensor(returns)
+    returns = returns.detach()
     if returns.ndim != 1:
         raise ValueError(f"{name} must be a 1-D tensor of shape (N,), got {tuple(returns.shape)}")
     if returns.numel() == 0:
@@ -36,9 +38,11 @@ def check_epsilon(epsilon: float, name: str = "epsilon") -> float:
 
 
 def check_features(features: torch.Tensor, n: int, name: str = "features") -> torch.Tensor:
-    """Features as a float64 `N x F` matrix with N matching the returns; rejects NaN/inf."""
+    """Features as a detached float64 `N x F` matrix with N matching the returns; rejects
+    NaN/inf."""
     if not isinstance(features, torch.Tensor):
         features = torch.as_tensor(features)
+    features = features.detach()
     if features.ndim == 1:
         features = features[:, None]
     if features.ndim != 2:
@@ -63,6 +67,7 @@ def log_sample_weights(
         return torch.full((n,), -math.log(n), dtype=torch.float64, device=device)
     if not isinstance(sample_weights, torch.Tensor):
         sample_weights = torch.as_tensor(sample_weights)
+    sample_weights = sample_weights.detach()
     if sample_weights.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {tuple(sample_weights.shape)}")
     q = sample_weights.to(device=device, dtype=torch.float64)

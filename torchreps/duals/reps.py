@@ -292,6 +292,10 @@ def _standardise(
     decisions are made on Python floats (F is small; N is not).
     """
     uniform = bool((log_q == log_q[0]).all())
+    # An exact power-of-two prescale (no rounding) brings the returns into (−1, 1), so that no
+    # later difference, square or sum of them can overflow or underflow, whatever their
+    # magnitude (1e-300 … 1e308); the scale and offset below are then divided by it.
+    returns, exponent = _prescaled(returns)
     r_max = float(returns.max())
     r = returns - r_max  # equal returns become exactly 0, whatever their offset
     sub = features if stats_index is None else features[stats_index]
@@ -335,11 +339,22 @@ def _standardise(
             out=data[:, 1 + out : 1 + out + end - begin],
         )  # fmt: skip
     sd = sd_all if len(kept) == len(keep) else sd_all[kept]
-    offset = r_max + float(r_mean)  # R = scale·r + offset
+    offset = math.ldexp(r_max + float(r_mean), exponent)  # R = scale·r + offset
+    scale = math.ldexp(scale, exponent)
     # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² = s·Σ_j ρ'_j θ'_j² with ρ' = ρ s / sd².
     problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd**2)
     keep = torch.tensor(keep, dtype=torch.bool, device=returns.device)
     return problem, _Units(scale, offset, keep, sd)
+
+
+def _prescaled(returns: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """``returns · 2^−e`` with every |·| < 1 (exact: only the exponents change), and e."""
+    _, exponent = torch.frexp(returns.abs().max())
+    e = int(exponent)
+    if e == 0:
+        return returns, 0
+    half = -e // 2  # two factors, each within float64's range even for subnormal inputs
+    return returns * 2.0**half * 2.0 ** (-e - half), e
 
 
 def _varies(lo: float, hi: float) -> bool:
@@ -470,12 +485,18 @@ def solve_creps(
         :class:`~torchreps.ConvergenceWarning`. With the bound inactive (all returns equal, or
         explained exactly by V(s)) the weights equal q, KL = 0, η = 0 and ``converged`` is true.
 
+    Inputs may be tensors of any float dtype or nested lists; they are detached (the weights are
+    not differentiated with respect to the returns). The solution is invariant to the returns'
+    scale and offset over float64's whole range (an exact power-of-two prescale first).
+
     Raises:
         ValueError: on NaN/inf returns or features, ε ≤ 0, mismatched shapes, N = 0 or an
             unknown ``derivatives``.
     """
     if derivatives not in ("fused", "autograd"):
         raise ValueError(f"derivatives must be 'fused' or 'autograd', got {derivatives!r}")
+    if not isinstance(returns, torch.Tensor):
+        returns = torch.as_tensor(returns, dtype=torch.float64)
     out_dtype = returns.dtype if returns.is_floating_point() else torch.float64
     r64 = check_returns(returns)
     epsilon = check_epsilon(epsilon)
@@ -638,7 +659,9 @@ def solve_reps(
 
     Same contract as :func:`solve_creps` without features; ``theta`` is empty.
     """
-    r = returns if isinstance(returns, torch.Tensor) else torch.as_tensor(returns)
+    r = returns
+    if not isinstance(r, torch.Tensor):
+        r = torch.as_tensor(r, dtype=torch.float64)
     features = torch.zeros(r.shape[0] if r.ndim == 1 else 0, 0, dtype=torch.float64)
     if r.ndim != 1:
         check_returns(r)  # raises the shape error
