@@ -80,6 +80,21 @@ def _bad_batches(s, omega, r):
 
 
 @pytest.mark.parametrize("name", CONTEXTUAL)
+def test_ask_checks_the_contexts(name):
+    task, learner = _setup(name)
+    s = task.sample_contexts(16, generator=torch.Generator().manual_seed(0))
+    if name in ("reps", "cmaes"):  # context-blind: a batch size or any contexts
+        assert learner.ask(16).shape == learner.ask(s).shape == (16, 3)
+        with pytest.raises(ValueError, match="contexts"):
+            learner.ask(0)
+        return
+    for bad in (s[:, :0], s[:0], torch.full_like(s, float("nan")), s[0]):
+        with pytest.raises(ValueError, match="contexts"):
+            learner.ask(bad)
+    assert learner.ask(s.tolist()).shape == (16, 3)  # lists work like tensors
+
+
+@pytest.mark.parametrize("name", CONTEXTUAL)
 def test_a_bad_batch_leaves_the_learner_as_it_was(name):
     task, learner = _setup(name)
     g = torch.Generator().manual_seed(1)

@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["Learner", "SampleBuffer", "check_episodes"]
+__all__ = ["Learner", "SampleBuffer", "check_contexts", "check_episodes"]
 
 #: ``task.rollout``'s per-episode information, passed to learners that learn models from it.
 EpisodeInfo = Mapping[str, torch.Tensor]
@@ -57,6 +57,18 @@ def check_episodes(
         if not torch.isfinite(t).all():
             raise ValueError(f"{name} contains NaN/inf; every episode needs finite values")
     return contexts.to(ref), params.to(ref), returns.to(ref)
+
+
+def check_contexts(contexts: Any, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
+    """Checks the contexts of an ``ask`` (`n x d_s`, n ≥ 1, finite; lists accepted)."""
+    contexts = _as_batch_tensor("contexts", contexts)
+    if contexts.ndim != 2 or contexts.shape[0] == 0 or contexts.shape[1] != context_dim:
+        raise ValueError(
+            f"contexts must have shape (n, {context_dim}) with n >= 1, got {tuple(contexts.shape)}"
+        )
+    if not torch.isfinite(contexts).all():
+        raise ValueError("contexts contains NaN/inf values")
+    return contexts.to(ref)
 
 
 class SampleBuffer:
@@ -133,9 +145,24 @@ class Learner(ABC):
         with more)."""
         return int(requested)
 
-    @abstractmethod
     def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Sample ω ~ π(ω | s) for `n x context_dim` contexts; returns `n x param_dim`."""
+        """Sample ω ~ π(ω | s) for `n x context_dim` contexts; returns `n x param_dim`.
+
+        Raises:
+            ValueError: if ``contexts`` does not have shape `n x context_dim` (n ≥ 1) or holds
+                NaN/inf (checked here, once for every learner).
+        """
+        return self._ask(self._check_contexts(contexts), generator)
+
+    def _ask(self, contexts: Any, generator: torch.Generator | None) -> torch.Tensor:
+        """ω ~ π(ω | s) for checked contexts; by default the policy's sample (the parameters
+        of a mixture's ``(ω, o)``)."""
+        out = self.policy.sample(contexts, generator=generator)
+        return out[0] if isinstance(out, tuple) else out
+
+    def _check_contexts(self, contexts: Any) -> torch.Tensor:
+        """``contexts`` as an `n x context_dim` tensor on the policy's device and dtype."""
+        return check_contexts(contexts, self.context_dim, self._reference())
 
     @abstractmethod
     def _update(

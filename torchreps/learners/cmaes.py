@@ -29,6 +29,7 @@ import torch
 
 from ..policies import LinearGaussianPolicy
 from .base import Learner, check_episodes
+from .reps import _batch_size
 
 __all__ = ["CMAES"]
 
@@ -136,12 +137,13 @@ class CMAES(Learner):
         """pycma's current step size σ (in the scaled coordinates; 1 at the start)."""
         return 1.0 if self.es is None else float(self.es.sigma)
 
-    def ask(
-        self, contexts: torch.Tensor | int, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
-        """λ candidates, `λ x d_ω`; ``contexts`` is a batch size or a context tensor (only its
+    def _check_contexts(self, contexts: torch.Tensor | int) -> int:
+        """A batch size, or contexts of any width (only their number counts)."""
+        return _batch_size(contexts)
+
+    def _ask(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """λ candidates, `λ x d_ω`; ``ask`` takes a batch size or a context tensor (only its
         length is used)."""
-        n = contexts if isinstance(contexts, int) else int(torch.as_tensor(contexts).shape[0])
         if self.popsize is None:
             if n < 3:
                 raise ValueError(f"CMA-ES needs at least 3 samples per update, got {n}")

@@ -76,9 +76,6 @@ class CrKR(Learner):
         self.buffer = SampleBuffer(history)
         self.iteration = 0
 
-    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.policy.sample(contexts, generator=generator)
-
     def _update(self, batch, info=None) -> dict[str, float]:
         """Refit on the kept samples. Returns ``policy_kl`` (mean KL(new ‖ old) over this
         batch's contexts), ``entropy`` (mean over them) and ``bandwidth``."""

@@ -113,9 +113,6 @@ class GPREPS(Learner):
         """``initial_samples`` real episodes before the first update, ``requested`` after."""
         return self.initial_samples if self.iteration == 0 else int(requested)
 
-    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.policy.sample(contexts, generator=generator)
-
     def tell(self, contexts, params, returns, info=None) -> dict[str, float]:
         """One GPREPS update from real episodes (``info``: ``task.rollout``'s dict, required
         when ``model.needs_info``).

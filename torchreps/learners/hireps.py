@@ -212,9 +212,6 @@ class HiREPS(OptionsLearner):
             )  # fmt: skip
         self.policy = self._check_policy(policy)
 
-    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.policy.sample(contexts, generator=generator)[0]
-
     def _update(self, batch, info=None) -> dict[str, float]:
         """One HiREPS update (EM on the sample set, :func:`em_update`).
 

@@ -97,9 +97,6 @@ class ContextualREPS(Learner):
     def device(self) -> torch.device:
         return self.policy.a.device
 
-    def ask(self, contexts: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.policy.sample(contexts, generator=generator)
-
     def _update(self, batch, info=None) -> dict[str, float]:
         """One REPS update on the sample set. Returns ``kl`` (achieved dual KL), ``eta``,
         ``entropy`` (of the new policy), ``policy_kl`` (mean KL(new ‖ old) over the sample
@@ -140,13 +137,24 @@ class REPS(ContextualREPS):
             device=device,
         )
 
-    def ask(
-        self, contexts: torch.Tensor | int, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
-        n = contexts if isinstance(contexts, int) else int(torch.as_tensor(contexts).shape[0])
-        return self.policy.sample(n, generator=generator)
+    def _check_contexts(self, contexts: torch.Tensor | int) -> int:
+        """A batch size, or contexts of any width (only their number counts)."""
+        return _batch_size(contexts)
 
     def _check(self, contexts, params, returns):
         """Contexts are ignored (``None`` or any width)."""
         n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
         return super()._check(self.policy.a.new_zeros(n, 0), params, returns)
+
+
+def _batch_size(contexts: torch.Tensor | int) -> int:
+    """The number of episodes asked for by a context-blind learner: ``contexts`` itself (an int
+    ≥ 1) or the length of a context tensor of any width."""
+    if isinstance(contexts, int) and not isinstance(contexts, bool):
+        n = contexts
+    else:
+        shape = torch.as_tensor(contexts).shape
+        n = int(shape[0]) if len(shape) >= 1 else 0
+    if n < 1:
+        raise ValueError(f"contexts must be a batch size >= 1 or a tensor of n >= 1 rows, got {n}")
+    return n

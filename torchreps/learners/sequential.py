@@ -139,6 +139,9 @@ class SequentialHiREPS(OptionsLearner):
             raise ValueError(f"policies must hold one policy per step ({self.horizon})")
         self.policy = PolicySequence([self._check_policy(pol) for pol in policies])
 
+    def _reference(self) -> torch.Tensor:
+        return self.policy[0].gating.means
+
     @property
     def policies(self) -> PolicySequence:
         """The K step policies (:attr:`policy`)."""
@@ -164,11 +167,12 @@ class SequentialHiREPS(OptionsLearner):
         self, contexts: torch.Tensor, step: int, generator: torch.Generator | None = None
     ) -> torch.Tensor:
         """ω_k ~ π_k(ω | s_k) for contexts `n x d_s` of step ``step`` (0-based); `n x d_ω`."""
-        return self.policies[self._step_index(step)].sample(contexts, generator=generator)[0]
+        policy = self.policy[self._step_index(step)]
+        return policy.sample(self._check_contexts(contexts), generator=generator)[0]
 
     def act(self, contexts: torch.Tensor, step: int) -> torch.Tensor:
         """Greedy parameters (mean of the most probable option) of step ``step``, `n x d_ω`."""
-        return self.policies[self._step_index(step)].mode_params(contexts)
+        return self.policy[self._step_index(step)].mode_params(self._check_contexts(contexts))
 
     def run_episodes(
         self,
