@@ -9,6 +9,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from torchreps import io as tio
+
 from ._batch_gp import BatchExactGP
 from ._checks import as_tensor, check_finite, check_matrix
 from ._mll import FitResult, fit_hyperparameters
@@ -345,15 +347,17 @@ class GPForwardModel(ForwardModel):
         }
 
     def save(self, path: str | Path) -> None:
-        """Writes the configuration and ``state_dict`` (data, standardisation, θ) to ``path``."""
-        torch.save(self.to_checkpoint(), path)
+        """Writes the configuration and ``state_dict`` (data, standardisation, θ) to ``path``
+        (atomically, with a format tag and a SHA-256 digest: :mod:`torchreps.io`)."""
+        tio.save(path, self.to_checkpoint(), _FORMAT)
 
     @classmethod
     def load(
         cls, path: str | Path, map_location: torch.device | str | None = None
     ) -> GPForwardModel:
-        """Rebuilds a model written by :meth:`save` (read with ``weights_only=True``)."""
-        blob = torch.load(path, map_location=map_location, weights_only=True)
+        """Rebuilds a model written by :meth:`save` (read with ``weights_only=True``); a damaged,
+        truncated or foreign file raises :class:`torchreps.io.FileFormatError` naming it."""
+        blob = tio.load(path, _FORMAT, map_location=map_location, weights_only=True)
         return cls.from_checkpoint(blob, map_location=map_location, source=str(path))
 
     def to_checkpoint(self) -> dict:

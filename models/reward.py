@@ -8,6 +8,8 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from torchreps import io as tio
+
 from ._checks import as_tensor, check_matrix
 from .base import ReturnModel
 from .gp import FitResult, GPForwardModel
@@ -117,17 +119,15 @@ class GPRewardModel(nn.Module):
     def save(self, path: str | Path) -> None:
         """Writes the context dimension and the GP checkpoint to ``path``."""
         self._require_fitted()
-        torch.save(
-            {"format": _FORMAT, "context_dim": self.context_dim, "gp": self.gp.to_checkpoint()},
-            path,
-        )
+        blob = {"format": _FORMAT, "context_dim": self.context_dim, "gp": self.gp.to_checkpoint()}
+        tio.save(path, blob, _FORMAT)
 
     @classmethod
     def load(
         cls, path: str | Path, map_location: torch.device | str | None = None
     ) -> GPRewardModel:
         """Rebuilds a model written by :meth:`save`."""
-        blob = torch.load(path, map_location=map_location, weights_only=True)
+        blob = tio.load(path, _FORMAT, map_location=map_location, weights_only=True)
         if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
             raise ValueError(f"path {str(path)!r} does not hold a saved GPRewardModel")
         model = cls(GPForwardModel.from_checkpoint(blob["gp"], map_location=map_location))

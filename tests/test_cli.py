@@ -11,6 +11,7 @@ import pytest
 import torch
 
 import torchreps
+import torchreps.envs
 from torchreps import cli
 from torchreps.training import load_checkpoint, train
 
@@ -90,9 +91,15 @@ def test_an_existing_run_is_not_overwritten_and_a_damaged_checkpoint_is_reported
     assert _run([*FAST, "--run-dir", run], capsys)[0] == 0
     code, out = _run([*FAST, "--run-dir", run], capsys)
     assert code == 2 and f"continue it with --resume {run}" in out.err
-    (run / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    code, out = _run(["--resume", run, "--iterations", "4"], capsys)
-    assert code == 2 and "checkpoint.pt cannot be read" in out.err
+    (run / "checkpoint.pt").write_bytes(b"not a checkpoint")  # the previous one is still good
+    with pytest.warns(torchreps.warnings.CheckpointWarning, match="previous checkpoint"):
+        code, out = _run(["--resume", run, "--iterations", "4"], capsys)
+    assert code == 0, out.err
+    assert load_checkpoint(run / "checkpoint.pt")["iteration"] == 4  # 2 (previous) + 2
+    for name in ("checkpoint.pt", "checkpoint.pt.prev"):
+        (run / name).write_bytes(b"not a checkpoint")
+    code, out = _run(["--resume", run, "--iterations", "5"], capsys)
+    assert code == 2 and "checkpoint.pt cannot be read" in out.err and "no header" in out.err
 
 
 @pytest.mark.parametrize("algo", ["sequential-hireps", "reps"])
@@ -124,7 +131,7 @@ def test_saved_policy_round_trip_and_evaluate_script(tmp_path):
     )  # fmt: skip
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["algo"] == "hireps" and "return" in summary
-    with pytest.raises(ValueError, match="not a torchreps policy file"):
+    with pytest.raises(ValueError, match="expected .torchreps.policy"):
         torchreps.load_policy(run / "checkpoint.pt")
 
 

@@ -439,7 +439,7 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
     done = 0
     if resuming:
         try:
-            done = int(load_checkpoint(ckpt)["iteration"]) if ckpt.exists() else 0
+            done = int(load_checkpoint(ckpt, fallback=True)["iteration"]) if ckpt.exists() else 0
         except Exception as err:
             raise UserError(f"--resume {run_dir}: checkpoint.pt cannot be read ({err})") from None
         if done >= args.iterations:

@@ -2,24 +2,28 @@
 
 The loop owns no logger: scalars go to a ``log(tag, value, step)`` callable (e.g. the
 ``add_scalar`` of a TensorBoard ``SummaryWriter``), progress to an optional ``progress`` callable.
-Checkpoints are written atomically (to a temporary file, then ``os.replace``), so a run killed at
-any moment resumes from its last complete checkpoint.
+Checkpoints are written atomically (to a temporary file, then ``os.replace``) with a format tag
+and a SHA-256 digest of their payload (:mod:`torchreps.io`), and the one before is kept: a run
+killed at any moment resumes from its last complete checkpoint, and a damaged latest checkpoint
+falls back to the previous one with a :class:`~torchreps.warnings.CheckpointWarning`.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from . import io as tio
 from .learners.base import Learner
+from .warnings import CheckpointWarning
 
 __all__ = ["load_checkpoint", "load_policy", "save_checkpoint", "save_policy", "train"]
 
+CHECKPOINT_FORMAT = "torchreps.checkpoint/1"
 POLICY_FORMAT = "torchreps.policy/1"
 
 LogFn = Callable[[str, float, int], Any]
@@ -41,29 +45,38 @@ TAGS = {
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
-    """``torch.save`` to ``path`` atomically (temporary file in the same folder + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    """Save a run's state to ``path`` atomically, with a format tag and a SHA-256 digest; the
+    checkpoint it replaces is kept as ``path.prev`` (see :mod:`torchreps.io`)."""
+    tio.save(path, state, CHECKPOINT_FORMAT)
+
+
+def load_checkpoint(path: str | Path, fallback: bool = False) -> dict[str, Any]:
+    """The state :func:`save_checkpoint` wrote to ``path``.
+
+    Args:
+        path: the checkpoint.
+        fallback: if the file is damaged (or missing while ``path.prev`` exists), load the
+            previous checkpoint instead, with a :class:`~torchreps.warnings.CheckpointWarning`.
+
+    Raises:
+        torchreps.io.FileFormatError: a damaged file (and, with ``fallback``, a damaged or
+            missing previous one), naming the file and what is wrong.
+    """
     try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    return torch.load(Path(path), map_location="cpu", weights_only=False)
+        return tio.load(path, CHECKPOINT_FORMAT)
+    except (tio.FileFormatError, FileNotFoundError) as err:
+        prev = tio.previous(path)
+        if not fallback or not prev.exists():
+            raise
+        state = tio.load(prev, CHECKPOINT_FORMAT)
+        warnings.warn(f"{err}; resuming from the previous checkpoint {prev} instead",
+                      CheckpointWarning, stacklevel=2)  # fmt: skip
+        return state
 
 
 def save_policy(path: str | Path, policy: Any, metadata: dict[str, Any] | None = None) -> None:
     """Save ``policy`` (the object itself) atomically, loadable by :func:`load_policy`."""
-    save_checkpoint(path, {"format": POLICY_FORMAT, "policy": policy,
-                           "metadata": dict(metadata or {})})  # fmt: skip
+    tio.save(path, {"policy": policy, "metadata": dict(metadata or {})}, POLICY_FORMAT)
 
 
 def load_policy(path: str | Path, device: torch.device | str | None = None) -> Any:
@@ -74,10 +87,7 @@ def load_policy(path: str | Path, device: torch.device | str | None = None) -> A
     time-indexed HiREPS) with ``sample``/``mean`` as in training; no learner is needed. The
     file is a pickle: load only files you trust.
     """
-    state = load_checkpoint(path)
-    if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
-        raise ValueError(f"path: {path} is not a torchreps policy file")
-    policy = state["policy"]
+    policy = tio.load(path, POLICY_FORMAT)["policy"]
     if device is not None:
         for part in getattr(policy, "steps", [policy]):
             if isinstance(part, torch.nn.Module):
@@ -126,8 +136,9 @@ def train(
         )
     generator = torch.Generator().manual_seed(int(seed))
     start, episodes = 0, 0
-    if checkpoint_path is not None and Path(checkpoint_path).exists():
-        state = load_checkpoint(checkpoint_path)
+    checkpoint = None if checkpoint_path is None else Path(checkpoint_path)
+    if checkpoint is not None and (checkpoint.exists() or tio.previous(checkpoint).exists()):
+        state = load_checkpoint(checkpoint, fallback=True)
         learner.load_state_dict(state["learner"])
         generator.set_state(state["generator"])
         start, episodes = int(state["iteration"]), int(state["episodes"])

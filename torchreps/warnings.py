@@ -6,7 +6,7 @@ escalate with the standard :mod:`warnings` machinery, e.g.
 ``warnings.simplefilter("error", torchreps.NumericalWarning)``.
 """
 
-__all__ = ["ConvergenceWarning", "NumericalWarning"]
+__all__ = ["CheckpointWarning", "ConvergenceWarning", "NumericalWarning"]
 
 
 class NumericalWarning(RuntimeWarning):
@@ -15,3 +15,7 @@ class NumericalWarning(RuntimeWarning):
 
 class ConvergenceWarning(NumericalWarning):
     """An iterative solver stopped before meeting its tolerance."""
+
+
+class CheckpointWarning(UserWarning):
+    """A damaged latest checkpoint was skipped and the run resumed from the one before it."""
