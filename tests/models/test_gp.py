@@ -337,8 +337,13 @@ def test_save_load_difference_model(tmp_path, smooth_data):
 
 def test_load_rejects_foreign_file(tmp_path):
     torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="GPForwardModel"):
+    with pytest.raises(ValueError, match="not a torchreps file"):
         GPForwardModel.load(tmp_path / "other.pt")
+    from torchreps import io as tio
+
+    tio.save(tmp_path / "policy.pt", {"weights": torch.zeros(2)}, "torchreps.policy/1")
+    with pytest.raises(ValueError, match="GPForwardModel"):  # one of ours, of another kind
+        GPForwardModel.load(tmp_path / "policy.pt")
 
 
 # ----------------------------------------------------------------------------- devices, dtypes
