@@ -9,18 +9,21 @@ from torch import Tensor, nn
 class Standardizer(nn.Module):
     """Affine map to zero mean and unit sample standard deviation per column.
 
-    ``m`` is the column mean and ``s`` the column standard deviation (N − 1 normalisation); a
-    column whose ``s`` falls below ``min_scale`` (e.g. a constant input) keeps ``s = 1`` so that
-    the map stays invertible. Both live in buffers, so they follow ``.to()`` and ``state_dict()``.
+    ``m`` is the column mean and ``s`` the column standard deviation (N − 1 normalisation). A
+    column is constant, and keeps ``s = 1`` so that the map stays invertible, when its ``s`` is
+    at most ``rel_tol`` of its largest magnitude (a relative test: columns of any scale, 1e-15 or
+    1e15, are standardised alike; an absolute floor would leave tiny columns unscaled). ``s`` is
+    computed on the column divided by its largest magnitude, so squares cannot underflow. Both
+    live in buffers, so they follow ``.to()`` and ``state_dict()``.
 
     Args:
         dim: Number of columns d.
-        min_scale: Smallest standard deviation treated as informative.
+        rel_tol: Largest ``s / max|x|`` of a column treated as constant.
     """
 
-    def __init__(self, dim: int, min_scale: float = 1e-12) -> None:
+    def __init__(self, dim: int, rel_tol: float = 1e-12) -> None:
         super().__init__()
-        self.min_scale = float(min_scale)
+        self.rel_tol = float(rel_tol)
         # m — column means; shape [d]
         self.register_buffer("loc", torch.zeros(dim, dtype=torch.float64))
         # s — column standard deviations; shape [d]
@@ -30,10 +33,11 @@ class Standardizer(nn.Module):
     def fit(self, data: Tensor) -> Standardizer:
         """Sets ``m`` and ``s`` from ``data`` (`N x d`, N ≥ 2)."""
         self.loc = data.mean(dim=0).to(self.loc)
-        scale = data.std(dim=0, correction=1)
-        self.scale = torch.where(scale > self.min_scale, scale, torch.ones_like(scale)).to(
-            self.scale
-        )
+        magnitude = data.abs().amax(dim=0)
+        unit = torch.where(magnitude > 0, magnitude, torch.ones_like(magnitude))
+        scale = (data / unit).std(dim=0, correction=1) * unit
+        informative = (scale > self.rel_tol * magnitude) & (scale > 0) & torch.isfinite(scale)
+        self.scale = torch.where(informative, scale, torch.ones_like(scale)).to(self.scale)
         return self
 
     def transform(self, data: Tensor) -> Tensor:

@@ -465,3 +465,25 @@ def test_fit_does_not_mutate_caller_arrays():
     model.train_X.add_(1.0)
     np.testing.assert_array_equal(X, X0)
     np.testing.assert_array_equal(Y, Y0)
+
+
+SCALES = [(1.0, 1e-12), (1e-12, 1e-12), (1.0, 1e-15), (1e15, 1e15), (1e-15, 1.0), (1.0, 1e15)]
+
+
+@pytest.mark.parametrize(("x_scale", "y_scale"), SCALES)
+def test_predictions_scale_with_the_data(x_scale, y_scale):
+    """Standardisation is relative: the same data at any scale gives the same (scaled) fit."""
+    g = torch.Generator().manual_seed(0)
+    X = torch.rand(60, 2, dtype=torch.float64, generator=g)
+    Y = torch.sin(3 * X).sum(1, keepdim=True)
+    Xt = torch.rand(10, 2, dtype=torch.float64, generator=g)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = GPForwardModel()
+        ref.fit(X, Y)
+        model = GPForwardModel()
+        model.fit(X * x_scale, Y * y_scale)
+    mean, var = model.predict(Xt * x_scale)
+    ref_mean, ref_var = ref.predict(Xt)
+    torch.testing.assert_close(mean / y_scale, ref_mean, rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(var / y_scale**2, ref_var, rtol=1e-5, atol=1e-10)
