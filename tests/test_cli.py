@@ -131,7 +131,7 @@ def test_saved_policy_round_trip_and_evaluate_script(tmp_path):
     )  # fmt: skip
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["algo"] == "hireps" and "return" in summary
-    with pytest.raises(ValueError, match="expected .torchreps.policy"):
+    with pytest.raises(ValueError, match=r"expected .torchreps\.policy"):
         torchreps.load_policy(run / "checkpoint.pt")
 
 
