@@ -531,3 +531,16 @@ def test_lists_and_returns_that_require_grad_are_accepted():
         res = solve_creps(r, f, 0.5)
         torch.testing.assert_close(res.weights, ref.weights)
         assert not res.weights.requires_grad
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e-160, 1e160, 1e300])
+def test_feature_columns_of_any_scale_give_the_same_weights(scale):
+    g = torch.Generator().manual_seed(2)
+    returns = torch.randn(800, dtype=torch.float64, generator=g)
+    ones = torch.ones(800, 1, dtype=torch.float64)
+    contexts = torch.rand(800, 2, dtype=torch.float64, generator=g)
+    ref = solve_creps(returns, torch.cat([ones, contexts], 1), 0.5)
+    res = solve_creps(returns, torch.cat([ones, scale * contexts], 1), 0.5)
+    assert res.converged
+    torch.testing.assert_close(res.weights, ref.weights, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(res.theta[1:] * scale, ref.theta[1:], rtol=1e-7, atol=0)

@@ -317,14 +317,19 @@ def _standardise(
         phi_hat = q @ features
         r_mean = q @ r
     q_sub = q if uniform or stats_index is None else q[stats_index] / q[stats_index].sum()
-    deviation = sub - (sub.mean(0) if uniform else q_sub @ sub)
+    # deviations in units of a power of two near each column's magnitude (exact), so that their
+    # squares neither underflow (features ~1e-200) nor overflow (~1e200)
+    exponents = [math.frexp(max(abs(a), abs(b)))[1] for a, b in zip(lo, hi, strict=True)]
+    unit = sub.new_tensor([math.ldexp(1.0, e) for e in exponents])
+    deviation = (sub - (sub.mean(0) if uniform else q_sub @ sub)) / unit
     var = (deviation.pow_(2).mean(0) if uniform else q_sub @ deviation.pow_(2)).tolist()
+    spreads = [math.ldexp(math.sqrt(v), e) for v, e in zip(var, exponents, strict=True)]
     r_deviation = r - r_mean
     r_var = float(r_deviation.pow(2).mean() if uniform else q @ r_deviation.pow(2))
     # a column constant on the subset only gets its range as its spread
     sd_all = [1.0] * len(keep)
     for j in kept:
-        spread, width = math.sqrt(var[j]), hi[j] - lo[j]
+        spread, width = spreads[j], hi[j] - lo[j]
         sd_all[j] = spread if spread > 1e-6 * width else width
     sd_all = returns.new_tensor(sd_all)
     scale = math.sqrt(r_var)
@@ -342,7 +347,7 @@ def _standardise(
     offset = math.ldexp(r_max + float(r_mean), exponent)  # R = scale·r + offset
     scale = math.ldexp(scale, exponent)
     # ρ‖θ‖² in original units is ρ s Σ_j (θ'_j / sd_j)² = s·Σ_j ρ'_j θ'_j² with ρ' = ρ s / sd².
-    problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd**2)
+    problem = _Problem(data, log_q, uniform, epsilon, ridge * scale / sd / sd)  # sd² may underflow
     keep = torch.tensor(keep, dtype=torch.bool, device=returns.device)
     return problem, _Units(scale, offset, keep, sd)
 
