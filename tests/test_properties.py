@@ -1,0 +1,111 @@
+"""Property-based probes of the public API (hypothesis): random finite inputs of random scales,
+offsets and shapes. The only outcomes allowed are a correct answer (checked against an
+invariant) or a ``ValueError``/``TypeError`` raised by torchreps itself."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import torchreps
+from torchreps.duals import KL_TOL, solve_creps, solve_reps
+from torchreps.envs import make
+
+PROFILE = settings(max_examples=40, deadline=None,
+                   suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+
+exponents = st.integers(-250, 250)
+sizes = st.integers(1, 60)
+seeds = st.integers(0, 2**31 - 1)
+
+
+def _draw(seed: int, *shape: int) -> torch.Tensor:
+    return torch.randn(*shape, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+
+
+def _check_dual(result, epsilon: float, caught) -> None:
+    p = result.weights
+    assert torch.isfinite(p).all() and (p >= 0).all()
+    assert math.isclose(float(p.sum()), 1.0, rel_tol=1e-9)
+    if result.converged:
+        assert result.kl <= epsilon * (1 + KL_TOL) + 1e-12
+    else:  # never silently wrong: a typed warning says so
+        assert any(issubclass(w.category, torchreps.ConvergenceWarning) for w in caught)
+
+
+@PROFILE
+@given(n=sizes, scale=exponents, offset=exponents, eps=st.floats(1e-3, 5.0), seed=seeds)
+def test_episodic_dual_answers_or_says_why(n, scale, offset, eps, seed):
+    returns = _draw(seed, n) * 10.0**scale + 10.0**offset
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = solve_reps(returns, eps)
+    _check_dual(result, eps, caught)
+    # scale-free: the same problem in units of its spread has the same weights
+    spread = float(returns.std()) if n > 1 else 0.0
+    if n > 1 and spread > 0 and math.isfinite(spread):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            unit = solve_reps((returns - returns.mean()) / spread, eps)
+        torch.testing.assert_close(result.weights, unit.weights, rtol=1e-6, atol=1e-9)
+
+
+@PROFILE
+@given(n=sizes, f=st.integers(0, 4), scale=exponents, feature_scale=exponents,
+       eps=st.floats(1e-3, 5.0), seed=seeds)  # fmt: skip
+def test_contextual_dual_answers_or_says_why(n, f, scale, feature_scale, eps, seed):
+    returns = _draw(seed, n) * 10.0**scale
+    features = torch.cat([torch.ones(n, 1, dtype=torch.float64),
+                          _draw(seed + 1, n, f) * 10.0**feature_scale], 1)  # fmt: skip
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = solve_creps(returns, features, eps)
+    _check_dual(result, eps, caught)
+    if result.converged:  # the feature averages match
+        mismatch = (result.weights @ features - features.mean(0)).abs()
+        assert (mismatch <= 1e-6 * features.abs().amax(0) + 1e-300).all()
+
+
+@PROFILE
+@given(n=st.integers(0, 30), width=st.integers(0, 3), scale=exponents,
+       bad=st.sampled_from(["none", "nan", "inf", "shape"]), seed=seeds)  # fmt: skip
+def test_learner_tell_and_ask_answer_or_raise_value_error(n, width, scale, bad, seed):
+    learner = torchreps.ContextualREPS(2, 3)
+    contexts = _draw(seed, n, 2 if width != 3 else 3)
+    params = _draw(seed + 1, n, 3) * 10.0**scale
+    returns = _draw(seed + 2, n) * 10.0**scale
+    if bad == "nan" and n:
+        params[0, 0] = math.nan
+    elif bad == "inf" and n:
+        returns[-1] = -math.inf
+    elif bad == "shape":
+        returns = returns[:-1] if n else returns[None]
+    expect_error = n == 0 or width == 3 or (bad != "none")
+    before = learner.state_dict()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            info = learner.tell(contexts, params, returns)
+        except ValueError:
+            assert expect_error
+            assert learner.iteration == 0 and not before["buffer"]["batches"]
+            assert len(learner.buffer) == 0
+            return
+    assert not expect_error
+    assert all(math.isfinite(v) for v in info.values())
+    omega = learner.ask(contexts)
+    assert omega.shape == (n, 3) and torch.isfinite(omega).all()
+
+
+@PROFILE
+@given(n=st.integers(0, 20), scale=st.integers(-6, 6), seed=seeds)
+def test_task_evaluate_is_finite_or_raises(n, scale, seed):
+    task = make("linear-quadratic", context_dim=2, param_dim=3)
+    contexts = task.sample_contexts(max(n, 1), generator=torch.Generator().manual_seed(seed))[:n]
+    params = _draw(seed, n, 3) * 10.0**scale
+    returns = task.evaluate(contexts, params)
+    assert returns.shape == (n,) and torch.isfinite(returns).all()
