@@ -84,7 +84,8 @@ def test_learner_tell_and_ask_answer_or_raise_value_error(n, width, scale, bad, 
         returns[-1] = -math.inf
     elif bad == "shape":
         returns = returns[:-1] if n else returns[None]
-    expect_error = n == 0 or width == 3 or (bad != "none")
+    # |ω| ≳ 1e150: the covariance's squares overflow float64, a ValueError says so
+    expect_error = n == 0 or width == 3 or (bad != "none") or scale > 150
     before = learner.state_dict()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -16,13 +16,19 @@ __all__ = ["LinearGaussianPolicy"]
 def _floored_cholesky(
     cov: torch.Tensor, min_eigenvalue: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Symmetrise ``cov``, raise its eigenvalues to ``min_eigenvalue`` and return (Σ, L).
+    """Symmetrise ``cov``, raise its eigenvalues to ``min_eigenvalue`` (and to 1e-13 of the
+    largest, below which the Cholesky factor would not exist in float64) and return (Σ, L).
 
     Working from the eigendecomposition makes the Cholesky factor exist by construction.
     """
+    if not torch.isfinite(cov).all():
+        raise ValueError(
+            "params: the covariance of the parameters overflows float64 (|ω| beyond ~1e150?)"
+        )
     cov = 0.5 * (cov + cov.mT)
     evals, evecs = torch.linalg.eigh(cov)
-    evals = evals.clamp_min(min_eigenvalue)
+    floor = max(float(min_eigenvalue), 1e-13 * float(evals.abs().max()))
+    evals = evals.clamp_min(floor)
     cov = (evecs * evals) @ evecs.mT
     cov = 0.5 * (cov + cov.mT)
     return cov, torch.linalg.cholesky(cov)
