@@ -120,6 +120,11 @@ class Args:
     """folder of an existing run to continue with its saved settings"""
     device: str = "cpu"
     """torch device of the learner"""
+    workers: int = 0
+    """simulate episodes on this many Ray workers (0: in this process; needs
+    torchreps[distributed])"""
+    ray_address: str | None = None
+    """Ray cluster to join with --workers (default: a local Ray instance started on demand)"""
     debug: bool = False
     """show full tracebacks instead of one-line errors"""
 
@@ -127,6 +132,8 @@ class Args:
 #: Settings that describe how a run is driven, not what it learns: they may differ on resume.
 RUN_CONTROL = (
     "iterations",
+    "workers",
+    "ray_address",
     "eval_every",
     "eval_contexts",
     "video",
@@ -157,6 +164,18 @@ def make_task(args: Args) -> Any:
         raise UserError(f"--task-config does not fit task {args.task!r}: {err}") from None
     except ValueError as err:
         raise UserError(f"--task: {err}") from None
+
+
+def distributed_task(args: Args, task: Any) -> Any:
+    """The task with its episodes simulated on ``args.workers`` Ray actors."""
+    if is_sequential(task):
+        raise UserError("--workers: sequential tasks run in this process (use --workers 0)")
+    try:
+        from .distributed import RayEvaluator
+    except ImportError as err:
+        raise UserError(f"--workers {args.workers}: {err}") from None
+    config = json.loads(args.task_config)
+    return RayEvaluator(args.task, config, num_workers=args.workers, address=args.ray_address)
 
 
 def is_sequential(task: Any) -> bool:
@@ -396,6 +415,7 @@ def _video(path: Path, task: Any, policy: Any, seed: int) -> tuple[Any, str | No
     from .envs.sim.render import render
 
     base = task.task if isinstance(task, OpenLoopTask) else task
+    base = getattr(base, "local", base)  # a RayEvaluator's local copy of the task
     if not isinstance(base, MujocoTask):
         return None, "the task is not simulated in MuJoCo"
     g = torch.Generator().manual_seed(seed)
@@ -431,6 +451,8 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {args.device}: CUDA is not available on this machine")
     task = make_task(args)
+    if args.workers > 0:
+        task = distributed_task(args, task)
     if is_sequential(task) and args.algo != "sequential-hireps":
         task = OpenLoopTask(task)  # one ω for all steps, chosen at the first context
     learner = make_learner(args, task)

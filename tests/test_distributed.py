@@ -1,0 +1,96 @@
+"""Episodes on Ray actors (torchreps.distributed) equal the in-process ones; faults recover."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import torch
+
+ray = pytest.importorskip("ray", reason="Ray missing: pip install 'torchreps[distributed]'")
+
+import torchreps  # noqa: E402
+from torchreps import envs  # noqa: E402
+from torchreps.distributed import RayEvaluator, WorkerWarning  # noqa: E402
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    # 4 logical CPUs (Ray does not pin them) so the hockey and tetherball workers fit together
+    ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def hockey():
+    with RayEvaluator("hockey", num_workers=2) as remote:
+        yield remote
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, equal_nan=True, msg=key)
+
+
+def _batch(task, n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    s = task.sample_contexts(n, generator=g)
+    omega = task.initial_params() + task.exploration_std() * torch.randn(
+        n, task.param_dim, dtype=torch.float64, generator=g
+    )
+    return s, omega
+
+
+def test_rollouts_on_workers_equal_the_in_process_ones(hockey):
+    s, omega = _batch(hockey.local, 7)
+    _assert_same(hockey.rollout(s, omega), envs.make("hockey").rollout(s, omega))
+    assert hockey.context_dim == hockey.local.context_dim  # metadata from the local copy
+    with RayEvaluator("tetherball", num_workers=2) as remote:
+        s, omega = _batch(remote.local, 3)
+        got, local = remote.rollout(s, omega), envs.make("tetherball")
+        shards = [local.rollout(s[:2], omega[:2]), local.rollout(s[2:], omega[2:])]
+        _assert_same(got, {k: torch.cat([shards[0][k], shards[1][k]]) for k in got})
+        whole = local.rollout(s, omega)  # tetherball's batched arithmetic rounds by batch size
+        for key in got:
+            torch.testing.assert_close(got[key], whole[key], rtol=0, atol=1e-12, equal_nan=True)
+
+
+def test_workers_that_cannot_start_are_reported(hockey):
+    with pytest.raises(RuntimeError, match="only 0 of 9 Ray workers started"):
+        RayEvaluator("linear-quadratic", num_workers=9, startup_timeout=3)
+
+
+def test_a_killed_worker_has_its_shard_rerun(hockey):
+    s, omega = _batch(hockey.local, 6, seed=1)
+    expected = hockey.local.rollout(s, omega)
+    ray.kill(hockey.actors[1])  # dead before the batch
+    with pytest.warns(WorkerWarning, match="re-run on a fresh worker"):
+        _assert_same(hockey.rollout(s, omega), expected)
+    s, omega = _batch(hockey.local, 256, seed=2)  # and one killed while the batch runs
+    expected = hockey.local.rollout(s, omega)
+    victim = hockey.actors[0]
+    killer = threading.Thread(target=lambda: (time.sleep(0.3), ray.kill(victim)))
+    killer.start()
+    with pytest.warns(WorkerWarning):
+        got = hockey.rollout(s, omega)
+    killer.join()
+    _assert_same(got, expected)
+
+
+def test_an_error_inside_a_worker_is_raised_as_itself(hockey):
+    s, omega = _batch(hockey.local, 4)
+    with pytest.raises(ValueError, match=r"^params must have shape \(n, 15\)"):
+        hockey.rollout(s, omega[:, :14])
+
+
+def test_a_learner_trains_the_same_on_workers():
+    task = envs.make("linear-quadratic")
+    local = torchreps.ContextualREPS(2, 3)
+    local.optimize(task, 3, 20, generator=torch.Generator().manual_seed(0))
+    remote_learner = torchreps.ContextualREPS(2, 3)
+    with RayEvaluator("linear-quadratic", num_workers=2) as remote:
+        remote_learner.optimize(remote, 3, 20, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(remote_learner.policy.a, local.policy.a, rtol=0, atol=0)
