@@ -81,6 +81,14 @@ class ContextualTask(ABC):
         """
         return _default_exploration_std(self)
 
+    def exploration_cov(self) -> torch.Tensor:
+        """A sensible initial exploration covariance of ω, `param_dim x param_dim`.
+
+        ``diag(exploration_std()²)`` unless a task knows which directions of ω matter (the
+        learners take it as ``init_cov``).
+        """
+        return torch.diag(self.exploration_std() ** 2)
+
     def optimum(self, contexts: torch.Tensor) -> torch.Tensor | None:
         """The best achievable return per context (`n`), where the task knows it."""
         return None

@@ -32,6 +32,7 @@ Parameters whose DMP leaves the joint position or velocity limits are not simula
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import torch
 
@@ -39,7 +40,7 @@ from torchreps.primitives import DMP, ParamLayout
 
 from . import _hockey_common as hc
 from ._hockey_common import hit_demonstration
-from .arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .arm import N_DOFS, POSITION_LIMITS, TOOL_SITE, VELOCITY_LIMITS, Kinematics
 from .base import ContextualTask, check_batch
 from .execution import Execution, Executor
 
@@ -203,6 +204,15 @@ class HockeyShooter:
         }
 
 
+def _mallet_offset(model: mujoco.MjModel) -> torch.Tensor:
+    """The mallet's centre in the tool site's frame (from the compiled model), `3`."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    tool, mallet = (data.site(name) for name in (TOOL_SITE, "mallet_center"))
+    offset = tool.xmat.reshape(3, 3).T @ (mallet.xpos - tool.xpos)
+    return torch.from_numpy(offset.copy())
+
+
 def _first_time(event: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
     """First time of ``event`` (`n x T` bool) per row, NaN if it never happens."""
     first = torch.where(event.any(-1), times[event.to(torch.int8).argmax(-1)], float("nan"))
@@ -284,6 +294,8 @@ class HockeyTargetShooting(ContextualTask):
             n_threads,
         )
         self.model = self.shooter.model
+        self._kinematics = Kinematics()
+        self._mallet_offset = _mallet_offset(self.model)  # the mallet's centre, tool frame
 
     @property
     def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -316,6 +328,79 @@ class HockeyTargetShooting(ContextualTask):
                 torch.full((1,), 0.05, dtype=torch.float64),
             ]
         )
+
+    def mallet_plan(self, params: torch.Tensor) -> torch.Tensor:
+        """``[x, y, v_x, v_y, τ]``: what ω plans for the mallet's centre, `n x 5`.
+
+        The horizontal position and velocity of the mallet's centre where the DMP reaches
+        (g, ġ) at the end of the movement (forward kinematics of the arm; the demonstration
+        meets the puck there), and τ: ``p = p_tool + R o``, ``v = J_p ġ + (J_r ġ) × R o`` with
+        o the mallet's centre in the tool frame.
+        """
+        parts = self.layout.split(torch.as_tensor(params).to("cpu", torch.float64))
+        g, gd = parts["goal"], parts["goal_vel"]
+        pose = self._kinematics.forward(g)
+        jac = self._kinematics.jacobian(g)
+        arm = pose[:, :3, :3] @ self._mallet_offset  # R o, n x 3
+        pos = pose[:, :3, 3] + arm
+        vel = (jac[:, :3] @ gd[..., None])[..., 0] + torch.linalg.cross(
+            (jac[:, 3:] @ gd[..., None])[..., 0], arm
+        )
+        return torch.cat([pos[:, :2], vel[:, :2], parts["tau"]], -1)
+
+    def exploration_cov(
+        self,
+        stroke_std: tuple[float, float] = (0.005, 0.01),
+        velocity_std: tuple[float, float] = (0.2, 0.1),
+        tau_std: float = 0.03,
+        isotropic: float = 0.03,
+    ) -> torch.Tensor:
+        """Initial exploration covariance of ω, `15 x 15`, shaped by what decides the shot.
+
+        A shot's outcome depends on ω almost only through :meth:`mallet_plan` (where and how
+        fast the mallet meets the puck, and τ); the other 10 directions of ω change the arm's
+        path in ways that a model of the shot sees as noise. The covariance is chosen in the
+        mallet's terms, in the frame of the demonstration's stroke (along, across):
+
+        * its end position: 5 mm along (further and the mallet meets the puck earlier; much
+          shorter and it misses it), 1 cm across (the puck leaves along the line of centres:
+          ±0.13 rad of heading, the spread of the targets seen from the puck);
+        * its end velocity: 0.2 m/s along (launch speeds of about 0.4–2.3 m/s) and 0.1 m/s
+          across; τ: 0.03;
+
+        and mapped into ω with the pseudo-inverse J⁺ = D Jᵀ (J D Jᵀ)⁻¹ of J = ∂plan/∂ω at the
+        demonstration (central differences of the exact kinematics), weighted by
+        D = diag(:meth:`exploration_std`²): Σ = J⁺ Σ_plan J⁺ᵀ + isotropic² D. The small
+        isotropic part keeps Σ full rank. Compared with diag(exploration_std²) (a mallet spread
+        of 3.1 × 2.3 cm, a third of the swings missing the puck) the puck's launch is learnable
+        from few episodes (README, results).
+
+        Args:
+            stroke_std: std of the mallet's end position along and across the stroke (m).
+            velocity_std: std of its end velocity along and across the stroke (m/s).
+            tau_std: std of τ.
+            isotropic: std of the isotropic part, in units of :meth:`exploration_std`.
+        """
+        values = (*stroke_std, *velocity_std, tau_std)
+        if len(values) != 5 or not all(float(v) > 0 for v in values) or not isotropic >= 0:
+            raise ValueError(
+                "exploration_cov: stroke_std, velocity_std (2 each), tau_std must be > 0 and "
+                f"isotropic >= 0, got {stroke_std}, {velocity_std}, {tau_std}, {isotropic}"
+            )
+        w0 = self.initial_params()
+        d = torch.diag(self.exploration_std() ** 2)
+        step = 1e-6
+        e = step * torch.eye(self.param_dim, dtype=torch.float64)
+        jac = ((self.mallet_plan(w0 + e) - self.mallet_plan(w0 - e)) / (2 * step)).mT  # 5 x 15
+        along = self.mallet_plan(w0[None])[0, 2:4]
+        along = along / along.norm()
+        frame = torch.stack([along, torch.stack([-along[1], along[0]])])  # rows: along, across
+        rot = torch.block_diag(frame.mT, frame.mT, torch.ones(1, 1, dtype=torch.float64))
+        std = torch.tensor(values, dtype=torch.float64)
+        cov_plan = rot @ torch.diag(std**2) @ rot.mT  # in table coordinates
+        pinv = d @ jac.mT @ torch.linalg.inv(jac @ d @ jac.mT)  # 15 x 5
+        cov = pinv @ cov_plan @ pinv.mT + isotropic**2 * d
+        return 0.5 * (cov + cov.mT)
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Uniform contexts in the box ``context_low`` – ``context_high``; `n x 3`."""

@@ -46,13 +46,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import mujoco
 import torch
 
 from torchreps.learners.gpreps import ReturnModel
 
 from . import _hockey_common as hc
-from .arm import TOOL_SITE, Kinematics
 from .hockey import HockeyTargetShooting
 
 __all__ = ["HockeyForwardModels"]
@@ -106,25 +104,11 @@ class HockeyForwardModels(ReturnModel):
         self.friction = (task.shooter.ctrl_puck.friction, task.shooter.target_puck.friction)
         self.data: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {k: [] for k in _NAMES}
         self.gps: dict[str, Any] = {}
-        self.kinematics = Kinematics()
-        self._mallet_offset = _mallet_offset(task.model)
 
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
-        """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`.
-
-        Position and linear velocity of the point ``mallet_offset`` (tool frame) for the joint
-        state (g, ġ): ``p = p_tool + R o``, ``v = J_p ġ + (J_r ġ) × R o``.
-        """
-        parts = self.task.layout.split(params.to("cpu", torch.float64))
-        g, gd = parts["goal"], parts["goal_vel"]
-        pose = self.kinematics.forward(g)
-        jac = self.kinematics.jacobian(g)
-        arm = pose[:, :3, :3] @ self._mallet_offset  # R o, n x 3
-        pos = pose[:, :3, 3] + arm
-        vel = (jac[:, :3] @ gd[..., None])[..., 0] + torch.linalg.cross(
-            (jac[:, 3:] @ gd[..., None])[..., 0], arm
-        )
-        return torch.cat([pos[:, :2], vel[:, :2], parts["tau"]], -1)
+        """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`
+        (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`)."""
+        return self.task.mallet_plan(params)
 
     # ------------------------------------------------------------------ learning
 
@@ -306,15 +290,6 @@ class HockeyForwardModels(ReturnModel):
 
         self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
-
-
-def _mallet_offset(model: mujoco.MjModel) -> torch.Tensor:
-    """The mallet's centre in the tool site's frame (from the compiled model), `3`."""
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    tool, mallet = (data.site(name) for name in (TOOL_SITE, "mallet_center"))
-    offset = tool.xmat.reshape(3, 3).T @ (mallet.xpos - tool.xpos)
-    return torch.from_numpy(offset.copy())
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:

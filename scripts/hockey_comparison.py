@@ -76,7 +76,8 @@ def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -
 
 def learners(task, args: Args, seed: int) -> dict:
     """name -> (learner, updates, real episodes per update after the first)."""
-    common = {"init_mean": task.initial_params(), "init_std": task.exploration_std()}
+    # Every learner starts from the demonstration with the task's shaped exploration.
+    common = {"init_mean": task.initial_params(), "init_cov": task.exploration_cov()}
     d_s, d_w = task.context_dim, task.param_dim
     return {
         "GPREPS": (torchreps.GPREPS(d_s, d_w, HockeyForwardModels(task), epsilon=args.epsilon,

@@ -88,6 +88,37 @@ def test_log_prob_entropy_and_kl_match_torch_distributions():
     assert_close(a.kl(b, q), torch.distributions.kl_divergence(dist(a), dist(b)).mean())
 
 
+def test_full_scale_factor_matches_a_multivariate_normal():
+    """A lower-triangular scale S: π(ω | s) = N(mean(s), variance(s) S Sᵀ)."""
+    g = torch.Generator().manual_seed(2)
+    s = torch.rand(30, 2, generator=g, dtype=torch.float64)
+    omega = torch.randn(30, 3, generator=g, dtype=torch.float64)
+    factors = [torch.randn(3, 3, generator=g, dtype=torch.float64).tril() for _ in range(2)]
+    factors = [f - torch.diag(f.diagonal()) + torch.diag(f.diagonal().abs() + 0.5) for f in factors]
+    a = CrKRPolicy(2, 3, scale=factors[0]).fit(s, omega, torch.ones(30))
+    b = CrKRPolicy(2, 3, scale=factors[1], lam=1.0).fit(s[:10], omega[:10], torch.ones(10))
+    q = torch.rand(7, 2, generator=g, dtype=torch.float64)
+    x = a.sample(q, generator=g)
+
+    def dist(p, factor):
+        tril = p.variance(q).sqrt()[:, None, None] * factor
+        return torch.distributions.MultivariateNormal(p.mean(q), scale_tril=tril)
+
+    assert_close(a.log_prob(q, x), dist(a, factors[0]).log_prob(x))
+    assert_close(a.entropy(q), dist(a, factors[0]).entropy().mean())
+    expected = torch.distributions.kl_divergence(dist(a, factors[0]), dist(b, factors[1]))
+    assert_close(a.kl(b, q), expected.mean())
+    many = a.sample(q[:1].expand(20000, 2), generator=g)
+    cov = torch.cov(many.mT)
+    assert_close(cov, a.variance(q[:1]) * factors[0] @ factors[0].mT, rtol=0.05, atol=0.02)
+    learner = torchreps.CrKR(2, 3, init_cov=factors[0] @ factors[0].mT)
+    assert_close(learner.policy.scale_tril, factors[0])
+    with pytest.raises(ValueError, match="lower-triangular"):
+        CrKRPolicy(2, 3, scale=factors[0].mT)
+    with pytest.raises(ValueError, match="init_cov"):
+        torchreps.CrKR(2, 3, init_cov=-torch.eye(3, dtype=torch.float64))
+
+
 def test_costs_come_from_ranks():
     r = torch.tensor([-3.0, 0.5, 2.0, 1.0, 0.5], dtype=torch.float64)
     c = returns_to_costs(r, 4.0)

@@ -98,6 +98,20 @@ def test_resume_continues_exactly(tmp_path):
     assert_close(resumed.policy.cov, whole.policy.cov, rtol=0, atol=1e-10)
 
 
+def test_a_full_initial_covariance_is_the_policys():
+    g = torch.Generator().manual_seed(0)
+    root = torch.randn(3, 3, generator=g, dtype=torch.float64)
+    cov = root @ root.mT + 0.1 * torch.eye(3, dtype=torch.float64)
+    for learner in (torchreps.GPREPS(1, 3, torchreps.GPDirect(), init_cov=cov),
+                    torchreps.ContextualREPS(1, 3, init_cov=cov),
+                    torchreps.REPS(3, init_cov=cov)):  # fmt: skip
+        assert_close(learner.policy.cov, cov)
+    with pytest.raises(ValueError, match="init_cov"):
+        torchreps.GPREPS(1, 3, torchreps.GPDirect(), init_cov=torch.eye(2, dtype=torch.float64))
+    with pytest.raises(ValueError, match="init_cov"):
+        torchreps.ContextualREPS(1, 3, init_cov=-cov)
+
+
 def test_bad_input():
     with pytest.raises(TypeError, match="model"):
         torchreps.GPREPS(1, 2, object())

@@ -42,6 +42,9 @@ class CrKR(Learner):
         init_mean: prior mean ω₀ of the policy (`d_ω`), e.g. a task's demonstration parameters.
         init_std: exploration units per coordinate (scalar or `d_ω`): before any data the
             policy's standard deviation is ``init_std · sqrt(k(s, s) + λ)``.
+        init_cov: a full `d_ω x d_ω` covariance in place of diag(init_std²) (e.g. a task's
+            ``exploration_cov()``): the policy's covariance is ``(k(s, s) + λ) init_cov`` before
+            any data, its variance(s) times ``init_cov`` after.
         kernel: ``"gaussian"`` or ``"linear"`` (see :class:`~torchreps.policies.CrKRPolicy`).
         bandwidth: Gaussian kernel width (``None``: median heuristic at every update).
         lam: λ, weight of the costs (noise variance of a sample of cost 1; 0.1 did better than
@@ -57,6 +60,7 @@ class CrKR(Learner):
         param_dim: int,
         init_mean: torch.Tensor | None = None,
         init_std: float | torch.Tensor = 1.0,
+        init_cov: torch.Tensor | None = None,
         kernel: str = "gaussian",
         bandwidth: float | None = None,
         lam: float = 0.1,
@@ -69,8 +73,16 @@ class CrKR(Learner):
             raise ValueError(f"beta must be > 0, got {beta}")
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)
         self.beta = float(beta)
+        scale = init_std
+        if init_cov is not None:
+            cov = torch.as_tensor(init_cov, dtype=torch.float64)
+            if cov.shape != (self.param_dim, self.param_dim):
+                raise ValueError(f"init_cov must have shape ({param_dim}, {param_dim})")
+            scale, info = torch.linalg.cholesky_ex(0.5 * (cov + cov.mT))
+            if int(info) != 0:
+                raise ValueError("init_cov must be symmetric positive definite")
         self.policy = CrKRPolicy(
-            context_dim, param_dim, prior_mean=init_mean, scale=init_std, kernel=kernel,
+            context_dim, param_dim, prior_mean=init_mean, scale=scale, kernel=kernel,
             bandwidth=bandwidth, lam=lam, dtype=dtype, device=device,
         )  # fmt: skip
         self.buffer = SampleBuffer(history)

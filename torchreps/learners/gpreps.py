@@ -130,6 +130,8 @@ class GPREPS(Learner):
         density: μ̂(s): ``"gaussian"``, ``"uniform"`` (the bounding box of the real contexts)
             or a :class:`~torchreps.models.ContextDensity` (refitted every update).
         init_mean, init_std: initial policy N(init_mean, diag(init_std²)).
+        init_cov: initial covariance `d_ω x d_ω` in place of diag(init_std²) (e.g. a task's
+            ``exploration_cov()``).
         policy_ridge, dual_ridge, min_eigenvalue: as for :class:`ContextualREPS`.
         seed: seed of the generator of the artificial samples (kept in the checkpoints).
         dtype, device: of the policy.
@@ -147,6 +149,7 @@ class GPREPS(Learner):
         density: Any = "gaussian",
         init_mean: torch.Tensor | None = None,
         init_std: float | torch.Tensor = 1.0,
+        init_cov: torch.Tensor | None = None,
         policy_ridge: float = 1e-6,
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
@@ -178,8 +181,8 @@ class GPREPS(Learner):
         self.artificial_samples = int(artificial_samples)
         self.initial_samples = int(initial_samples)
         self.policy = LinearGaussianPolicy.with_std(
-            self.context_dim, self.param_dim, init_mean, init_std, ridge=policy_ridge,
-            min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+            self.context_dim, self.param_dim, init_mean, init_std, cov=init_cov,
+            ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
         )  # fmt: skip
         self.generator = torch.Generator().manual_seed(int(seed))
         self.real_contexts = torch.zeros(0, self.context_dim, dtype=torch.float64)

@@ -59,6 +59,8 @@ class ContextualREPS(Learner):
         history: H, the number of past iterations whose samples form q.
         init_mean: initial policy offset a (`d_ω`), e.g. a task's demonstration parameters.
         init_std: initial exploration standard deviation (scalar or `d_ω`).
+        init_cov: initial exploration covariance `d_ω x d_ω` (e.g. a task's
+            ``exploration_cov()``); replaces ``init_std`` when given.
         policy_ridge: ridge λ on A in the weighted ML fit.
         dual_ridge: ridge ρ on θ in the dual.
         min_eigenvalue: covariance eigenvalue floor of the policy.
@@ -74,6 +76,7 @@ class ContextualREPS(Learner):
         history: int = 1,
         init_mean: torch.Tensor | None = None,
         init_std: float | torch.Tensor = 1.0,
+        init_cov: torch.Tensor | None = None,
         policy_ridge: float = 1e-6,
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
@@ -87,8 +90,8 @@ class ContextualREPS(Learner):
         self.features = make_features(features)
         self.dual_ridge = float(dual_ridge)
         self.policy = LinearGaussianPolicy.with_std(
-            self.context_dim, self.param_dim, init_mean, init_std, ridge=policy_ridge,
-            min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+            self.context_dim, self.param_dim, init_mean, init_std, cov=init_cov,
+            ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
         )  # fmt: skip
         self.buffer = SampleBuffer(history)
         self.iteration = 0
@@ -132,6 +135,7 @@ class REPS(ContextualREPS):
         history: int = 1,
         init_mean: torch.Tensor | None = None,
         init_std: float | torch.Tensor = 1.0,
+        init_cov: torch.Tensor | None = None,
         min_eigenvalue: float = 1e-10,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
@@ -144,6 +148,7 @@ class REPS(ContextualREPS):
             history=history,
             init_mean=init_mean,
             init_std=init_std,
+            init_cov=init_cov,
             min_eigenvalue=min_eigenvalue,
             dtype=dtype,
             device=device,

@@ -5,12 +5,13 @@ From samples (s_i, ω_i) with costs c_i > 0, kernel matrix K_ij = k(s_i, s_j) an
 
     mean(s)     = ω₀ + k(s)ᵀ (K + λC)⁻¹ (Γ − ω₀)          Γ = [ω_1 … ω_N]ᵀ
     variance(s) = k(s, s) + λ − k(s)ᵀ (K + λC)⁻¹ k(s)
-    π(ω | s)    = N(ω | mean(s), variance(s) · diag(scale²))
+    π(ω | s)    = N(ω | mean(s), variance(s) · S Sᵀ),     S = diag(scale) or a full factor
 
 The cost acts as a per-sample noise variance: costly samples hardly pull the mean and leave the
 variance high, so exploration stays wide where only bad samples were seen. ω₀ is the prior mean
 (the mean far from all data; 0 in the original formulation), ``scale`` per-coordinate units of
-the exploration (the original uses one σ² for all coordinates).
+the exploration (the original uses one σ² for all coordinates), or a lower-triangular S that
+shapes it (S Sᵀ a task's exploration covariance).
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ class CrKRPolicy:
 
     Args:
         context_dim, param_dim: d_s (≥ 0), d_ω (≥ 1).
-        prior_mean: ω₀, `d_ω` (default 0). scale: exploration units, scalar or `d_ω` (default 1).
+        prior_mean: ω₀, `d_ω` (default 0). scale: exploration units, scalar or `d_ω` (default 1),
+            or a lower-triangular `d_ω x d_ω` factor S with positive diagonal (full covariance).
         kernel: ``"gaussian"`` ``exp(−‖s − s'‖² / (2 h²))`` or ``"linear"`` ``1 + sᵀs'``.
         bandwidth: h of the Gaussian kernel (``None``: median pairwise distance of the fitted
             contexts, recomputed at every :meth:`fit`).
@@ -42,7 +44,7 @@ class CrKRPolicy:
         dtype, device: of all tensors.
 
     Samples are stored after :meth:`fit`; with none the policy is ``N(ω₀, (k(s, s) + λ)
-    diag(scale²))``. The state round-trips through :meth:`state_dict` whatever the number of
+    S Sᵀ)``. The state round-trips through :meth:`state_dict` whatever the number of
     samples.
     """
 
@@ -75,9 +77,18 @@ class CrKRPolicy:
         self.prior_mean = mean.to(**kw).clone()
         if self.prior_mean.shape != (self.param_dim,):
             raise ValueError(f"prior_mean must have shape ({param_dim},)")
-        self.scale = torch.as_tensor(scale).to(**kw).expand(self.param_dim).clone()
-        if not (self.scale > 0).all():
-            raise ValueError(f"scale must be > 0, got {scale}")
+        scale = torch.as_tensor(scale).to(**kw)
+        d = self.param_dim
+        if scale.ndim == 2:
+            if scale.shape != (d, d) or not torch.equal(scale, scale.tril()):
+                raise ValueError(f"scale: a matrix must be lower-triangular ({d}, {d})")
+            if not (scale.diagonal() > 0).all() or not torch.isfinite(scale).all():
+                raise ValueError("scale: a factor needs a finite matrix with a positive diagonal")
+            self.scale_tril = scale.clone()
+        else:
+            if not (scale > 0).all():
+                raise ValueError(f"scale must be > 0, got {scale}")
+            self.scale_tril = torch.diag(scale.expand(d))
         self.contexts = torch.zeros(0, self.context_dim, **kw)
         self.alpha = torch.zeros(0, self.param_dim, **kw)  # (K + λC)⁻¹ (Γ − ω₀)
         self.chol = torch.zeros(0, 0, **kw)  # Cholesky factor of K + λC
@@ -120,30 +131,44 @@ class CrKRPolicy:
     def sample(
         self, contexts: torch.Tensor | int, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """ω ~ N(mean(s), variance(s) diag(scale²)), `* x d_ω`."""
+        """ω ~ N(mean(s), variance(s) S Sᵀ), `* x d_ω`."""
         mu = self.mean(contexts)
-        std = self.variance(contexts).sqrt().unsqueeze(-1) * self.scale
+        std = self.variance(contexts).sqrt().unsqueeze(-1)
         z = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device="cpu").to(mu.device)
-        return mu + std * z
+        return mu + std * (z @ self.scale_tril.mT)
+
+    def _log_det_scale(self) -> torch.Tensor:
+        """log det S Sᵀ."""
+        return 2.0 * self.scale_tril.diagonal().log().sum()
 
     def log_prob(self, contexts: torch.Tensor | int, params: torch.Tensor) -> torch.Tensor:
         """log π(ω | s), `*`."""
         mu = self.mean(contexts)
-        var = self.variance(contexts).unsqueeze(-1) * self.scale.square()  # * x d_ω
-        z2 = (params.to(mu) - mu).square() / var
-        return -0.5 * (z2 + var.log() + math.log(2 * math.pi)).sum(-1)
+        var = self.variance(contexts)  # *
+        diff = (params.to(mu) - mu).unsqueeze(-1)
+        white = torch.linalg.solve_triangular(self.scale_tril, diff, upper=False).squeeze(-1)
+        d = self.param_dim
+        log_det = d * var.log() + self._log_det_scale()
+        return -0.5 * (white.square().sum(-1) / var + log_det + d * math.log(2 * math.pi))
 
     def entropy(self, contexts: torch.Tensor | int) -> torch.Tensor:
         """Mean over contexts of the differential entropy of π(· | s)."""
-        var = self.variance(contexts).unsqueeze(-1) * self.scale.square()
-        return (0.5 * (var.log() + 1.0 + math.log(2 * math.pi))).sum(-1).mean()
+        d = self.param_dim
+        log_det = d * self.variance(contexts).log() + self._log_det_scale()
+        return (0.5 * (log_det + d * (1.0 + math.log(2 * math.pi)))).mean()
 
     def kl(self, other: CrKRPolicy, contexts: torch.Tensor | int) -> torch.Tensor:
-        """Mean over contexts of KL(π_self(·|s) ‖ π_other(·|s)) (both diagonal Gaussians)."""
+        """Mean over contexts of KL(π_self(·|s) ‖ π_other(·|s)) (Gaussians with covariances
+        v₁ S₁S₁ᵀ and v₀ S₀S₀ᵀ)."""
         mu1, mu0 = self.mean(contexts), other.mean(contexts)
-        v1 = self.variance(contexts).unsqueeze(-1) * self.scale.square()
-        v0 = other.variance(contexts).unsqueeze(-1) * other.scale.square()
-        kl = 0.5 * (v1 / v0 + (mu1 - mu0).square() / v0 - 1.0 + (v0 / v1).log()).sum(-1)
+        v1, v0 = self.variance(contexts), other.variance(contexts)
+        m = torch.linalg.solve_triangular(other.scale_tril, self.scale_tril, upper=False)
+        diff = (mu1 - mu0).unsqueeze(-1)
+        white = torch.linalg.solve_triangular(other.scale_tril, diff, upper=False).squeeze(-1)
+        d = self.param_dim
+        trace = v1 / v0 * m.square().sum()
+        log_det = d * (v0 / v1).log() + other._log_det_scale() - self._log_det_scale()
+        kl = 0.5 * (trace + white.square().sum(-1) / v0 - d + log_det)
         return kl.mean()
 
     def fit(self, contexts: torch.Tensor, params: torch.Tensor, costs: torch.Tensor) -> CrKRPolicy:
@@ -192,11 +217,11 @@ class CrKRPolicy:
             "chol": self.chol,
             "bandwidth": self.bandwidth,
             "prior_mean": self.prior_mean,
-            "scale": self.scale,
+            "scale_tril": self.scale_tril,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         ref = self.prior_mean
-        for key in ("contexts", "alpha", "chol", "prior_mean", "scale"):
+        for key in ("contexts", "alpha", "chol", "prior_mean", "scale_tril"):
             setattr(self, key, state[key].to(ref))
         self.bandwidth = float(state["bandwidth"])

@@ -103,10 +103,22 @@ class LinearGaussianPolicy(nn.Module):
         param_dim: int,
         mean: torch.Tensor | None,
         std: float | torch.Tensor,
+        cov: torch.Tensor | None = None,
         **kwargs,
     ) -> LinearGaussianPolicy:
         """N(mean, diag(std²)) with A = 0; ``std`` a scalar or `d_ω`, all > 0 (the initial
-        policy of the learners); ``kwargs`` as for the constructor."""
+        policy of the learners); a full ``cov`` (`d_ω x d_ω`, symmetric positive definite)
+        replaces diag(std²) when given; ``kwargs`` as for the constructor."""
+        if cov is not None:
+            cov = torch.as_tensor(cov, dtype=kwargs.get("dtype", torch.float64))
+            d = int(param_dim)
+            if cov.shape != (d, d) or not torch.isfinite(cov).all():
+                raise ValueError(f"init_cov must be a finite ({d}, {d}) matrix, got {cov.shape}")
+            if not torch.allclose(cov, cov.mT, rtol=1e-8, atol=0.0) or (
+                torch.linalg.eigvalsh(cov).min() <= 0
+            ):
+                raise ValueError("init_cov must be symmetric positive definite")
+            return cls(context_dim, param_dim, mean=mean, cov=cov, **kwargs)
         std = torch.as_tensor(std, dtype=kwargs.get("dtype", torch.float64))
         std = std.expand(int(param_dim))
         if not (std > 0).all():
