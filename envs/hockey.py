@@ -87,6 +87,7 @@ class HockeyShooter:
         if not duration > 0:
             raise ValueError(f"duration must be > 0 s, got {duration}")
         self.ctrl_puck, self.target_puck = ctrl_puck, target_puck
+        self.restitution = float(restitution)  # puck–puck
         self.model = hc.build_hockey_model([ctrl_puck, target_puck], restitution, stick_restitution)
         self.dt = float(self.model.opt.timestep)
         self.duration = float(duration)

@@ -13,11 +13,20 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
     for noise;
 (b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
     seconds, along and across its direction of motion (the table has no rails and the pucks do
-    not spin, so the slide depends neither on where the puck is nor on its heading);
-(c) **puck–puck contact**: the angle of incidence of the control puck just before contact (the
+    not spin, so the slide depends neither on where the puck is nor on its heading, and by the
+    mirror symmetry about its line of motion it does not turn: the GP learns the changes along
+    it, as the residual from Coulomb friction with the task's μ
+    (:meth:`HockeyForwardModels.slide_prior`). (Learning the across components too, which the
+    data has at 1e-16, gave them the GP's noise floor, 3 mm per step: random sideways steps
+    that made the control puck meet the target off-centre, d_T 2–3 cm short on average.)
+(c) **puck–puck contact**: the angle of incidence of the control puck when the pucks touch (the
     sine of the angle between its velocity and the normal n from its centre to the target's)
-    → both pucks' velocities ``release`` seconds after it, in the contact frame (along n and
-    across it) and in units of the incoming speed (the target puck rests until hit).
+    → both pucks' velocities ``release`` seconds after the touch and how far each moved in
+    that time, in the contact frame (along n and across it) and in units of the incoming speed
+    (the target puck rests until hit). The GP learns the residual from a prior mean, the
+    frictionless impact of equal masses with the task's restitution e
+    (:meth:`HockeyForwardModels.contact_prior`), so it predicts from the first contact on (with
+    fewer than 3 contacts the prior alone).
 
 The frames encode symmetries, not physics: the table's (no rails, pucks do not spin) in (b) and
 (c), and in (c) also that an impact's outcome scales with the incoming speed (the contacts'
@@ -31,7 +40,7 @@ the predictive distributions at every prediction step, all M · L advanced toget
 2. steps of (b) while a puck moves (a puck slower than ``rest_speed`` has stopped); contact is
    detected geometrically: the control puck's straight segment of the step comes within two
    puck radii of the resting target, at the first such point of the segment;
-3. at contact, (c) gives the new velocities of both pucks from that point;
+3. at contact, (c) gives both pucks' states ``release`` seconds later;
 4. the return of SPEC §7, ``−min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²``, with the closest approach
    measured on every segment and d_T where the target puck stops (the trajectory runs for
    ``horizon`` seconds; a puck still moving then is advanced to its Coulomb rest point).
@@ -56,6 +65,9 @@ from .hockey import HockeyTargetShooting
 __all__ = ["HockeyForwardModels"]
 
 _NAMES = ("stick", "slide", "contact")
+#: The sliding model's outputs that the GP learns: the changes along the motion (position,
+#: velocity) of ``[Δx_along, Δx_across, Δv_along, Δv_across]``; across, nothing changes.
+_ALONG = [0, 2]
 
 
 class HockeyForwardModels(ReturnModel):
@@ -67,6 +79,8 @@ class HockeyForwardModels(ReturnModel):
         step: prediction step of the sliding model (s).
         release: delay after the first motion of a puck (hit) or after a contact at which
             post-impact states are taken (s); longer than the 20 ms impacts.
+        contact_time: duration of a puck–puck impact (s) in the contact model's prior mean
+            (the task's contacts last 20 ms).
         horizon: simulated time of an artificial trajectory after the hit (s).
         rest_speed: a puck slower than this (m/s) has stopped.
         max_slide_points: at most this many sliding transitions train (b) (evenly spread).
@@ -84,6 +98,7 @@ class HockeyForwardModels(ReturnModel):
         horizon: float = 6.0,
         rest_speed: float = 0.01,
         max_slide_points: int = 100,
+        contact_time: float = 0.02,
         gp_options: dict[str, Any] | None = None,
     ) -> None:
         if not isinstance(task, HockeyTargetShooting):
@@ -96,6 +111,11 @@ class HockeyForwardModels(ReturnModel):
         self.stride = max(1, round(step / dt))
         self.step = self.stride * dt
         self.release_steps = max(1, round(release / dt))
+        self.release = self.release_steps * dt
+        if not 0 < contact_time < self.release:
+            raise ValueError(f"contact_time must be in (0, release), got {contact_time}")
+        self.contact_time = float(contact_time)
+        self.restitution = task.shooter.restitution
         self.n_steps = round(horizon / self.step)
         self.rest_speed = float(rest_speed)
         self.max_slide_points = int(max_slide_points)
@@ -146,13 +166,23 @@ class HockeyForwardModels(ReturnModel):
         if bool(has_contact.any()):
             c = has_contact.nonzero().flatten()
             before = (first[c] - 1).clamp(min=0)
-            normal = _unit(target[c, first[c], :2] - ctrl[c, first[c], :2])
-            incoming = ctrl[c, before, 2:]
+            dt = self.task.shooter.dt
+            # The touch, between the frames `before` and `first` (free sliding until then).
+            pos, incoming, b = ctrl[c, before, :2], ctrl[c, before, 2:], target[c, before, :2]
+            frac = _first_approach(pos, pos + dt * incoming, b, self.radius)
+            frac = torch.where(frac.isfinite(), frac, torch.ones_like(frac))
+            touch = pos + (frac * dt)[:, None] * incoming
+            normal = _unit(b - touch)
             speed = incoming.norm(dim=-1, keepdim=True)
             x = _to_frame(incoming, normal)[:, 1:] / speed  # sine of the angle of incidence
-            y = torch.cat([_to_frame(ctrl[c, after[c], 2:], normal),
-                           _to_frame(target[c, after[c], 2:], normal)], -1) / speed  # fmt: skip
-            self.data["contact"].append((x, y))
+            # States `release` s after the touch (the frame `after` is up to one step later).
+            late = ((after[c] - before - frac) * dt - self.release)[:, None]
+            end_c, end_t = ctrl[c, after[c]], target[c, after[c]]
+            moved_c = end_c[:, :2] - late * end_c[:, 2:] - touch
+            moved_t = end_t[:, :2] - late * end_t[:, 2:] - b
+            y = torch.cat([_to_frame(end_c[:, 2:], normal), _to_frame(end_t[:, 2:], normal),
+                           _to_frame(moved_c, normal), _to_frame(moved_t, normal)], -1)
+            self.data["contact"].append((x, y / speed))  # fmt: skip
 
         # Free slides: the control puck from its release to shortly before the contact, the
         # target puck from the end of the contact on (both on the grid of the step).
@@ -183,16 +213,68 @@ class HockeyForwardModels(ReturnModel):
         return (x, y) if x.shape[0] >= 3 else None
 
     def fit(self) -> None:
-        """Refit each GP that has at least 3 training pairs (warm-started from its last fit)."""
+        """Refit each GP that has at least 3 training pairs (warm-started from its last fit);
+        the contact GP on the residuals from :meth:`contact_prior`."""
         from torchreps.models import GPForwardModel
 
         for name in _NAMES:
             data = self._training_set(name)
             if data is None:
                 continue
+            prior = {"contact": self.contact_prior, "slide": self.slide_prior}.get(name)
+            if prior is not None:  # the GP learns the residual from the prior mean
+                data = (data[0], data[1] - prior(data[0]))
+            if name == "slide":
+                data = (data[0], data[1][:, _ALONG])
             if name not in self.gps:
                 self.gps[name] = GPForwardModel(**self.gp_options)
             self.gps[name].fit(*data)
+
+    def slide_prior(self, speed: torch.Tensor) -> torch.Tensor:
+        """The sliding model's prior mean: Coulomb friction over one step, `n x 4`.
+
+        For speeds v (`n x 1`), along and across the motion: the displacement
+        ``(v t − μ g t² / 2, 0)`` and the velocity change ``(−μ g t, 0)``, t = min(step, v / (μ g))
+        (the puck stops within the step when slower than μ g · step).
+        """
+        decel = self.friction[0] * hc.GRAVITY
+        v = speed[:, 0]
+        t = (v / decel).clamp(max=self.step)
+        zero = torch.zeros_like(v)
+        return torch.stack([v * t - 0.5 * decel * t.square(), zero, -decel * t, zero], -1)
+
+    def contact_prior(self, sine: torch.Tensor) -> torch.Tensor:
+        """The contact model's prior mean: a frictionless impact of equal masses, `n x 8`.
+
+        For the sine of the angle of incidence θ (`n x 1`) and unit incoming speed, in the
+        contact frame (along the normal n, across it): the velocities after the impact, the
+        control puck's ``((1 − e)/2 cos θ, sin θ)`` and the target's ``((1 + e)/2 cos θ, 0)``,
+        then their displacements ``release`` s after the touch, with the impulse acting at the
+        middle of an impact of ``contact_time`` s: the control puck moves at its incoming
+        velocity until then, both at their outgoing ones afterwards.
+        """
+        sine = sine[:, 0]
+        cosine = (1.0 - sine.square()).clamp(min=0.0).sqrt()
+        e, half = self.restitution, 0.5 * self.contact_time
+        zero = torch.zeros_like(sine)
+        v_c = torch.stack([0.5 * (1 - e) * cosine, sine], -1)
+        v_t = torch.stack([0.5 * (1 + e) * cosine, zero], -1)
+        incoming = torch.stack([cosine, sine], -1)
+        moved_c = half * incoming + (self.release - half) * v_c
+        moved_t = (self.release - half) * v_t
+        return torch.cat([v_c, v_t, moved_c, moved_t], -1)
+
+    def contact_outcome(
+        self, sine: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """Prior mean plus the residual GP (its mean without ``generator``, a draw with it);
+        `n x 8` in the layout of :meth:`contact_prior`."""
+        out = self.contact_prior(sine)
+        if "contact" in self.gps:
+            gp = self.gps["contact"]
+            out = out + (gp.sample(sine, generator=generator) if generator is not None
+                         else gp.predict(sine, observation_noise=False)[0])  # fmt: skip
+        return out
 
     # ------------------------------------------------------------------ prediction
 
@@ -249,16 +331,18 @@ class HockeyForwardModels(ReturnModel):
             )  # fmt: skip
             closest = hc.closest_approach(ctrl[:, :2], seg_end, b)
             min_dist = torch.where(moving_c, torch.minimum(min_dist, closest), min_dist)
-            if bool(contact.any()) and "contact" in self.gps:
+            if bool(contact.any()):
                 idx = contact.nonzero().flatten()
                 f = frac[idx, None]
                 at = ctrl[idx] + f * (new_ctrl[idx] - ctrl[idx])  # state at the contact
                 normal = _unit(b[idx] - at[:, :2])
                 speed = at[:, 2:].norm(dim=-1, keepdim=True)
                 sine = _to_frame(at[:, 2:], normal)[:, 1:] / speed
-                out = speed * self.gps["contact"].sample(sine, generator=generator)
-                new_ctrl[idx] = torch.cat([at[:, :2], _from_frame(out[:, :2], normal)], -1)
-                new_target[idx] = torch.cat([b[idx], _from_frame(out[:, 2:], normal)], -1)
+                out = speed * self.contact_outcome(sine, generator)  # `release` s later
+                new_ctrl[idx] = torch.cat([at[:, :2] + _from_frame(out[:, 4:6], normal),
+                                           _from_frame(out[:, :2], normal)], -1)  # fmt: skip
+                new_target[idx] = torch.cat([b[idx] + _from_frame(out[:, 6:8], normal),
+                                             _from_frame(out[:, 2:4], normal)], -1)  # fmt: skip
                 hit[idx] = True
             ctrl, target = new_ctrl, new_target
         # Whatever still moves slides on to its Coulomb rest point along a straight line.
@@ -274,7 +358,9 @@ class HockeyForwardModels(ReturnModel):
         if state.shape[0] == 0:
             return state.new_zeros(0, 4)
         heading = _unit(state[:, 2:])
-        out = self.gps["slide"].sample(state[:, 2:].norm(dim=-1, keepdim=True), generator=generator)
+        speed = state[:, 2:].norm(dim=-1, keepdim=True)
+        out = self.slide_prior(speed)
+        out[:, _ALONG] += self.gps["slide"].sample(speed, generator=generator)
         return torch.cat([_from_frame(out[:, :2], heading), _from_frame(out[:, 2:], heading)], -1)
 
     # ------------------------------------------------------------------ state
