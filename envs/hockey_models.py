@@ -68,6 +68,8 @@ _NAMES = ("stick", "slide", "contact")
 #: The sliding model's outputs that the GP learns: the changes along the motion (position,
 #: velocity) of ``[Δx_along, Δx_across, Δv_along, Δv_across]``; across, nothing changes.
 _ALONG = [0, 2]
+#: Speeds at which the sliding GP is tabulated (:meth:`HockeyForwardModels._tabulate_slide`).
+_SLIDE_GRID = 2001
 
 
 class HockeyForwardModels(ReturnModel):
@@ -124,6 +126,7 @@ class HockeyForwardModels(ReturnModel):
         self.friction = (task.shooter.ctrl_puck.friction, task.shooter.target_puck.friction)
         self.data: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {k: [] for k in _NAMES}
         self.gps: dict[str, Any] = {}
+        self._slide_table: tuple[torch.Tensor, ...] | None = None
 
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
         """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`
@@ -229,6 +232,23 @@ class HockeyForwardModels(ReturnModel):
             if name not in self.gps:
                 self.gps[name] = GPForwardModel(**self.gp_options)
             self.gps[name].fit(*data)
+        self._tabulate_slide()
+
+    def _tabulate_slide(self) -> None:
+        """Tabulate the sliding GP's predictive mean and variance on a grid of speeds.
+
+        Its input is one number, so linear interpolation on ``_SLIDE_GRID`` points up to
+        twice the fastest training speed reproduces the GP to well under its noise, at a small
+        fraction of the cost of a GP prediction for every one of the M · L trajectories at every
+        step (faster pucks are predicted by the GP itself).
+        """
+        if "slide" not in self.gps:
+            self._slide_table = None
+            return
+        gp = self.gps["slide"]
+        top = 2.0 * float(gp.train_X.max())
+        speeds = torch.linspace(0.0, top, _SLIDE_GRID, dtype=torch.float64)[:, None]
+        self._slide_table = (speeds[:, 0], *gp.predict(speeds))
 
     def slide_prior(self, speed: torch.Tensor) -> torch.Tensor:
         """The sliding model's prior mean: Coulomb friction over one step, `n x 4`.
@@ -360,7 +380,19 @@ class HockeyForwardModels(ReturnModel):
         heading = _unit(state[:, 2:])
         speed = state[:, 2:].norm(dim=-1, keepdim=True)
         out = self.slide_prior(speed)
-        out[:, _ALONG] += self.gps["slide"].sample(speed, generator=generator)
+        grid, mean, var = self._slide_table
+        step = grid[1] - grid[0]
+        pos = (speed[:, 0] / step).clamp(max=grid.numel() - 1 - 1e-9)
+        low = pos.floor().long()
+        frac = (pos - low)[:, None]
+        mu = (1 - frac) * mean[low] + frac * mean[low + 1]
+        sd = ((1 - frac) * var[low] + frac * var[low + 1]).sqrt()
+        beyond = speed[:, 0] > grid[-1]
+        if bool(beyond.any()):
+            mu[beyond], v = self.gps["slide"].predict(speed[beyond])
+            sd[beyond] = v.sqrt()
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+        out[:, _ALONG] += mu + sd * eps  # a draw of the GP's predictive distribution
         return torch.cat([_from_frame(out[:, :2], heading), _from_frame(out[:, 2:], heading)], -1)
 
     # ------------------------------------------------------------------ state
@@ -376,6 +408,7 @@ class HockeyForwardModels(ReturnModel):
 
         self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
+        self._tabulate_slide()
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:
