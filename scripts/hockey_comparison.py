@@ -1,16 +1,20 @@
 """Robot hockey target shooting: learning curves over real episodes (SPEC §8, first result).
 
 Runs GPREPS (hockey forward models), GP direct, model-free contextual REPS and CrKR on the same
-task from the same demonstration, and evaluates each policy's mean on fixed test contexts after
-every update: mean return and median |d_T − d*| (how far the target puck's travel misses the
-desired distance). Writes ``curves.json`` and ``curves.png`` to ``--out`` and prints a table.
+task from the same demonstration and the same initial exploration (the task's
+``exploration_cov()``), and evaluates each policy's mean on fixed test contexts after every
+update: mean return, median |d_T − d*| (how far the target puck's travel misses the desired
+distance) and the fraction of test contexts where the control puck touches the target. Writes
+``curves.json`` and ``curves.png`` (median miss against real episodes, log x axis, mean and
+min–max over seeds) to ``--out`` and prints a table, with the real episodes each model-free
+learner needed to match GPREPS's final median miss.
 
-    python scripts/hockey_comparison.py                       # about 6 minutes on 2 cores
-    python scripts/hockey_comparison.py --gpreps-updates 100  # the 120-episode budget
-    python scripts/hockey_comparison.py --seeds 3             # mean of three runs each
+    python scripts/hockey_comparison.py                       # quick: 80 GPREPS episodes
+    python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 --model-free-updates 200
 
 Model-based learners use ``--initial-samples`` real episodes, then one per update; the
-model-free ones ``--samples`` per update.
+model-free ones ``--samples`` per update. GPREPS's context density μ̂(s) is the uniform box of
+the real contexts (the task's contexts are uniform in a box).
 """
 
 from __future__ import annotations
@@ -27,11 +31,12 @@ from tqdm import tqdm
 import torchreps
 from torchreps import envs
 from torchreps.envs.hockey_models import HockeyForwardModels
+from torchreps.features import CenteredQuadratic
 
 
 @dataclasses.dataclass
 class Args:
-    gpreps_updates: int = 60
+    gpreps_updates: int = 61
     """updates of GPREPS and GP direct (one real episode each after the first)"""
     initial_samples: int = 20
     """real episodes of the model-based learners' first update"""
@@ -49,44 +54,55 @@ class Args:
     """output folder"""
 
 
-def evaluate(task, policy_mean, contexts) -> tuple[float, float]:
+METRICS = ("return", "median_miss", "contact")
+
+
+def evaluate(task, policy_mean, contexts) -> dict[str, float]:
     info = task.rollout(contexts, policy_mean(contexts))
     miss = (info["travel"] - contexts[:, 2]).abs()
-    return float(info["return"].mean()), float(miss.nanmedian())  # NaN: not simulated
+    return {
+        "return": float(info["return"].mean()),
+        "median_miss": float(miss.nanmedian()),  # NaN: not simulated
+        "contact": float(info["contact_time"].isfinite().double().mean()),
+    }
 
 
 def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -> dict:
     g = torch.Generator().manual_seed(seed)
-    curve = {"episodes": [0], "return": [], "median_miss": []}
-    ret, miss = evaluate(task, learner.policy.mean, test)
-    curve["return"].append(ret)
-    curve["median_miss"].append(miss)
+    curve = {"episodes": [0]} | {k: [v] for k, v in evaluate(task, learner.policy.mean,
+                                                                test).items()}  # fmt: skip
     start = time.perf_counter()
     episodes = 0
     for _ in tqdm(range(updates), desc=name, unit="update"):
         episodes += learner.batch_size(samples)
         learner.step(task, samples, g)
-        ret, miss = evaluate(task, learner.policy.mean, test)
         curve["episodes"].append(episodes)
-        curve["return"].append(ret)
-        curve["median_miss"].append(miss)
+        for key, value in evaluate(task, learner.policy.mean, test).items():
+            curve[key].append(value)
     curve["seconds"] = time.perf_counter() - start
     return curve
 
 
 def learners(task, args: Args, seed: int) -> dict:
     """name -> (learner, updates, real episodes per update after the first)."""
-    # Every learner starts from the demonstration with the task's shaped exploration.
+    # Every learner starts from the demonstration with the task's shaped exploration; the
+    # linear-Gaussian ones have a policy mean quadratic in the context (a linear one cannot aim
+    # at the corners of the target box: it left 18 % of the test contexts without contact).
     common = {"init_mean": task.initial_params(), "init_cov": task.exploration_cov()}
+    low, high = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low,
+                                                                task.context_high))  # fmt: skip
+    quadratic = {"policy_features": CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low))}
     d_s, d_w = task.context_dim, task.param_dim
     return {
         "GPREPS": (torchreps.GPREPS(d_s, d_w, HockeyForwardModels(task), epsilon=args.epsilon,
                                     initial_samples=args.initial_samples, seed=seed,
-                                    **common), args.gpreps_updates, 1),
+                                    density="uniform", **common, **quadratic),
+                   args.gpreps_updates, 1),
         "GP direct": (torchreps.GPREPS(d_s, d_w, torchreps.GPDirect(), epsilon=args.epsilon,
                                        initial_samples=args.initial_samples, seed=seed,
-                                       **common), args.gpreps_updates, 1),
-        "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
+                                       density="uniform", **common, **quadratic),
+                   args.gpreps_updates, 1),
+        "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common, **quadratic),
                  args.model_free_updates, args.samples),
         "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
     }  # fmt: skip
@@ -109,19 +125,24 @@ def main(args: Args) -> dict:
 
     print(f"mean over {args.seeds} seed(s); spread = (min, max) over seeds")
     print(f"{'learner':10s} {'episodes':>8s} {'return':>8s} {'spread':>17s} "
-          f"{'median |d_T − d*|':>18s} {'return at ~80':>14s} {'s/seed':>7s}")  # fmt: skip
+          f"{'median |d_T − d*|':>18s} {'contact':>8s} {'to match GPREPS':>16s} "
+          f"{'s/seed':>7s}")  # fmt: skip
+    target = curves["GPREPS"]["median_miss"][-1]
     summary = {}
     for name, c in curves.items():
-        k80 = min(range(len(c["episodes"])), key=lambda i: abs(c["episodes"][i] - 80))
         finals = [r["return"][-1] for r in runs[name]]
+        match = next((e for e, m in zip(c["episodes"], c["median_miss"], strict=True)
+                      if m <= target), None)  # fmt: skip
+        shown = f"{match:d}" if match is not None else f"> {c['episodes'][-1]}"
         print(f"{name:10s} {c['episodes'][-1]:8d} {c['return'][-1]:8.3f} "
               f"({min(finals):6.3f}, {max(finals):6.3f}) {c['median_miss'][-1]:18.3f} "
-              f"{c['return'][k80]:14.3f} {c['seconds']:7.0f}")  # fmt: skip
+              f"{c['contact'][-1]:8.2f} {shown:>16s} {c['seconds']:7.0f}")  # fmt: skip
         summary[name] = {"episodes": c["episodes"][-1], "return": round(c["return"][-1], 4),
                          "return_min": round(min(finals), 4),
                          "return_max": round(max(finals), 4),
                          "median_miss": round(c["median_miss"][-1], 4),
-                         "return_at_80": round(c["return"][k80], 4)}  # fmt: skip
+                         "contact": round(c["contact"][-1], 3),
+                         "episodes_to_match_gpreps": match}  # fmt: skip
     print(f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
           f"{curves['REPS']['median_miss'][0]:.3f} m; results in {out})")
     print(json.dumps({"bench": "hockey_comparison", "seeds": args.seeds, **summary}))
@@ -129,10 +150,13 @@ def main(args: Args) -> dict:
 
 
 def _mean_curve(runs: list[dict]) -> dict:
-    """Pointwise mean over seeds (the runs of one learner share their episode grid)."""
+    """Pointwise mean, min and max over seeds (the runs of one learner share their episodes)."""
     mean = {"episodes": runs[0]["episodes"]}
-    for key in ("return", "median_miss"):
-        mean[key] = [sum(r[key][i] for r in runs) / len(runs) for i in range(len(mean["episodes"]))]
+    for key in METRICS:
+        values = list(zip(*(r[key] for r in runs), strict=True))
+        mean[key] = [sum(v) / len(v) for v in values]
+        mean[f"{key}_min"] = [min(v) for v in values]
+        mean[f"{key}_max"] = [max(v) for v in values]
     mean["seconds"] = sum(r["seconds"] for r in runs) / len(runs)
     return mean
 
@@ -145,13 +169,19 @@ def _plot(curves: dict, path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for name, c in curves.items():
-        axes[0].plot(c["episodes"], c["return"], label=name)
-        axes[1].plot(c["episodes"], c["median_miss"], label=name)
-    for ax, label in zip(axes, ("mean return", r"median $|d_T - d^*|$ (m)"), strict=True):
-        ax.set_xscale("symlog", linthresh=100)
+        x = c["episodes"][1:]  # after the first update (log axis)
+        for ax, key in zip(axes, ("median_miss", "return"), strict=True):
+            (line,) = ax.plot(x, c[key][1:], label=name)
+            ax.fill_between(x, c[f"{key}_min"][1:], c[f"{key}_max"][1:], alpha=0.2,
+                            color=line.get_color())  # fmt: skip
+    axes[0].axhline(0.05, color="grey", ls=":", lw=1)  # the paper's 5 cm
+    labels = (r"median $|d_T - d^*|$ (m)", "mean return")
+    for ax, label in zip(axes, labels, strict=True):
+        ax.set_xscale("log")
         ax.set_xlabel("real episodes")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
     axes[0].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)

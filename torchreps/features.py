@@ -14,6 +14,7 @@ import torch
 
 __all__ = [
     "CallableFeatures",
+    "CenteredQuadratic",
     "ConstantFeatures",
     "FeatureMap",
     "LinearFeatures",
@@ -66,6 +67,30 @@ class QuadraticFeatures(FeatureMap):
         i, j = torch.triu_indices(contexts.shape[1], contexts.shape[1], device=contexts.device)
         quad = contexts[:, i] * contexts[:, j]
         return torch.cat([contexts.new_ones(contexts.shape[0], 1), contexts, quad], 1)
+
+
+class CenteredQuadratic:
+    """ψ(s) = [z, z_i z_j for i ≤ j], z = (s − center) / scale, batched over `* x d_s`.
+
+    Context features of a policy mean a + A ψ(s) (``LinearGaussianPolicy(context_features=…)``),
+    without a constant (a is the offset): a mean quadratic in the context, with cross terms.
+
+    Args:
+        center, scale: `d_s` (scale > 0), e.g. the middle and half-width of the context box.
+    """
+
+    def __init__(self, center: torch.Tensor, scale: torch.Tensor) -> None:
+        self.center = torch.as_tensor(center, dtype=torch.float64)
+        self.scale = torch.as_tensor(scale, dtype=torch.float64)
+        if self.center.ndim != 1 or self.scale.shape != self.center.shape:
+            raise ValueError("center and scale must be vectors of the same length")
+        if not (self.scale > 0).all():
+            raise ValueError(f"scale must be > 0, got {self.scale.tolist()}")
+
+    def __call__(self, contexts: torch.Tensor) -> torch.Tensor:
+        z = (contexts - self.center.to(contexts)) / self.scale.to(contexts)
+        i, j = torch.triu_indices(z.shape[-1], z.shape[-1], device=z.device)
+        return torch.cat([z, z[..., i] * z[..., j]], -1)
 
 
 class RBFFeatures(FeatureMap):

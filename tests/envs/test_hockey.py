@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from torchreps.envs import _hockey_common as hc
+from torchreps.envs.base import ContextualTask
 from torchreps.envs.hockey import CTRL_START, HockeyTargetShooting
 
 # Parameter vectors found by CMA-ES (the search of test_search_controls_travel, seeds as
@@ -189,3 +190,29 @@ def test_search_controls_travel(task, context):
         err = (info["travel"] - context[2]).abs()
         best = min(best, float(err[info["valid"]].min()))
     assert best <= 0.05
+
+
+def test_exploration_cov_spreads_the_mallet_as_specified(task):
+    """The shaped covariance moves the mallet's planned state by the requested spreads (in the
+    stroke frame), is symmetric positive definite, and its samples stay within the limits."""
+    cov = task.exploration_cov()
+    assert cov.shape == (15, 15)
+    torch.testing.assert_close(cov, cov.mT, rtol=0, atol=0)
+    assert torch.linalg.eigvalsh(cov).min() > 0
+    g = torch.Generator().manual_seed(0)
+    w0 = task.initial_params()
+    w = w0 + torch.randn(4000, 15, generator=g, dtype=torch.float64) @ torch.linalg.cholesky(cov).mT
+    plan = task.mallet_plan(w)
+    along = task.mallet_plan(w0[None])[0, 2:4]
+    along = along / along.norm()
+    across = torch.stack([-along[1], along[0]])
+    pos, vel = plan[:, :2], plan[:, 2:4]
+    spread = torch.stack([pos @ along, pos @ across, vel @ along, vel @ across, plan[:, 4]]).std(1)
+    requested = torch.tensor([0.005, 0.01, 0.2, 0.1, 0.03], dtype=torch.float64)
+    # + the isotropic part (3% of exploration_std: ~3% of the diagonal's plan spread).
+    torch.testing.assert_close(spread, requested, rtol=0.1, atol=0.0)
+    assert float((task.limit_excess(w[:500]) > 0).double().mean()) < 0.02
+    flat = ContextualTask.exploration_cov(task)  # the default of every task
+    torch.testing.assert_close(flat, torch.diag(task.exploration_std() ** 2))
+    with pytest.raises(ValueError, match="exploration_cov"):
+        task.exploration_cov(stroke_std=(0.0, 0.01))

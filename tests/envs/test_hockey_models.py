@@ -8,6 +8,7 @@ from torch.testing import assert_close
 
 from torchreps.envs import _hockey_common as hc
 from torchreps.envs import make
+from torchreps.envs.hockey import CTRL_START
 from torchreps.envs.hockey_models import (
     HockeyForwardModels,
     _first_approach,
@@ -21,26 +22,61 @@ def task():
     return make("hockey")
 
 
-def _episodes(task, n_random=24, n_line=12, seed=0):
-    """Exploration around the demonstration at random targets, plus shots at targets on the
-    demonstration's line (so that contacts happen)."""
+def _shots(task, n, seed, cov=None):
+    """n shots of the task's initial policy N(ω₀, exploration_cov()) at random contexts."""
     g = torch.Generator().manual_seed(seed)
-    w0, std = task.initial_params(), task.exploration_std()
-    s = task.sample_contexts(n_random + n_line, generator=g)
-    offsets = torch.linspace(-0.06, 0.06, n_line, dtype=torch.float64)
-    s[n_random:, 0], s[n_random:, 1] = 2.0, 0.75 + offsets
-    scale = torch.cat([torch.full((n_random, 1), 0.5), torch.full((n_line, 1), 0.05)])
-    w = w0 + scale * std * torch.randn(n_random + n_line, 15, generator=g, dtype=torch.float64)
+    cov = task.exploration_cov() if cov is None else cov
+    s = task.sample_contexts(n, generator=g)
+    noise = torch.randn(n, 15, generator=g, dtype=torch.float64)
+    return s, task.initial_params() + noise @ torch.linalg.cholesky(cov).mT
+
+
+def _contact_shots(task, n, seed):
+    """The same shots with the target placed on the control puck's path (found by a first
+    rollout with the target out of the way): 40–90% of the way to where the puck would stop
+    (at most 2.4 m) and up to 6 cm off its line, so that contacts of every incidence and speed
+    of the initial policy occur."""
+    s, w = _shots(task, n, seed)
+    g = torch.Generator().manual_seed(seed + 100)
+    away = s.clone()
+    away[:, :2] = torch.tensor([2.5, -0.9], dtype=torch.float64)
+    probe = task.rollout(away, w)
+    start = torch.tensor(CTRL_START, dtype=torch.float64)
+    reach = (probe["ctrl_rest"] - start).norm(dim=-1)
+    want = (reach * (0.4 + 0.5 * torch.rand(n, generator=g, dtype=torch.float64))).clamp(max=2.4)
+    travelled = (probe["ctrl_path"] - start).norm(dim=-1)
+    k = (travelled < want[:, None]).sum(1).clamp(max=travelled.shape[1] - 1)
+    rows = torch.arange(n)
+    vel = probe["ctrl_vel"][rows, k]
+    across = torch.stack([-vel[:, 1], vel[:, 0]], -1) / vel.norm(dim=-1, keepdim=True)
+    offset = 0.06 * (2 * torch.rand(n, 1, generator=g, dtype=torch.float64) - 1)
+    s[:, :2] = probe["ctrl_path"][rows, k] + offset * across
     return s, w, task.rollout(s, w)
 
 
-@pytest.fixture(scope="module")
-def fitted(task):
+def _rows(info, rows):
+    return {k: v[rows] if v.ndim and v.shape[0] == info["return"].shape[0] else v
+            for k, v in info.items()}  # fmt: skip
+
+
+def _fit(task, s, w, info):
     model = HockeyForwardModels(task)
-    s, w, info = _episodes(task)
     model.add(s, w, info["return"], info)
     model.fit()
     return model
+
+
+@pytest.fixture(scope="module")
+def contact_data(task):
+    """40 training and 60 held-out contact shots."""
+    s, w, info = _contact_shots(task, 100, seed=0)
+    train, test = torch.arange(40), torch.arange(40, 100)
+    return (s[train], w[train], _rows(info, train)), (s[test], w[test], _rows(info, test))
+
+
+@pytest.fixture(scope="module")
+def fitted(task, contact_data):
+    return _fit(task, *contact_data[0])
 
 
 def test_first_approach_matches_a_dense_search():
@@ -98,7 +134,7 @@ def test_stick_features_are_the_mallets_planned_state(task):
 
 def test_sliding_model_reproduces_coulomb_friction(task, fitted):
     """Free slides of the learned model stop, on average over sampled trajectories, where
-    v² / (2 μ g) puts them (36 real episodes of training data)."""
+    v² / (2 μ g) puts them, and go straight (40 real episodes of training data)."""
     v = torch.tensor([[1.0, 0.3], [-0.4, 0.7], [0.0, 1.2]], dtype=torch.float64)
     start = torch.cat([torch.zeros(3, 2, dtype=torch.float64), v], -1).repeat(20, 1)
     g = torch.Generator().manual_seed(2)
@@ -112,27 +148,101 @@ def test_sliding_model_reproduces_coulomb_friction(task, fitted):
     expected = hc.rest_position(start[:, :2], start[:, 2:], task.shooter.ctrl_puck.friction)
     mean_rest = rest.view(20, 3, 2).mean(0)  # over the sampled trajectories
     err = (mean_rest - expected[:3]).norm(dim=-1) / expected[:3].norm(dim=-1)
-    assert (err < 0.03).all(), err  # measured 1.2–1.9 %
+    assert (err < 0.01).all(), err
+    heading = start[:, 2:] / start[:, 2:].norm(dim=-1, keepdim=True)
+    sideways = _to_frame(rest - start[:, :2], heading)
+    assert float(sideways[:, 1].abs().max()) < 1e-6  # no sideways steps
 
 
 def test_contact_model_learns_the_restitution_law(task, fitted):
     """Target velocity after a frictionless impact of equal masses: (1 + e)/2 (v·n) n."""
-    assert sum(x.shape[0] for x, _ in fitted.data["contact"]) >= 8
+    assert sum(x.shape[0] for x, _ in fitted.data["contact"]) >= 30
     sine = torch.linspace(-0.3, 0.3, 5, dtype=torch.float64)[:, None]  # incidence up to 17°
-    mean, _ = fitted.gps["contact"].predict(sine)  # velocities per unit incoming speed
+    mean = fitted.contact_outcome(sine)  # per unit incoming speed
     e, cosine = 0.8, (1 - sine[:, 0] ** 2).sqrt()
     assert_close(mean[:, 2], (1 + e) / 2 * cosine, rtol=0.1, atol=0.0)
     assert (mean[:, 3].abs() < 0.1).all()  # no tangential impulse
 
 
-def test_expected_returns_track_the_simulator(task, fitted):
-    s, w, info = _episodes(task, n_random=40, n_line=20, seed=7)
-    predicted = fitted.expected_returns(s, w, torch.Generator().manual_seed(3))
-    real = info["return"]
-    ok = info["valid"]
-    corr = torch.corrcoef(torch.stack([real[ok], predicted[ok]]))[0, 1]
+def test_contact_model_predicts_from_the_first_contact(task):
+    """Without contacts in the data, the contact model is its prior mean, the restitution law,
+    and the returns of shots that hit the target depend on d*."""
+    model = HockeyForwardModels(task)
+    assert "contact" not in model.gps
+    sine = torch.tensor([[0.0], [0.5]], dtype=torch.float64)
+    out = model.contact_outcome(sine)
+    assert_close(out, model.contact_prior(sine))
+    e, cosine = task.shooter.restitution, (1 - sine[:, 0] ** 2).sqrt()
+    assert_close(out[:, 0], (1 - e) / 2 * cosine)  # control puck along n
+    assert_close(out[:, 1], sine[:, 0])  # control puck across n: unchanged
+    assert_close(out[:, 2], (1 + e) / 2 * cosine)  # target along n
+    assert_close(out[:, 3], torch.zeros(2, dtype=torch.float64))
+
+
+def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
+    """Trained on 40 shots of the initial policy, the stick model predicts held-out launches
+    to ≤ 15 mrad of heading and ≤ 3 % of speed (median; measured 4–6 mrad, 1.0–1.2 %); with the
+    diagonal exploration_std() the same data gives 80–140 mrad, as most of the exploration goes
+    into directions that change the shot in ways the model sees as noise."""
+
+    def errors(cov):
+        s, w = _shots(task, 100, seed=1, cov=cov)
+        info = task.rollout(s, w)
+        model = _fit(task, s[:40], w[:40], _rows(info, torch.arange(40)))
+        held_out = _fit(task, s[40:], w[40:], _rows(info, torch.arange(40, 100)))
+        x, real = held_out.data["stick"][0]
+        predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+        launched = real[:, 2:].norm(dim=-1) > 0.05
+        turn = torch.atan2(predicted[:, 3], predicted[:, 2]) - torch.atan2(real[:, 3], real[:, 2])
+        heading = (turn + torch.pi) % (2 * torch.pi) - torch.pi
+        speed = predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1
+        return heading[launched].abs().median(), speed[launched].abs().median(), launched
+
+    heading, speed, launched = errors(task.exploration_cov())
+    assert launched.all()  # every swing of the shaped exploration hits the puck
+    assert heading < 0.015 and speed < 0.03, (heading, speed)
+    heading, _, _ = errors(torch.diag(task.exploration_std() ** 2))
+    assert heading > 0.04, heading
+
+
+def test_travel_from_real_states_matches_the_simulator(task, fitted, contact_data):
+    """With the real control puck state substituted, the sliding and contact models predict
+    d_T of held-out contact shots: from shortly (50 ms) before the contact to within a median
+    2 cm and a mean bias of 1 cm; from just after the mallet's hit within 3 cm, bias 1.5 cm
+    (measured 0.6–0.8 cm and −0.5 to −0.9 cm)."""
+    s, _, info = contact_data[1]
+    hit = info["contact_time"].isfinite() & info["valid"]
+    c = hit.nonzero().flatten()
+    assert len(c) >= 50
+    ctrl = torch.cat([info["ctrl_path"][c], info["ctrl_vel"][c]], -1)
+    gap = (info["ctrl_path"][c] - info["target_path"][c]).norm(dim=-1) - fitted.radius
+    touch = (gap < 1e-3).to(torch.int8).argmax(1)
+    pre = touch - round(0.05 / task.shooter.dt)
+    launch = (ctrl[..., 2:].norm(dim=-1) > 1e-2).to(torch.int8).argmax(1) + fitted.release_steps
+    b, real = s[c, :2], info["travel"][c]
+    L, g = 20, torch.Generator().manual_seed(5)
+    rows = torch.arange(len(c))
+    for frame, median, bias in ((pre, 0.02, 0.01), (launch, 0.03, 0.015)):
+        start = ctrl[rows, frame].repeat_interleave(L, 0)
+        _, rest = fitted.simulate(start, b.repeat_interleave(L, 0), g)
+        travel = (rest - b.repeat_interleave(L, 0)).norm(dim=-1).view(-1, L).mean(1)
+        err = travel - real
+        assert err.abs().median() < median and err.mean().abs() < bias, (frame, err)
+
+
+def test_expected_returns_track_the_simulator(task):
+    """Trained on 40 shots of the initial policy at random contexts, the models' expected
+    returns of 100 held-out shots of that policy correlate ≥ 0.9 with the real ones and miss
+    them by a median ≤ 0.03 (measured 0.95–1.0 and 0.011–0.017 over three seeds; the mean
+    error is dominated by a few strong shots far from the data, +0.07 in one seed)."""
+    s, w = _shots(task, 140, seed=3)
+    info = task.rollout(s, w)
+    model = _fit(task, s[:40], w[:40], _rows(info, torch.arange(40)))
+    predicted = model.expected_returns(s[40:], w[40:], torch.Generator().manual_seed(3))
+    real = info["return"][40:]
+    corr = torch.corrcoef(torch.stack([real, predicted]))[0, 1]
     assert corr > 0.9, corr
-    assert float((real[ok] - predicted[ok]).abs().median()) < 0.15
+    assert float((real - predicted).abs().median()) < 0.03
 
 
 def test_penalty_outside_the_limits_is_the_tasks(task, fitted):

@@ -129,3 +129,30 @@ def test_constructor_validation():
         LinearGaussianPolicy(1, 0)
     with pytest.raises(ValueError, match="mean"):
         LinearGaussianPolicy(1, 2, mean=torch.zeros(3))
+
+
+def test_context_features_fit_a_quadratic_mean():
+    """With ψ = CenteredQuadratic the weighted ML fit recovers a mean a + A ψ(s) exactly
+    (noise-free samples), for batched contexts too, and round-trips through state_dict."""
+    from torchreps.features import CenteredQuadratic
+
+    g = torch.Generator().manual_seed(4)
+    psi = CenteredQuadratic(torch.tensor([2.0, 0.75, 0.5]), torch.tensor([0.5, 0.25, 0.5]))
+    s = torch.rand(200, 3, generator=g, dtype=torch.float64) + torch.tensor([1.5, 0.5, 0.0])
+    z = (s - psi.center) / psi.scale
+    assert_close(psi(s)[:, 3:], torch.stack([z[:, i] * z[:, j] for i in range(3)
+                                             for j in range(i, 3)], -1))  # fmt: skip
+    a = torch.randn(2, generator=g, dtype=torch.float64)
+    A = torch.randn(2, 9, generator=g, dtype=torch.float64)
+    omega = a + psi(s) @ A.mT
+    policy = LinearGaussianPolicy(3, 2, context_features=psi, ridge=0.0)
+    assert policy.A.shape == (2, 9)
+    policy.fit(s, omega, torch.rand(200, generator=g, dtype=torch.float64))
+    assert_close(policy.a, a)
+    assert_close(policy.A, A)
+    assert_close(policy.mean(s.view(10, 20, 3)), omega.view(10, 20, 2))
+    copy = LinearGaussianPolicy(3, 2, context_features=psi)
+    copy.load_state_dict(policy.state_dict())
+    assert_close(copy.mean(s), policy.mean(s))
+    with pytest.raises(TypeError, match="context_features"):
+        LinearGaussianPolicy(3, 2, context_features="quadratic")

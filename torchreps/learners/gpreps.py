@@ -132,6 +132,8 @@ class GPREPS(Learner):
         init_mean, init_std: initial policy N(init_mean, diag(init_std²)).
         init_cov: initial covariance `d_ω x d_ω` in place of diag(init_std²) (e.g. a task's
             ``exploration_cov()``).
+        policy_features: fixed context features ψ of the policy mean a + A ψ(s) (e.g.
+            :class:`~torchreps.features.CenteredQuadratic`; default s itself).
         policy_ridge, dual_ridge, min_eigenvalue: as for :class:`ContextualREPS`.
         seed: seed of the generator of the artificial samples (kept in the checkpoints).
         dtype, device: of the policy.
@@ -150,6 +152,7 @@ class GPREPS(Learner):
         init_mean: torch.Tensor | None = None,
         init_std: float | torch.Tensor = 1.0,
         init_cov: torch.Tensor | None = None,
+        policy_features: Callable[[torch.Tensor], torch.Tensor] | None = None,
         policy_ridge: float = 1e-6,
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
@@ -183,6 +186,7 @@ class GPREPS(Learner):
         self.policy = LinearGaussianPolicy.with_std(
             self.context_dim, self.param_dim, init_mean, init_std, cov=init_cov,
             ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+            context_features=policy_features,
         )  # fmt: skip
         self.generator = torch.Generator().manual_seed(int(seed))
         self.real_contexts = torch.zeros(0, self.context_dim, dtype=torch.float64)

@@ -61,6 +61,8 @@ class ContextualREPS(Learner):
         init_std: initial exploration standard deviation (scalar or `d_ω`).
         init_cov: initial exploration covariance `d_ω x d_ω` (e.g. a task's
             ``exploration_cov()``); replaces ``init_std`` when given.
+        policy_features: fixed context features ψ of the policy mean a + A ψ(s) (e.g.
+            :class:`~torchreps.features.CenteredQuadratic`; default s itself, Eq. 6).
         policy_ridge: ridge λ on A in the weighted ML fit.
         dual_ridge: ridge ρ on θ in the dual.
         min_eigenvalue: covariance eigenvalue floor of the policy.
@@ -77,6 +79,7 @@ class ContextualREPS(Learner):
         init_mean: torch.Tensor | None = None,
         init_std: float | torch.Tensor = 1.0,
         init_cov: torch.Tensor | None = None,
+        policy_features: Callable[[torch.Tensor], torch.Tensor] | None = None,
         policy_ridge: float = 1e-6,
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
@@ -92,6 +95,7 @@ class ContextualREPS(Learner):
         self.policy = LinearGaussianPolicy.with_std(
             self.context_dim, self.param_dim, init_mean, init_std, cov=init_cov,
             ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+            context_features=policy_features,
         )  # fmt: skip
         self.buffer = SampleBuffer(history)
         self.iteration = 0

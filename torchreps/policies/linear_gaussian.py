@@ -1,9 +1,11 @@
-"""Linear-Gaussian upper-level policy π(ω | s) = N(ω | a + A s, Σ) (Eq. 6 of the seed paper)."""
+"""Linear-Gaussian upper-level policy π(ω | s) = N(ω | a + A s, Σ) (Eq. 6 of the seed paper),
+optionally linear in fixed context features ψ(s) instead of s."""
 
 from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -52,10 +54,14 @@ class LinearGaussianPolicy(nn.Module):
         init_std: initial standard deviation when ``cov`` is ``None``.
         ridge: λ of the ridge penalty λ‖A‖² in :meth:`fit` (not applied to a).
         min_eigenvalue: floor on the eigenvalues of Σ after every fit.
+        context_features: a fixed map ψ (`* x d_s` → `* x F`, e.g.
+            :class:`~torchreps.features.CenteredQuadratic`); the mean is then a + A ψ(s), still
+            fitted by weighted least squares (default: ψ(s) = s, Eq. 6).
         dtype, device: of the buffers.
 
     Buffers (follow ``.to()`` and ``state_dict()``):
-        a: `d_ω`; A: `d_ω x d_s`; cov: `d_ω x d_ω`; scale_tril: Cholesky factor of cov.
+        a: `d_ω`; A: `d_ω x F` (F = d_s without features); cov: `d_ω x d_ω`; scale_tril:
+        Cholesky factor of cov.
     """
 
     def __init__(
@@ -69,6 +75,7 @@ class LinearGaussianPolicy(nn.Module):
         min_eigenvalue: float = 1e-10,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
+        context_features: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
         super().__init__()
         if int(context_dim) < 0:
@@ -82,6 +89,13 @@ class LinearGaussianPolicy(nn.Module):
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)
         self.ridge, self.min_eigenvalue = float(ridge), float(min_eigenvalue)
         kw = {"dtype": dtype, "device": device}
+        if context_features is not None and not callable(context_features):
+            raise TypeError("context_features must be a callable ψ(s)")
+        self.context_features = context_features
+        self.feature_dim = self.context_dim
+        if context_features is not None:
+            probe = context_features(torch.zeros(1, self.context_dim, **kw))
+            self.feature_dim = int(probe.shape[-1])
         a = torch.zeros(param_dim, **kw) if mean is None else torch.as_tensor(mean).to(**kw)
         if a.shape != (param_dim,):
             raise ValueError(f"mean must have shape ({param_dim},), got {tuple(a.shape)}")
@@ -92,7 +106,7 @@ class LinearGaussianPolicy(nn.Module):
             raise ValueError(f"cov must have shape ({param_dim}, {param_dim}), got {cov.shape}")
         cov, chol = _floored_cholesky(cov, self.min_eigenvalue)
         self.register_buffer("a", a.clone())
-        self.register_buffer("A", torch.zeros(param_dim, context_dim, **kw))
+        self.register_buffer("A", torch.zeros(param_dim, self.feature_dim, **kw))
         self.register_buffer("cov", cov)
         self.register_buffer("scale_tril", chol)
 
@@ -127,10 +141,13 @@ class LinearGaussianPolicy(nn.Module):
 
     # -- evaluation -------------------------------------------------------------------------
     def _contexts(self, contexts: torch.Tensor | int) -> torch.Tensor:
-        return as_contexts(contexts, self.context_dim, self.a)
+        """ψ(s) (s itself without ``context_features``), `* x F`."""
+        s = as_contexts(contexts, self.context_dim, self.a)
+        return s if self.context_features is None else self.context_features(s)
 
     def mean(self, contexts: torch.Tensor | int) -> torch.Tensor:
-        """a + A s for contexts `* x d_s` (or a batch size for context-free policies); `* x d_ω`."""
+        """a + A ψ(s) for contexts `* x d_s` (or a batch size for context-free policies);
+        `* x d_ω`."""
         s = self._contexts(contexts)
         return self.a + s @ self.A.mT
 
@@ -206,7 +223,7 @@ class LinearGaussianPolicy(nn.Module):
             raise ValueError("weights must be non-negative with a positive sum")
         w = w / w.sum()
         X = torch.cat([s.new_ones(n, 1), s], 1)  # `n x (1 + d_s)`
-        reg = torch.full((1 + self.context_dim,), self.ridge, dtype=w.dtype, device=w.device)
+        reg = torch.full((1 + self.feature_dim,), self.ridge, dtype=w.dtype, device=w.device)
         reg[0] = 0.0
         gram = (X.T * w) @ X + torch.diag(reg)
         beta = torch.linalg.pinv(gram, hermitian=True) @ ((X.T * w) @ omega)  # `(1+d_s) x d_ω`
