@@ -49,7 +49,8 @@ class Args:
     artificial_samples: int = 500
     """gpdirect / gpreps: artificial samples (s, ω) per update"""
     init_std: float = 1.0
-    """initial exploration std as a multiple of the task's exploration_std()"""
+    """initial exploration std as a multiple of the task's (the covariance is init_std² times
+    the task's exploration_cov(); CMA-ES takes its diagonal)"""
     seed: int = 0
     """random seed of contexts and exploration"""
     run_dir: str | None = None
@@ -79,7 +80,7 @@ def main(args: Args) -> None:
         "epsilon": args.epsilon,
         "history": args.history,
         "init_mean": init_mean,
-        "init_std": args.init_std * task.exploration_std(),
+        "init_cov": args.init_std**2 * task.exploration_cov(),
         "device": args.device,
     }
     if args.algo == "creps":
@@ -90,13 +91,13 @@ def main(args: Args) -> None:
         learner = torchreps.REPS(task.param_dim, **common)
     elif args.algo == "cmaes":  # ε and history are REPS settings
         learner = torchreps.CMAES(
-            task.param_dim, init_mean=init_mean, init_std=common["init_std"],
+            task.param_dim, init_mean=init_mean, init_std=common["init_cov"].diagonal().sqrt(),
             popsize=args.samples, bounds=task.param_bounds, seed=args.seed, device=args.device,
         )  # fmt: skip
     elif args.algo == "crkr":  # keeps the samples of the last `history` iterations
         learner = torchreps.CrKR(
             task.context_dim, task.param_dim, init_mean=init_mean,
-            init_std=common["init_std"], history=args.history, device=args.device,
+            init_cov=common["init_cov"], history=args.history, device=args.device,
         )  # fmt: skip
     elif args.algo in ("gpdirect", "gpreps"):
         if args.algo == "gpdirect":
