@@ -85,9 +85,11 @@ def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -
 
 def learners(task, args: Args, seed: int) -> dict:
     """name -> (learner, updates, real episodes per update after the first)."""
-    # Every learner starts from the demonstration with the task's shaped exploration; the
-    # linear-Gaussian ones have a policy mean quadratic in the context (a linear one cannot aim
-    # at the corners of the target box: it left 18 % of the test contexts without contact).
+    # Every learner starts from the demonstration with the task's shaped exploration. The
+    # model-based ones have a policy mean quadratic in the context (a linear one cannot aim at
+    # the corners of the target box: it left 18 % of the test contexts without contact); their
+    # 500 artificial samples per update determine its 150 coefficients, the 50 real episodes of
+    # a model-free update do not (quadratic: mean return −0.46 after 2,000 episodes).
     common = {"init_mean": task.initial_params(), "init_cov": task.exploration_cov()}
     low, high = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low,
                                                                 task.context_high))  # fmt: skip
@@ -102,7 +104,7 @@ def learners(task, args: Args, seed: int) -> dict:
                                        initial_samples=args.initial_samples, seed=seed,
                                        density="uniform", **common, **quadratic),
                    args.gpreps_updates, 1),
-        "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common, **quadratic),
+        "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
                  args.model_free_updates, args.samples),
         "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
     }  # fmt: skip

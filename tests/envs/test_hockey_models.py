@@ -264,25 +264,50 @@ def test_bad_input(task):
         HockeyForwardModels(make("linear-quadratic"))
 
 
+def _gpreps(task, seed):
+    import torchreps
+    from torchreps.features import CenteredQuadratic
+
+    low, high = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low,
+                                                                task.context_high))  # fmt: skip
+    return torchreps.GPREPS(
+        3, 15, HockeyForwardModels(task), init_mean=task.initial_params(),
+        init_cov=task.exploration_cov(), density="uniform", seed=seed,
+        policy_features=CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low)),
+    )  # fmt: skip
+
+
+def _test_score(task, learner):
+    """Mean return, median |d_T − d*| and contact fraction of the policy mean on 100 fixed
+    test contexts."""
+    test = task.sample_contexts(100, generator=torch.Generator().manual_seed(999))
+    info = task.rollout(test, learner.policy.mean(test))
+    miss = (info["travel"] - test[:, 2]).abs()
+    contact = info["contact_time"].isfinite().double().mean()
+    return float(info["return"].mean()), float(miss.nanmedian()), float(contact)
+
+
+@pytest.mark.slow
+def test_gpreps_learns_target_shooting_from_few_real_episodes(task):
+    """20 + 39 real episodes: the policy mean's loss on 100 test contexts falls to a quarter of
+    the demonstration's (−0.29) and its median miss of d* from 41 cm to under 7 cm."""
+    learner = _gpreps(task, seed=1)
+    history = learner.optimize(task, 40, 1, generator=torch.Generator().manual_seed(1))
+    assert history[-1]["real_samples"] == 20 + 39
+    mean_return, median_miss, _ = _test_score(task, learner)
+    assert mean_return > 0.25 * -0.29 and median_miss < 0.07, (mean_return, median_miss)
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="SPEC §8 not reproduced yet: GPREPS does not improve on the demonstration within 50 "
-    "real episodes (few puck contacts in the first episodes, exploration shrinks; README)",
+    reason="the paper's 5 cm in <= 100 real episodes is not met on every seed: a few contexts "
+    "at the edge of the box (b_y > 0.9 m with d* > 0.5 m) still miss by 0.4-0.6 m (README)",
 )
-def test_gpreps_improves_the_demonstration_from_few_real_episodes(task):
-    """20 + 29 real episodes should cut the policy mean's loss on fixed test contexts by 40%
-    (model-free REPS needs about 1,000 episodes for that). Strict: passing is news."""
-    import torchreps
-
-    learner = torchreps.GPREPS(3, 15, HockeyForwardModels(task), init_mean=task.initial_params(),
-                               init_std=task.exploration_std(), seed=0)  # fmt: skip
-    test = task.sample_contexts(100, generator=torch.Generator().manual_seed(99))
-
-    def score():
-        return float(task.evaluate(test, learner.policy.mean(test)).mean())
-
-    initial = score()
-    history = learner.optimize(task, 30, 1, generator=torch.Generator().manual_seed(0))
-    assert history[-1]["real_samples"] == 20 + 29
-    assert score() > 0.6 * initial  # returns are negative: the loss shrank by 40% or more
+def test_gpreps_places_the_target_within_5_cm_in_100_real_episodes(task):
+    """SPEC §8's headline on seed 0 (the hardest of three): after 20 + 80 real episodes, median
+    |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the test contexts."""
+    learner = _gpreps(task, seed=0)
+    learner.optimize(task, 81, 1, generator=torch.Generator().manual_seed(0))
+    mean_return, median_miss, contact = _test_score(task, learner)
+    assert median_miss <= 0.05 and mean_return >= -0.03 and contact >= 0.9
