@@ -28,10 +28,11 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
     (:meth:`HockeyForwardModels.contact_prior`), so it predicts from the first contact on (with
     fewer than 3 contacts the prior alone).
 
-The frames encode symmetries, not physics: the table's (no rails, pucks do not spin) in (b) and
-(c), and in (c) also that an impact's outcome scales with the incoming speed (the contacts'
-spring-damper restitution does not depend on it, see :mod:`._hockey_common`). What happens
-along and across the motion or the normal, and how much, is learned.
+The frames encode symmetries: the table's (no rails, pucks do not spin) in (b) and (c), and in
+(c) also that an impact's outcome scales with the incoming speed (the contacts' spring-damper
+restitution does not depend on it, see :mod:`._hockey_common`). The prior means of (b) and (c)
+are the textbook physics with the task's μ and e; how the simulator differs from them is
+learned.
 
 Expected returns of artificial pairs (s, ω) come from L sampled trajectories each, drawn from
 the predictive distributions at every prediction step, all M · L advanced together:
