@@ -60,6 +60,10 @@ class OpenLoopTask(ContextualTask):
     def exploration_std(self) -> torch.Tensor:
         return self.task.exploration_std().repeat(self.task.horizon)
 
+    def exploration_cov(self) -> torch.Tensor:
+        """The steps' exploration covariances, independent of each other (block diagonal)."""
+        return torch.block_diag(*[self.task.exploration_cov()] * self.task.horizon)
+
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         self._contexts = self.task.reset(n, generator)
         return self._contexts.clone()

@@ -102,7 +102,8 @@ class Args:
     history: int = 1
     """number of past iterations whose samples are reused"""
     init_std: float = 1.0
-    """initial exploration std as a multiple of the task's exploration_std()"""
+    """initial exploration scale: the covariance is init_std² × the task's exploration_cov()
+    (CMA-ES takes its diagonal)"""
     seed: int = 0
     """random seed of contexts and exploration"""
     hireps: HiREPSSettings = field(default_factory=HiREPSSettings)
@@ -184,7 +185,7 @@ def is_sequential(task: Any) -> bool:
 
 def learner_config(args: Args, task: Any) -> dict[str, Any]:
     """Constructor arguments of ``args.algo`` for ``task`` from the command line."""
-    std = args.init_std * task.exploration_std()
+    cov = args.init_std**2 * task.exploration_cov()
     reps = {"epsilon": args.epsilon, "history": args.history}
     options = {
         "num_options": args.hireps.num_options,
@@ -200,23 +201,23 @@ def learner_config(args: Args, task: Any) -> dict[str, Any]:
         "initial_samples": args.model.initial_samples,
         "artificial_samples": args.model.artificial_samples,
         "density": args.model.density,
-        "init_std": std,
+        "init_cov": cov,
         "seed": args.seed,
     }
     config = {
-        "creps": reps | {"features": args.features, "init_std": std},
-        "reps": reps | {"init_std": std},
+        "creps": reps | {"features": args.features, "init_cov": cov},
+        "reps": reps | {"init_cov": cov},
         "hireps": reps | options | {"features": args.features},
         "sequential-hireps": reps | options | {"rbf_centers": args.hireps.rbf_centers},
         "gpreps": model_based,
         "gpdirect": model_based,
         "crkr": {
             "history": args.history,
-            "init_std": std,
+            "init_cov": cov,
             "lam": args.crkr.lam,
             "beta": args.crkr.beta,
         },
-        "cmaes": {"init_std": std, "popsize": args.samples, "seed": args.seed},
+        "cmaes": {"init_std": cov.diagonal().sqrt(), "popsize": args.samples, "seed": args.seed},
     }[args.algo]
     return config | {"device": args.device}
 

@@ -71,7 +71,9 @@ def _contextual(name: str, task: Any) -> None:
 
 
 def _start(task: Any) -> dict[str, Any]:
-    return {"init_mean": task.initial_params(), "init_std": task.exploration_std()}
+    """The demonstration and the task's initial exploration covariance (``exploration_cov``,
+    shaped in the directions that decide the outcome where the task knows them)."""
+    return {"init_mean": task.initial_params(), "init_cov": task.exploration_cov()}
 
 
 def _creps(task: Any, **config: Any) -> Learner:
@@ -104,7 +106,12 @@ def _crkr(task: Any, **config: Any) -> Learner:
 
 def _cmaes(task: Any, **config: Any) -> Learner:
     _contextual("cmaes", task)
-    return CMAES(task.param_dim, **(_start(task) | {"bounds": task.param_bounds} | config))
+    start = {  # pycma scales its coordinates by a standard deviation: the covariance's diagonal
+        "init_mean": task.initial_params(),
+        "init_std": task.exploration_cov().diagonal().sqrt(),
+        "bounds": task.param_bounds,
+    }
+    return CMAES(task.param_dim, **(start | config))
 
 
 def _gpreps(task: Any, **config: Any) -> Learner:
