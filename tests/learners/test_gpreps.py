@@ -19,7 +19,9 @@ def _regret(task, policy, n=2000) -> float:
 
 def test_gp_direct_learns_from_few_real_episodes():
     """20 + 24 real episodes bring GPREPS (GP direct) within 1% of the optimum's regret, where
-    model-free contextual REPS on the same episodes barely moves."""
+    model-free contextual REPS on the same number of episodes stays several times further
+    (regret 0.06 against GPREPS's 0.01; 0.48 with the covariance normalisation 1 − Σ w̃² that
+    lost entropy to sampling noise, see LinearGaussianPolicy's ``covariance_estimate``)."""
     task = make("linear-quadratic", context_dim=1, param_dim=2, seed=0)
     learner = torchreps.GPREPS(1, 2, torchreps.GPDirect(), epsilon=1.0, seed=0)
     initial = _regret(task, learner.policy)
@@ -29,7 +31,7 @@ def test_gp_direct_learns_from_few_real_episodes():
     assert _regret(task, learner.policy) <= 0.01 * initial
     creps = torchreps.ContextualREPS(1, 2, epsilon=1.0, history=4)
     creps.optimize(task, 4, 11, generator=torch.Generator().manual_seed(0))  # 44 episodes
-    assert _regret(task, learner.policy) < 0.1 * _regret(task, creps.policy)
+    assert _regret(task, learner.policy) < 0.25 * _regret(task, creps.policy)
 
 
 class _ToyTask:

@@ -29,6 +29,32 @@ def test_contextual_reps_reaches_optimum_on_linear_quadratic(seed):
     assert _regret(task, learner) <= 0.01 * initial
 
 
+def _lq6_relative_regrets(seeds, iterations=120, samples=60, history=1):
+    """Contextual REPS with default settings on a 6-D ω, 2-D context linear-quadratic task:
+    regret of the mean policy after ``iterations`` updates, relative to the initial regret."""
+    out = []
+    for seed in seeds:
+        task = make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
+        learner = torchreps.ContextualREPS(2, 6, epsilon=0.5, history=history)
+        initial = _regret(task, learner)
+        learner.optimize(task, iterations, samples, generator=torch.Generator().manual_seed(seed))
+        out.append(_regret(task, learner) / initial)
+    return out
+
+
+def test_contextual_reps_does_not_collapse_early_on_a_6d_linear_quadratic():
+    """Issue 12: 120 updates of 60 samples, ε = 0.5, defaults, 10 of 10 seeds within 1 % of the
+    initial regret (before the leverage-corrected, entropy-guarded covariance: 7 of 10)."""
+    rel = _lq6_relative_regrets(range(10))
+    assert all(r <= 0.01 for r in rel), rel
+
+
+@pytest.mark.slow
+def test_contextual_reps_6d_linear_quadratic_more_seeds_and_history():
+    rel = _lq6_relative_regrets(range(10, 30)) + _lq6_relative_regrets(range(5), history=3)
+    assert all(r <= 0.01 for r in rel), rel
+
+
 def test_episodic_reps_solves_a_context_free_bowl_and_is_blind_to_contexts():
     g = torch.Generator().manual_seed(0)
     bowl = make("linear-quadratic", context_dim=0, param_dim=4)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -70,7 +72,8 @@ def test_fit_equals_separate_option_fits_and_gating_fit():
     s = torch.rand(300, 1, generator=g, dtype=F64)
     omega = torch.randn(300, 2, generator=g, dtype=F64)
     w = torch.rand(300, 3, generator=g, dtype=F64)
-    refs = [LinearGaussianPolicy(1, 2).fit(s, omega, w[:, o]) for o in range(3)]
+    # each option is refitted from its own previous covariance (the guarded estimate's prior)
+    refs = [copy.deepcopy(pol.options[o]).fit(s, omega, w[:, o]) for o in range(3)]
     gate = GaussianGating(1, 3, min_eigenvalue=pol.gating.min_eigenvalue).fit(s, w)
     pol.fit(s, omega, w)
     assert pol.num_options == 3

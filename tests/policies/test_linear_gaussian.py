@@ -56,25 +56,81 @@ def test_weighted_fit_equals_closed_form_weighted_least_squares():
     omega = s @ torch.tensor([[1.0, -2.0, 0.5], [0.3, 0.0, 1.0]], dtype=torch.float64) + 0.1
     omega = omega + 0.2 * torch.randn(n, 3, generator=g, dtype=torch.float64)
     w = torch.rand(n, generator=g, dtype=torch.float64)
-    pol = LinearGaussianPolicy(2, 3, ridge=0.0).fit(s, omega, w)
-    # numpy reference: weighted least squares and the unbiased weighted covariance
+    pol = LinearGaussianPolicy(2, 3, ridge=0.0, covariance_estimate="reliability")
+    pol.fit(s, omega, w)
+    lev = LinearGaussianPolicy(2, 3, ridge=0.0, covariance_estimate="leverage").fit(s, omega, w)
+    # numpy reference: weighted least squares and the two weighted covariance normalisations
     X = np.hstack([np.ones((n, 1)), s.numpy()])
     W = np.diag(w.numpy() / w.numpy().sum())
     beta = np.linalg.solve(X.T @ W @ X, X.T @ W @ omega.numpy())
     resid = omega.numpy() - X @ beta
     wn = w.numpy() / w.numpy().sum()
     cov = (resid.T * wn) @ resid / (1.0 - (wn**2).sum())
-    assert_close(pol.a, torch.from_numpy(beta[0]))
-    assert_close(pol.A, torch.from_numpy(beta[1:].T))
+    hat = X @ np.linalg.solve(X.T @ W @ X, X.T @ W)  # the weighted hat matrix
+    cov_lev = (resid.T * wn) @ resid / (1.0 - wn @ np.diag(hat))
+    for fitted in (pol, lev):
+        assert_close(fitted.a, torch.from_numpy(beta[0]))
+        assert_close(fitted.A, torch.from_numpy(beta[1:].T))
     assert_close(pol.cov, torch.from_numpy(cov))
+    assert_close(lev.cov, torch.from_numpy(cov_lev))
 
 
 def test_uniform_weights_give_the_unbiased_sample_covariance():
     g = torch.Generator().manual_seed(7)
     omega = torch.randn(40, 2, generator=g, dtype=torch.float64)
-    pol = LinearGaussianPolicy(0, 2).fit(40, omega, torch.ones(40))
-    assert_close(pol.a, omega.mean(0))
-    assert_close(pol.cov, torch.cov(omega.T))
+    for estimate in ("reliability", "leverage"):  # both are 1 − 1/n for a plain mean
+        pol = LinearGaussianPolicy(0, 2, covariance_estimate=estimate)
+        pol.fit(40, omega, torch.ones(40))
+        assert_close(pol.a, omega.mean(0))
+        assert_close(pol.cov, torch.cov(omega.T))
+
+
+def _monte_carlo_fits(estimate: str, reps: int = 3000, seed: int = 10):
+    """Fit N(a + A s, Σ) to ``reps`` data sets ω_i = a* + A* s_i + e_i, e_i ~ N(0, Σ*), with the
+    contexts and (REPS-like, very unequal) weights held fixed, the previous covariance Σ_old = Σ*;
+    returns Σ*, the fitted covariances and the weights."""
+    g = torch.Generator().manual_seed(seed)
+    n, d_s, d = 60, 2, 6
+    s = 2 * torch.rand(n, d_s, generator=g, dtype=torch.float64) - 1
+    w = torch.exp(1.5 * torch.randn(n, generator=g, dtype=torch.float64))  # ESS ≈ 10 of 60
+    L = torch.randn(d, d, generator=g, dtype=torch.float64) / d**0.5
+    L = L + torch.eye(d, dtype=torch.float64)
+    cov_true = L @ L.T
+    mean = s @ torch.randn(d_s, d, generator=g, dtype=torch.float64) + 1.0
+    covs = []
+    for _ in range(reps):
+        omega = mean + torch.randn(n, d, generator=g, dtype=torch.float64) @ L.T
+        pol = LinearGaussianPolicy(d_s, d, cov=cov_true, covariance_estimate=estimate)
+        covs.append(pol.fit(s, omega, w).cov)
+    return cov_true, torch.stack(covs), w
+
+
+def test_leverage_corrected_covariance_is_unbiased_under_weighted_sampling():
+    """E[Σ̂] = Σ for fixed weights (Monte Carlo, 3000 data sets); the 1 − Σ w̃² normalisation,
+    which ignores the d_s coefficients per output of the regressed mean, is biased low."""
+    cov_true, covs, _ = _monte_carlo_fits("leverage")
+    mean_cov = covs.mean(0)
+    se = covs.std(0) / covs.shape[0] ** 0.5
+    assert float(((mean_cov - cov_true).abs() / se).max()) < 4.5  # within MC error, every entry
+    assert_close(torch.diagonal(mean_cov), torch.diagonal(cov_true), rtol=0.03, atol=0)
+    _, covs_rel, _ = _monte_carlo_fits("reliability")
+    ratio = torch.diagonal(covs_rel.mean(0)) / torch.diagonal(cov_true)
+    assert float(ratio.max()) < 0.9  # about 20 % too small here
+
+
+def test_guarded_covariance_loses_no_entropy_to_sampling_noise():
+    """With weights that carry no information about ω and Σ_old = Σ, the guarded estimate keeps
+    E[log det Σ̂] = log det Σ_old to second order: here within a fifth of the loss the unguarded,
+    leverage-corrected (unbiased) estimate suffers, and not below it."""
+    cov_true, covs, _ = _monte_carlo_fits("guarded", reps=1500)
+    logdet_true = float(torch.logdet(cov_true))
+    change = torch.logdet(covs) - logdet_true  # 2 × entropy change per update
+    se = float(change.std()) / change.shape[0] ** 0.5
+    _, covs_lev, _ = _monte_carlo_fits("leverage", reps=1500)
+    loss_lev = float((torch.logdet(covs_lev) - logdet_true).mean())
+    assert loss_lev < -1.0  # the unbiased covariance still loses > 0.5 nats per update
+    assert abs(float(change.mean())) < 0.2 * abs(loss_lev) + 3 * se
+    assert float(change.mean()) > -3 * se
 
 
 def test_ridge_acts_on_A_only():
@@ -89,7 +145,8 @@ def test_ridge_acts_on_A_only():
 def test_eigenvalue_floor_keeps_cholesky_defined():
     s = torch.rand(10, 2, dtype=torch.float64)
     omega = torch.zeros(10, 3, dtype=torch.float64)  # no spread at all
-    pol = LinearGaussianPolicy(2, 3, min_eigenvalue=1e-6).fit(s, omega, torch.rand(10))
+    pol = LinearGaussianPolicy(2, 3, min_eigenvalue=1e-6, covariance_estimate="leverage")
+    pol.fit(s, omega, torch.rand(10))
     assert torch.linalg.eigvalsh(pol.cov).min() >= 1e-6 * (1 - 1e-9)
     assert torch.isfinite(pol.log_prob(s, omega)).all()
 
@@ -127,5 +184,7 @@ def test_bad_input(call, match):
 def test_constructor_validation():
     with pytest.raises(ValueError, match="param_dim"):
         LinearGaussianPolicy(1, 0)
+    with pytest.raises(ValueError, match="covariance_estimate"):
+        LinearGaussianPolicy(1, 2, covariance_estimate="ml")
     with pytest.raises(ValueError, match="mean"):
         LinearGaussianPolicy(1, 2, mean=torch.zeros(3))

@@ -10,7 +10,7 @@ from torch import nn
 
 from ..warnings import NumericalWarning
 
-__all__ = ["LinearGaussianPolicy"]
+__all__ = ["COVARIANCE_ESTIMATES", "LinearGaussianPolicy", "weighted_residual_covariance"]
 
 
 def _floored_cholesky(
@@ -26,6 +26,84 @@ def _floored_cholesky(
     cov = (evecs * evals) @ evecs.mT
     cov = 0.5 * (cov + cov.mT)
     return cov, torch.linalg.cholesky(cov)
+
+
+COVARIANCE_ESTIMATES = ("reliability", "leverage", "guarded")
+
+
+def weighted_residual_covariance(
+    X: torch.Tensor,
+    w: torch.Tensor,
+    resid: torch.Tensor,
+    gram: torch.Tensor,
+    prior_cov: torch.Tensor,
+    estimate: str = "guarded",
+) -> tuple[torch.Tensor, float, float]:
+    """Covariance of the weighted linear regression ω_i = βᵀx_i + e_i, e_i ~ N(0, Σ) (Eq. 6).
+
+    With normalised weights w̃ (W = diag w̃), the regression matrix X (`n x (1 + d_s)`), its
+    regularised Gram matrix G = XᵀWX + Λ and the residuals r = (I − H)Ω of the fitted mean,
+    H = X G⁻¹ XᵀW, the weighted scatter S = Σ_i w̃_i r_i r_iᵀ = Eᵀ M E with M = (I − H)ᵀ W (I − H).
+    For weights that do not depend on the noise E (rows iid N(0, Σ)):
+
+    * E[S] = c Σ with c = tr M = 1 − 2 tr(G⁻¹D) + tr(G⁻¹ C G⁻¹ D), C = XᵀWX, D = XᵀW²X; for
+      Λ = 0 this is c = 1 − Σ_i w̃_i h_ii (h_ii = w̃_i x_iᵀ G⁻¹ x_i, the weighted leverages), the
+      regression's degrees of freedom taken off. Without context (X = 1) c = 1 − Σ w̃²: the
+      "reliability-weights" normalisation of SPEC §2, which ignores the d_s coefficients per
+      output of A. ``"leverage"`` returns S / c.
+    * The estimation error Δ = Σ^{-1/2}(S/c − Σ)Σ^{-1/2} has E tr Δ² = d(d + 1)/ν with
+      ν = c² / tr M² (tr M² = Σ w̃² − 2 tr(G⁻¹XᵀW³X) + tr((G⁻¹D)²) at Λ = 0; ν is the
+      Satterthwaite degrees of freedom, ≈ the effective sample size minus the 1 + d_s
+      coefficients), so with log det(I + Δ) = tr Δ − ½ tr Δ² + O(Δ³), to second order
+      E log det(S/c) = log det Σ − d(d + 1)/(2ν): an update whose weights carry no information
+      about ω still loses d(d + 1)/(4ν) nats of entropy on average (0.3–0.6 nats for d = 6 and
+      the 60-sample batches of ε = 0.5), which over a hundred updates is the entropy collapse
+      of contextual REPS with few samples.
+
+    ``"guarded"`` (the default) removes that loss without a tuning parameter. The estimate is the
+    posterior mean under a conjugate prior centred at the previous covariance Σ_old that is worth
+    ν₀ = d + 1 samples (the fewest that determine a d-dimensional covariance),
+    Σ̄ = (ν S/c + ν₀ Σ_old)/(ν + ν₀), whose error is ν/(ν + ν₀) Δ, and it is scaled by
+    exp((d + 1) ν / (2 (ν + ν₀)²)), which cancels the second-order log-determinant bias
+    −d(d + 1) ν / (2 (ν + ν₀)²). So for weights independent of the noise and Σ = Σ_old,
+    E[log det Σ̂] = log det Σ_old to second order: the M-step loses no entropy to sampling
+    noise in expectation, and the entropy falls only as far as the weights say. The prior also
+    keeps the estimate defined where ν < d (an option of a hierarchical policy with few
+    samples). With many effective samples (ν ≫ d²) all three estimates agree.
+
+    Args:
+        X: `n x (1 + d_s)` regression matrix [1, s].
+        w: `n` normalised weights.
+        resid: `n x d_ω` residuals of the new mean.
+        gram: G, `(1 + d_s) x (1 + d_s)`.
+        prior_cov: Σ_old, `d_ω x d_ω` (used by ``"guarded"`` only).
+        estimate: ``"reliability"``, ``"leverage"`` or ``"guarded"``.
+
+    Returns:
+        (covariance before the eigenvalue floor, normaliser c, degrees of freedom ν).
+    """
+    scatter = (resid.T * w) @ resid
+    if estimate == "reliability":
+        c = 1.0 - float((w**2).sum())
+        return scatter / c if c > 1e-12 else scatter, c, 1.0 / max(float((w**2).sum()), 1e-300)
+    g_inv = torch.linalg.pinv(gram, hermitian=True)
+    C = (X.T * w) @ X
+    D = (X.T * w**2) @ X
+    g_inv_d = g_inv @ D
+    c = float(1.0 - 2.0 * torch.trace(g_inv_d) + torch.trace(g_inv @ C @ g_inv_d))
+    trace_w3 = torch.trace(g_inv @ ((X.T * w**3) @ X))
+    trace_m2 = float((w**2).sum() - 2.0 * trace_w3 + torch.trace(g_inv_d @ g_inv_d))
+    if c <= 1e-12 or trace_m2 <= 0:
+        return scatter, c, 0.0
+    nu = c**2 / trace_m2
+    cov = scatter / c
+    if estimate == "guarded":
+        d = resid.shape[1]
+        nu0 = d + 1.0
+        cov = (nu * cov + nu0 * prior_cov) / (nu + nu0)
+        # E log det(Σ̄) − log det Σ ≈ −½ E tr(Δ²) = −d(d + 1) ν / (2 (ν + ν₀)²)
+        cov = cov * math.exp((d + 1) * nu / (2.0 * (nu + nu0) ** 2))
+    return cov, c, nu
 
 
 def as_contexts(contexts: torch.Tensor | int, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
@@ -52,6 +130,12 @@ class LinearGaussianPolicy(nn.Module):
         init_std: initial standard deviation when ``cov`` is ``None``.
         ridge: λ of the ridge penalty λ‖A‖² in :meth:`fit` (not applied to a).
         min_eigenvalue: floor on the eigenvalues of Σ after every fit.
+        covariance_estimate: how :meth:`fit` estimates Σ (see
+            :func:`weighted_residual_covariance`): ``"guarded"`` (default: leverage-corrected,
+            with the previous Σ as a (d + 1)-sample prior and an unbiased log-determinant, so
+            that an update loses no entropy to sampling noise in expectation), ``"leverage"``
+            (Σ w̃ r rᵀ / (1 − Σ w̃_i h_ii)) or ``"reliability"`` (Σ w̃ r rᵀ / (1 − Σ w̃²), the
+            normalisation of the seed paper's implementation).
         dtype, device: of the buffers.
 
     Buffers (follow ``.to()`` and ``state_dict()``):
@@ -69,8 +153,15 @@ class LinearGaussianPolicy(nn.Module):
         min_eigenvalue: float = 1e-10,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
+        covariance_estimate: str = "guarded",
     ) -> None:
         super().__init__()
+        if covariance_estimate not in COVARIANCE_ESTIMATES:
+            raise ValueError(
+                f"covariance_estimate must be one of {COVARIANCE_ESTIMATES}, "
+                f"got {covariance_estimate!r}"
+            )
+        self.covariance_estimate = covariance_estimate
         if int(context_dim) < 0:
             raise ValueError(f"context_dim must be >= 0, got {context_dim}")
         if int(param_dim) < 1:
@@ -165,10 +256,12 @@ class LinearGaussianPolicy(nn.Module):
     ) -> LinearGaussianPolicy:
         """Weighted ML update in place (SPEC §2).
 
-        [a, A] = argmin Σ_i w_i ‖ω_i − a − A s_i‖² + λ‖A‖² (ridge on A only), then
-        Σ = Σ_i w̃_i r_i r_iᵀ / (1 − Σ_i w̃_i²) with the residuals r_i = ω_i − a − A s_i of the *new*
-        mean and w̃ the normalised weights (the unbiased weighted covariance); eigenvalues are
-        floored at ``min_eigenvalue``.
+        [a, A] = argmin Σ_i w_i ‖ω_i − a − A s_i‖² + λ‖A‖² (ridge on A only), then Σ from the
+        weighted scatter Σ_i w̃_i r_i r_iᵀ of the residuals r_i = ω_i − a − A s_i of the *new* mean
+        (w̃ the normalised weights), normalised for the degrees of freedom the regression used
+        and, by default, guarded against losing entropy to sampling noise
+        (:func:`weighted_residual_covariance`, ``covariance_estimate``); eigenvalues are floored
+        at ``min_eigenvalue``.
 
         Args:
             contexts: `n x d_s` (or n for context-free policies).
@@ -200,15 +293,17 @@ class LinearGaussianPolicy(nn.Module):
         beta = torch.linalg.pinv(gram, hermitian=True) @ ((X.T * w) @ omega)  # `(1+d_s) x d_ω`
         a, A = beta[0], beta[1:].T
         resid = omega - X @ beta
-        denom = 1.0 - (w**2).sum()
+        cov, denom, _ = weighted_residual_covariance(
+            X, w, resid, gram, self.cov, self.covariance_estimate
+        )
         if denom <= 1e-12:
             warnings.warn(
-                "all weight on one sample: the unbiased covariance is undefined; using the floor",
+                "the weights leave no degrees of freedom for the covariance (all weight on as "
+                "few samples as the mean has coefficients); using the floor",
                 NumericalWarning,
                 stacklevel=2,
             )
-            denom = 1.0
-        cov, chol = _floored_cholesky((resid.T * w) @ resid / denom, self.min_eigenvalue)
+        cov, chol = _floored_cholesky(cov, self.min_eigenvalue)
         self.a.copy_(a)
         self.A.copy_(A)
         self.cov.copy_(cov)
