@@ -219,3 +219,105 @@ def test_bad_input_names_the_argument(change, match):
     args.update(change)
     with pytest.raises(ValueError, match=match):
         solve_hireps(**args)
+
+
+# -- the bound on the marginal over options (option_epsilon) ------------------------------------
+def _option_marginal(weights: torch.Tensor) -> torch.Tensor:
+    return weights.to(F64).sum(0)
+
+
+@pytest.mark.parametrize("option_epsilon", [0.0, 1e-3, 0.02])
+@pytest.mark.parametrize("bounded", [True, False])
+def test_option_bound_constraints_are_met_exactly(option_epsilon, bounded):
+    """KL = ε (per option for ε_o = 0), H ≤ κ, KL(p(o) ‖ q(o)) ≤ ε_o, features matched; ε_o = 0
+    keeps p(o) = q(o) and every option's context-feature average."""
+    returns, phi, resp = _problem(300, 5, seed=11)
+    kappa = 0.7 * float(responsibility_entropy(resp)) if bounded else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        res = solve_hireps(returns, phi, resp, 0.5, kappa, option_epsilon=option_epsilon)
+    p = res.weights.to(F64)
+    q = resp / resp.shape[0]  # q_i p̃_io with uniform q
+    assert res.converged
+    assert_close(p.sum(), torch.tensor(1.0, dtype=F64))
+    if bounded:
+        assert res.entropy <= kappa * (1 + 1e-3)
+    assert res.option_kl <= option_epsilon * (1 + 1e-3) + 1e-9
+    assert_close(p.sum(1) @ phi, q.sum(1) @ phi, atol=1e-6, rtol=0)  # context features
+    if option_epsilon == 0.0:
+        assert_close(_option_marginal(p), q.sum(0), atol=1e-9, rtol=0)
+        assert_close(p.T @ phi, q.T @ phi, atol=1e-6, rtol=0)  # per option
+        log_ratio = torch.where(p > 0, torch.log(p) - torch.log(q), 0.0)
+        kl_o = (p * log_ratio).sum(0) / q.sum(0)
+        assert_close(kl_o, torch.full_like(kl_o, 0.5), rtol=1e-3, atol=0)
+    else:
+        assert abs(res.kl - 0.5) <= KL_TOL * 0.5
+        paper = solve_hireps(returns, phi, resp, 0.5, kappa)
+        if paper.option_kl > option_epsilon:  # the bound is active: the marginal moves less
+            assert res.option_kl == pytest.approx(option_epsilon, rel=1e-3)
+
+
+def test_option_bound_is_void_for_one_option_and_loose_bounds():
+    returns, phi, _ = _problem(120, 1, seed=12)
+    one = torch.ones(120, 1, dtype=F64)
+    ref = solve_creps(returns, phi, 0.4)
+    for option_epsilon in (0.0, 0.1):
+        res = solve_hireps(returns, phi, one, 0.4, None, option_epsilon=option_epsilon)
+        assert_close(res.weights[:, 0], ref.weights, atol=1e-8, rtol=0)
+    returns, phi, resp = _problem(200, 4, seed=13)
+    paper = solve_hireps(returns, phi, resp, 0.5, None)
+    loose = solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=10 * paper.option_kl)
+    assert_close(loose.weights, paper.weights, atol=1e-8, rtol=0)
+
+
+def test_option_bound_dual_gradients_and_hessians():
+    """The reference dual passes gradcheck in (η, ξ, θ, λ, ζ); the solvers' closed-form Hessians
+    equal torch.func.hessian of their standardised duals."""
+    from dataclasses import replace
+
+    from torch.func import hessian
+
+    from torchreps.duals._option_marginal import _Problem, per_option_problem
+
+    returns, phi, resp = _problem(40, 3, seed=14, zeros=False)
+    x = torch.tensor([0.8, 0.3, 0.5], dtype=F64, requires_grad=True)  # η, ξ, ζ
+    theta = torch.randn(4, dtype=F64, generator=torch.Generator().manual_seed(1))
+    lam = torch.randn(3, dtype=F64, generator=torch.Generator().manual_seed(2))
+    theta.requires_grad_(True)
+    lam.requires_grad_(True)
+    for option_epsilon in (0.0, 0.05):
+        def g(x, theta, lam, option_epsilon=option_epsilon):
+            return hireps_dual(
+                x[0], x[1], theta, returns, phi, resp, 0.5, 0.6, option_lambda=lam, zeta=x[2],
+                option_epsilon=option_epsilon,
+            )
+        assert torch.autograd.gradcheck(g, (x, theta, lam))
+    gen = torch.Generator().manual_seed(3)
+    n, o, f = 50, 4, 2
+    log_resp = torch.log_softmax(2 * torch.randn(n, o, generator=gen, dtype=F64), 1)
+    log_w = log_resp - math.log(n)
+    r, feats = torch.randn(n, generator=gen, dtype=F64), torch.randn(n, f, generator=gen, dtype=F64)
+    ridge = torch.full((f,), 0.1, dtype=F64)
+    shared = _Problem(r, feats, log_w, log_resp, torch.logsumexp(log_w, 0), ridge, 0.5, 1.0,
+                      0.05, 1, option_features=False)  # fmt: skip
+    per = per_option_problem(r, feats, log_w, log_resp, ridge, 0.5, 1.0)
+    for problem in (replace(shared, with_xi=True, with_zeta=True), replace(shared, with_xi=True),
+                    replace(per, with_xi=True), per):  # fmt: skip
+        size = problem.pack(*_zeros(problem)).shape[0]
+        point = 0.5 + torch.rand(size, generator=gen, dtype=F64)
+        assert_close(problem.hessian(point), hessian(problem.dual)(point), atol=1e-10, rtol=1e-8)
+
+
+def _zeros(problem):
+    from torchreps.duals._option_marginal import _PerOptionProblem
+
+    o, f = problem.n_options, problem.n_features
+    if isinstance(problem, _PerOptionProblem):
+        return torch.zeros(o, dtype=F64), 0.0, torch.zeros(o, f, dtype=F64)
+    return 1.0, 0.0, 0.0, torch.zeros(f, dtype=F64), torch.zeros(o, problem.psi.shape[1], dtype=F64)
+
+
+def test_option_epsilon_must_be_non_negative():
+    returns, phi, resp = _problem(30, 2, seed=15)
+    with pytest.raises(ValueError, match="option_epsilon"):
+        solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=-0.1)

@@ -15,18 +15,27 @@ is positive (the dual is convex and ∂g/∂ξ = κ − H < 0 at ξ = 0) and the
 is solved by damped Newton from there. Both are the K = 1 case of the time-indexed solver
 (:mod:`~torchreps.duals.sequential`), run on the same standardised problem. With one option
 HiREPS is contextual REPS (:func:`~torchreps.duals.solve_creps`; tested to 1e-8).
+
+``option_epsilon`` adds the bound KL(p(o) ‖ q(o)) ≤ ε_o on the marginal over options, which keeps
+the option prior from collapsing faster than the options converge (the dual, its derivation and
+solver are in :mod:`~torchreps.duals._option_marginal`); ``None`` is the seed paper's problem.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 
+from ..warnings import ConvergenceWarning
 from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
+from ._option_marginal import _Problem as _MarginalProblem
+from ._option_marginal import per_option_problem, solve_option_marginal, solve_per_option
 from ._sequential_core import _solve, _standardise
+from .reps import KL_TOL
 from .result import DualResult
-from .sequential import _kappa_vector, _result, log_responsibilities
+from .sequential import ENTROPY_TOL, _kappa_vector, _result, log_responsibilities
 
 __all__ = ["hireps_dual", "responsibility_entropy", "solve_hireps"]
 
@@ -42,8 +51,16 @@ def hireps_dual(
     kappa: float | None,
     sample_weights: torch.Tensor | None = None,
     ridge: float = 0.0,
+    option_lambda: torch.Tensor | None = None,
+    zeta: torch.Tensor | None = None,
+    option_epsilon: float | None = None,
 ) -> torch.Tensor:
     """HiREPS dual g(η, ξ, θ) of Eq. 11, differentiable in all inputs (reference implementation).
+
+    With ``option_lambda`` λ (`O`) it is the dual with the bound KL(p(o) ‖ q(o)) ≤ ε_o on the
+    marginal over options (see :mod:`~torchreps.duals._option_marginal`): the exponent gets
+    −λ_o/η and g gets ζ ε_o + ζ log Σ_o q_o exp(λ_o/ζ) (``zeta`` ζ > 0), or Σ_o q_o λ_o for the
+    equality (``option_epsilon`` = 0, ``zeta`` unused).
 
     Zero responsibilities contribute nothing (p̃^{1+ξ/η} = 0); they are masked before the
     exponent, so gradients stay finite.
@@ -59,6 +76,9 @@ def hireps_dual(
         kappa: entropy bound κ (``None``/inf: none).
         sample_weights: q_i, `N` (uniform if ``None``).
         ridge: ρ of ρ‖θ‖².
+        option_lambda: λ, `O` (``None``: no option-marginal bound).
+        zeta: ζ (scalar tensor), for ``option_epsilon`` > 0.
+        option_epsilon: ε_o ≥ 0.
 
     Returns:
         Scalar g.
@@ -73,11 +93,21 @@ def hireps_dual(
     adv = returns - features @ theta
     bounded = kappa is not None and math.isfinite(float(kappa))
     exponent = (1.0 + xi / eta) * log_resp if bounded else log_resp
-    z = torch.where(mask, log_q[:, None] + exponent + adv[:, None] / eta, -math.inf)
+    shift = adv[:, None] if option_lambda is None else adv[:, None] - option_lambda
+    z = torch.where(mask, log_q[:, None] + exponent + shift / eta, -math.inf)
     phi_hat = torch.exp(log_q) @ features
     value = eta * epsilon + theta @ phi_hat + eta * torch.logsumexp(z.reshape(-1), 0)
     if bounded:
         value = value + xi * float(kappa)
+    if option_lambda is not None:
+        q_o = torch.exp(log_q) @ responsibilities
+        if float(option_epsilon) == 0.0:
+            value = value + q_o @ option_lambda
+        else:
+            log_q_o = torch.log(q_o)
+            value = value + zeta * float(option_epsilon) + zeta * torch.logsumexp(
+                log_q_o + option_lambda / zeta, 0
+            )
     return value + ridge * theta @ theta
 
 
@@ -111,6 +141,7 @@ def solve_hireps(
     sample_weights: torch.Tensor | None = None,
     ridge: float = 0.0,
     max_iter: int = 100,
+    option_epsilon: float | None = None,
 ) -> DualResult:
     """Solve the HiREPS dual (Eq. 11) for η, ξ, θ and return p(s_i, ω_i, o).
 
@@ -126,13 +157,18 @@ def solve_hireps(
         sample_weights: q_i ≥ 0, `N`; uniform if ``None``.
         ridge: ρ ≥ 0 of an optional penalty ρ‖θ‖².
         max_iter: Newton iteration limit.
+        option_epsilon: ε_o ≥ 0 of the bound KL(p(o) ‖ q(o)) ≤ ε_o on the marginal over options
+            (q(o) = Σ_i q_i p̃_io); 0 keeps it fixed, p(o) = q(o) (each option is improved
+            against its own baseline λ_o); ``None`` (default): no bound, the seed paper's
+            problem. With one option the bound is void and the result that of contextual REPS.
 
     Returns:
         :class:`DualResult` with ``weights`` p(s_i, ω_i, o) (`N x O`, summing to 1, dtype of
         ``returns``), ``eta``, ``xi`` (≥ 0; 0 when the entropy bound is inactive), ``theta`` (`F`),
-        the achieved ``kl`` = KL(p ‖ q p̃), ``entropy`` = −Σ p log p̃ and ``feature_error``, and
-        ``converged`` (|KL − ε| ≤ 1e-3·ε or the bound inactive, H ≤ κ (1 + 1e-3), features
-        matched); otherwise a :class:`~torchreps.ConvergenceWarning` is issued. With one option
+        the achieved ``kl`` = KL(p ‖ q p̃), ``entropy`` = −Σ p log p̃, ``option_kl`` =
+        KL(p(o) ‖ q(o)) and ``feature_error``, and ``converged`` (|KL − ε| ≤ 1e-3·ε or the bound
+        inactive, H ≤ κ (1 + 1e-3), option_kl ≤ ε_o (1 + 1e-3) + 1e-9, features matched);
+        otherwise a :class:`~torchreps.ConvergenceWarning` is issued. With one option
         the result is that of :func:`~torchreps.duals.solve_creps`.
 
     Raises:
@@ -154,12 +190,22 @@ def solve_hireps(
     if not math.isfinite(ridge) or ridge < 0:
         raise ValueError(f"ridge must be finite and >= 0, got {ridge}")
     log_q = log_sample_weights(sample_weights, n, r64.device)
+    if option_epsilon is not None:
+        option_epsilon = float(option_epsilon)
+        if not option_epsilon >= 0 or math.isnan(option_epsilon):
+            raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
 
     zeros = r64.new_zeros(n)
     problem, scaling = _standardise(
         r64[None], phi64[None], phi64[None][:0], zeros, log_q[None], log_resp[None], epsilon, kap,
         ridge,
     )  # fmt: skip
+    if option_epsilon == 0.0 and log_resp.shape[1] > 1:
+        return _solve_per_option(problem, scaling, phi64, max_iter, out_dtype)
+    if option_epsilon is not None and log_resp.shape[1] > 1:
+        return _solve_with_option_bound(
+            problem, scaling, phi64, option_epsilon, max_iter, out_dtype
+        )
     # ξ = 0 first (contextual REPS on the option-marginal); ξ joins the unknowns only if the
     # entropy bound is then violated, and the joint (η, ξ, θ) Newton starts from that solution.
     eta, xi, theta, iterations, done = _solve(problem, max_iter)
@@ -171,6 +217,113 @@ def solve_hireps(
         weights=res.weights[0], eta=float(res.eta[0]), theta=res.theta[0], kl=float(res.kl[0]),
         feature_error=float(res.feature_error[0]), iterations=res.iterations,
         converged=res.converged, dual_value=res.dual_value, xi=float(res.xi[0]),
-        entropy=float(res.entropy[0]),
+        entropy=float(res.entropy[0]), option_kl=_option_kl(res.weights[0], problem.log_w[0]),
+    )  # fmt: skip
+
+
+def _option_kl(weights: torch.Tensor, log_w: torch.Tensor) -> float:
+    """KL(p(o) ‖ q(o)) with p(o) = Σ_i p_io and q(o) = Σ_i q_i p̃_io (log_w = log q_i p̃_io)."""
+    p_o = weights.to(torch.float64).sum(0)
+    log_q_o = torch.logsumexp(log_w, 0)
+    return float(torch.where(p_o > 0, p_o * (torch.log(p_o) - log_q_o), 0.0).sum())
+
+
+def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype):
+    """ε_o = 0: the marginal over options (on context-feature averages) fixed and one KL bound
+    per option (:class:`~torchreps.duals._option_marginal._PerOptionProblem`); ``eta`` and
+    ``theta`` of the result are the q(o)-weighted averages of the per-option η_o and V_o."""
+    # An option with no more effective samples 1/Σ_i q(i|o)² than its value function V_o has
+    # coefficients plus one cannot be reweighted meaningfully (V_o can explain its returns
+    # exactly, or its KL bound cannot be reached): it keeps p(·|o) = q(·|o). Options without
+    # responsibility (q(o) = 0) keep p(o) = 0. The others are solved for.
+    log_w_all = problem.log_w[0]
+    log_q_o = torch.logsumexp(log_w_all, 0)
+    ess = 1.0 / torch.exp(torch.logsumexp(2.0 * (log_w_all - log_q_o), 0))
+    active = torch.isfinite(log_q_o) & (ess > int(scaling.keep[0].sum()) + 1.5)
+    if not bool(active.any()):
+        active = torch.isfinite(log_q_o)
+    log_w = log_w_all[:, active]
+    per = per_option_problem(
+        problem.r[0], problem.phi[0], log_w, problem.log_resp[0][:, active], problem.ridge[0],
+        problem.epsilon, float(problem.kappa[0]),
+    )  # fmt: skip
+    per, x, iterations, done = solve_per_option(per, max_iter)
+    eta, xi, lam = per.unpack(x)
+    p = torch.exp(log_w_all)  # q_i p̃_io for the options left as they are
+    p[:, active] = torch.exp(per.weights(x))
+    epsilon, kappa = problem.epsilon, per.kappa
+    # per-option KL(p(·|o) ‖ q(·|o)) = Σ_i p_io log(p_io / q_i p̃_io) / q_o (marginals equal)
+    terms = torch.where(p > 0, p * (torch.log(p) - torch.where(p > 0, log_w_all, 0.0)), 0.0)
+    q_o = torch.exp(log_q_o)
+    kl_o = terms.sum(0)[active] / q_o[active]
+    kl = float(terms.sum())
+    entropy = float(-(p * problem.log_resp[0]).sum())
+    gap = (torch.exp(log_w_all).T @ phi64 - p.T @ phi64)[active]  # per option, `O' x F`
+    feature_error = float(torch.linalg.vector_norm(gap.sum(0)))
+    keep = scaling.keep[0]
+    feat_grad = torch.where(keep, gap / scaling.sd[0], 0.0) / q_o[active, None]
+    kl_ok = ((kl_o - epsilon).abs() <= KL_TOL * epsilon) | ((kl_o <= epsilon) & (eta < 1e-5))
+    ent_ok = entropy <= kappa * (1 + ENTROPY_TOL) + 1e-12
+    converged = bool(kl_ok.all()) and ent_ok and bool((feat_grad.abs() <= 1e-6).all())
+    if not converged:
+        warnings.warn(
+            f"HiREPS dual (fixed option marginal) did not converge: per-option KL = "
+            f"{kl_o.tolist()} for epsilon = {epsilon:.6g}, entropy = {entropy:.6g} for kappa = "
+            f"{kappa:.6g}, feature error = {feature_error:.3g} after {iterations} iterations "
+            f"(done={done})",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    s = scaling.scale
+    theta = torch.where(keep, s * (per.q_o @ lam / per.q_o.sum()) / scaling.sd[0], 0.0)
+    return DualResult(
+        weights=p.to(out_dtype), eta=float(per.q_o @ eta / per.q_o.sum()) * s, theta=theta, kl=kl,
+        feature_error=feature_error, iterations=iterations, converged=converged,
+        dual_value=s * float(per.dual(x)) + float(scaling.shifts[0]), xi=float(xi) * s,
+        entropy=entropy, option_kl=_option_kl(p, log_w_all),
+    )  # fmt: skip
+
+
+def _solve_with_option_bound(problem, scaling, phi64, option_epsilon, max_iter, out_dtype):
+    """The dual with the option-marginal bound (:mod:`~torchreps.duals._option_marginal`) on
+    the standardised problem; the result in original units."""
+    log_w = problem.log_w[0]
+    log_q_o = torch.logsumexp(log_w, 0)
+    marginal = _MarginalProblem(
+        problem.r[0], problem.phi[0], log_w, problem.log_resp[0], log_q_o, problem.ridge[0],
+        problem.epsilon, float(problem.kappa[0]), option_epsilon, int(log_q_o.argmax()),
+    )  # fmt: skip
+    marginal, x, iterations, done = solve_option_marginal(marginal, max_iter)
+    eta, xi, _, theta, _ = marginal.unpack(x)
+    log_p = marginal.weights(x)
+    p = torch.exp(log_p)
+    epsilon, kappa = problem.epsilon, marginal.kappa
+    kl = float(torch.where(p > 0, p * (log_p - torch.where(p > 0, log_w, 0.0)), 0.0).sum())
+    entropy = float(-(p * marginal.log_resp).sum())
+    option_kl = _option_kl(p, log_w)
+    gap = torch.exp(torch.logsumexp(log_w, 1)) @ phi64 - p.sum(1) @ phi64
+    feature_error = float(torch.linalg.vector_norm(gap))
+    keep = scaling.keep[0]
+    feat_grad = torch.where(keep, gap / scaling.sd[0] + 2.0 * marginal.ridge * theta, 0.0)
+    s = scaling.scale
+    kl_ok = abs(kl - epsilon) <= KL_TOL * epsilon or (kl <= epsilon and float(eta) < 1e-5)
+    ent_ok = entropy <= kappa * (1 + ENTROPY_TOL) + 1e-12
+    opt_ok = option_kl <= option_epsilon * (1 + KL_TOL) + 1e-9
+    converged = kl_ok and ent_ok and opt_ok and bool((feat_grad.abs() <= 1e-6).all())
+    if not converged:
+        warnings.warn(
+            f"HiREPS dual (option-marginal bound) did not converge: KL = {kl:.6g} for epsilon = "
+            f"{epsilon:.6g}, entropy = {entropy:.6g} for kappa = {kappa:.6g}, option KL = "
+            f"{option_kl:.3g} for option_epsilon = {option_epsilon:.3g}, feature error = "
+            f"{feature_error:.3g} after {iterations} iterations (done={done})",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    return DualResult(
+        weights=p.to(out_dtype), eta=float(eta) * s,
+        theta=torch.where(keep, s * theta / scaling.sd[0], 0.0), kl=kl,
+        feature_error=feature_error, iterations=iterations, converged=converged,
+        dual_value=s * float(marginal.dual(x)) + float(scaling.shifts[0]), xi=float(xi) * s,
+        entropy=entropy, option_kl=option_kl,
     )  # fmt: skip
 

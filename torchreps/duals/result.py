@@ -27,6 +27,7 @@ class DualResult:
         dual_value: value of the dual g at the solution, in the units of the returns.
         xi: multiplier ξ of the entropy bound (HiREPS only).
         entropy: achieved expected responsibility entropy (HiREPS only).
+        option_kl: achieved KL(p(o) ‖ q(o)) of the marginal over options (HiREPS only).
     """
 
     weights: torch.Tensor
@@ -39,3 +40,4 @@ class DualResult:
     dual_value: float | torch.Tensor
     xi: float | torch.Tensor | None = None
     entropy: float | torch.Tensor | None = None
+    option_kl: float | torch.Tensor | None = None

@@ -81,6 +81,10 @@ class HiREPS(Learner):
         prune_threshold: options with prior π(o) below this are removed (SPEC §2).
         policy: a ready :class:`~torchreps.policies.HierarchicalPolicy` (overrides the init).
         dual_ridge: ridge ρ on θ in the dual.
+        option_epsilon: bound ε_o on KL(p(o) ‖ q(o)), the change of the marginal over options
+            per M-step (see :func:`~torchreps.duals.solve_hireps`); keeps options on solutions
+            that score lower while they explore (a narrower optimum) from being pruned before
+            they converge. ``None``: no bound, the seed paper's M-step.
         seed: seed of the random initialisation.
         dtype, device: of the policy and of all computations.
     """
@@ -103,6 +107,7 @@ class HiREPS(Learner):
         prune_threshold: float = 1e-4,
         policy: HierarchicalPolicy | None = None,
         dual_ridge: float = 0.0,
+        option_epsilon: float | None = None,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
@@ -117,6 +122,9 @@ class HiREPS(Learner):
         self.features = make_features(features)
         self.em_iterations = int(em_iterations)
         self.dual_ridge = float(dual_ridge)
+        if option_epsilon is not None and not float(option_epsilon) >= 0:
+            raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
+        self.option_epsilon = None if option_epsilon is None else float(option_epsilon)
         if policy is None:
             policy = HierarchicalPolicy.random(
                 self.context_dim, self.param_dim, int(num_options), mean=init_mean,
@@ -159,7 +167,8 @@ class HiREPS(Learner):
                 kappa = self.entropy_fraction * float(responsibility_entropy(resp))
             result, dropped = relaxing_entropy_bound(
                 lambda kap, resp=resp: solve_hireps(r, phi, resp, self.epsilon, kap,
-                                                    ridge=self.dual_ridge),
+                                                    ridge=self.dual_ridge,
+                                                    option_epsilon=self.option_epsilon),
                 kappa,
             )
             relaxed |= dropped
