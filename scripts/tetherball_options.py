@@ -42,7 +42,13 @@ class Args:
     """κ as a fraction of the current responsibility entropy"""
     history: int = 3
     """iterations whose samples are reused"""
+    option_epsilon: float | None = 0.0
+    """bound on the change of the option marginal per update (0: fixed, one trust region per
+    option; None: the seed paper's M-step, whose prior follows the return difference)"""
+    first_seed: int = 0
     seeds: int = 3
+    compare_reps: bool = True
+    """also run one Gaussian (episodic REPS) per seed"""
     out: str = "results/tetherball_options"
 
 
@@ -68,10 +74,10 @@ def windings(task, policy) -> list[dict]:
 def main(args: Args) -> dict:
     task = envs.make("tetherball")
     results = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         learner = torchreps.HiREPS(
             0, task.param_dim, epsilon=args.epsilon, entropy_fraction=args.entropy_fraction,
-            features="constant", history=args.history,
+            features="constant", history=args.history, option_epsilon=args.option_epsilon,
             policy=initial_policy(task, args.options, seed),
         )  # fmt: skip
         g = torch.Generator().manual_seed(seed)
@@ -79,20 +85,23 @@ def main(args: Args) -> dict:
             info = learner.step(task, args.rollouts, g)
         options = windings(task, learner.policy)
         sides = {o["winding"] for o in options if o["return"] > 0}
-        reps = torchreps.REPS(task.param_dim, epsilon=args.epsilon, history=args.history,
-                              init_mean=task.neutral_params(),
-                              init_std=task.exploration_std())  # fmt: skip
-        for _ in tqdm(range(args.iterations), desc=f"REPS seed {seed}", unit="it"):
-            reps.step(task, args.rollouts, g)
-        reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
         row = {
             "seed": seed,
             "both_found": sides >= {-1, 1},
             "options": options,
             "last_mean_return": info["mean_return"],
-            "reps_winding": int(reps_info["winding"][0]),
-            "reps_return": round(float(reps_info["return"][0]), 3),
+            "reps_winding": None,
+            "reps_return": None,
         }
+        if args.compare_reps:
+            reps = torchreps.REPS(task.param_dim, epsilon=args.epsilon, history=args.history,
+                                  init_mean=task.neutral_params(),
+                                  init_std=task.exploration_std())  # fmt: skip
+            for _ in tqdm(range(args.iterations), desc=f"REPS seed {seed}", unit="it"):
+                reps.step(task, args.rollouts, g)
+            reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
+            row["reps_winding"] = int(reps_info["winding"][0])
+            row["reps_return"] = round(float(reps_info["return"][0]), 3)
         results.append(row)
         print(f"seed {seed}: {len(options)} options left, windings "
               f"{[o['winding'] for o in options]}, returns {[o['return'] for o in options]}; "

@@ -192,3 +192,54 @@ def test_infeasible_entropy_bound_is_dropped_and_reported():
         lambda kap: solve_hireps(returns, phi, resp, 0.5, kap), 10.0
     )
     assert not dropped and result.converged
+
+
+# -- issue 12: the bound on the marginal over options ------------------------------------------
+UNEQUAL = Bimodal(context_dim=1, param_dim=4, widths=(1.0, 0.4), seed=1)  # optimum 1 is narrow
+
+
+def _narrow_side_prior(policy: HierarchicalPolicy) -> float:
+    """Prior mass of the options whose mean (at s = 0) is nearer the narrow optimum."""
+    s = torch.zeros(1, 1, dtype=F64)
+    dist = (policy.option_means(s)[0][None] - UNEQUAL.optimal_params(s)[:, 0][:, None]).norm(dim=-1)
+    return float(policy.gating.prior[dist.argmin(0) == 1].sum())
+
+
+def test_fixed_option_marginal_keeps_the_narrow_optimum_from_losing_its_prior():
+    """The seed paper's M-step moves the prior towards the options whose samples score higher
+    while exploring, so the options on the narrower of two equally good optima lose their mass
+    within 10 updates; with option_epsilon = 0 the M-step keeps the marginal over options and
+    only the E-step moves it (measured: narrow-side prior after 10 updates 0.00–0.02 against
+    0.05–0.51 on seeds 0–4)."""
+    kept, paper = [], []
+    for seed in (0, 1, 2):
+        for option_epsilon, out in ((0.0, kept), (None, paper)):
+            learner = HiREPS(1, 4, num_options=15, init_spread=2.0, init_std=1.0, epsilon=0.5,
+                             history=2, option_epsilon=option_epsilon, seed=seed)  # fmt: skip
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # every dual solve converges
+                learner.optimize(UNEQUAL, 10, 200, generator=torch.Generator().manual_seed(seed))
+            out.append(_narrow_side_prior(learner.policy))
+    assert max(paper) < 0.05, paper
+    assert min(kept) > 0.1, kept
+
+
+def test_one_option_with_fixed_marginal_is_contextual_reps():
+    task = LinearQuadratic(context_dim=1, param_dim=2)
+    hireps = HiREPS(1, 2, num_options=1, option_epsilon=0.0, em_iterations=1,
+                    init_spread=0.0, init_std=1.0)  # fmt: skip
+    creps = ContextualREPS(1, 2, init_std=1.0)
+    for it in range(3):
+        g = torch.Generator().manual_seed(it)
+        s = task.sample_contexts(50, g)
+        omega = creps.ask(s, g)
+        r = task.evaluate(s, omega)
+        hireps.tell(s, omega, r)
+        creps.tell(s, omega, r)
+    torch.testing.assert_close(hireps.policy.options[0].a, creps.policy.a)
+    torch.testing.assert_close(hireps.policy.options[0].cov, creps.policy.cov)
+
+
+def test_option_epsilon_is_validated():
+    with pytest.raises(ValueError, match="option_epsilon"):
+        HiREPS(1, 2, option_epsilon=-1.0)
