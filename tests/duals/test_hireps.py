@@ -321,3 +321,26 @@ def test_option_epsilon_must_be_non_negative():
     returns, phi, resp = _problem(30, 2, seed=15)
     with pytest.raises(ValueError, match="option_epsilon"):
         solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=-0.1)
+
+
+def test_fixed_option_marginal_keeps_given_targets():
+    """option_targets t_io: p(o) = Σ_i t_io and every option's feature average is that of
+    q_i t_io, with KL(p(·|o) ‖ q(·|o)) = ε per option."""
+    returns, phi, resp = _problem(300, 4, seed=16, zeros=False)
+    g = torch.Generator().manual_seed(17)
+    targets = torch.softmax(torch.randn(300, 4, generator=g, dtype=F64), 1) / 300
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        res = solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=0.0,
+                           option_targets=targets)  # fmt: skip
+    p = res.weights.to(F64)
+    t = targets
+    assert_close(p.sum(0), t.sum(0), atol=1e-9, rtol=0)
+    assert_close(p.T @ phi, t.T @ phi, atol=1e-6, rtol=0)
+    q = resp / 300
+    p_cond, q_cond = p / p.sum(0), q / q.sum(0)
+    kl_o = (p_cond * (torch.log(p_cond) - torch.log(q_cond))).sum(0)
+    assert_close(kl_o, torch.full_like(kl_o, 0.5), rtol=1e-3, atol=0)
+    with pytest.raises(ValueError, match="option_targets"):
+        solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=0.0,
+                     option_targets=targets[:, :2])  # fmt: skip

@@ -414,16 +414,20 @@ class _PerOptionProblem:
         return 0.5 * (hess + hess.T)
 
 
-def per_option_problem(r, phi, log_w, log_resp, ridge, epsilon, kappa) -> _PerOptionProblem:
-    """Build the ε_o = 0 problem from the standardised data (log_w = log q_i p̃_io, `N x O`)."""
+def per_option_problem(
+    r, phi, log_w, log_resp, ridge, epsilon, kappa, target: torch.Tensor | None = None
+) -> _PerOptionProblem:
+    """Build the ε_o = 0 problem from the standardised data (log_w = log q_i p̃_io, `N x O`).
+
+    ``target`` (`N x O`, default q_i p̃_io) is the joint over (s_i, o) whose option marginal and
+    per-option feature averages p must keep; the KL reference of option o stays q(·|o)."""
     log_q_o = torch.logsumexp(log_w, 0)
     log_q_cond = log_w - log_q_o
-    q_cond = torch.exp(log_q_cond)  # `N x O`
-    phi_hat = q_cond.T @ phi  # `O x F`
+    t = torch.exp(log_w) if target is None else target
+    t_o = t.sum(0)
+    phi_hat = (t / t_o).T @ phi  # `O x F`, the per-option feature averages to keep
     centred = phi[None] - phi_hat[:, None, :]
-    return _PerOptionProblem(
-        r, centred, log_q_cond, log_resp, torch.exp(log_q_o), ridge, epsilon, kappa
-    )
+    return _PerOptionProblem(r, centred, log_q_cond, log_resp, t_o, ridge, epsilon, kappa)
 
 
 def _per_option_newton(problem: _PerOptionProblem, x0: torch.Tensor, max_iter: int):

@@ -142,6 +142,7 @@ def solve_hireps(
     ridge: float = 0.0,
     max_iter: int = 100,
     option_epsilon: float | None = None,
+    option_targets: torch.Tensor | None = None,
 ) -> DualResult:
     """Solve the HiREPS dual (Eq. 11) for η, ξ, θ and return p(s_i, ω_i, o).
 
@@ -161,6 +162,12 @@ def solve_hireps(
             (q(o) = Σ_i q_i p̃_io); 0 keeps it fixed, p(o) = q(o) (each option is improved
             against its own baseline λ_o); ``None`` (default): no bound, the seed paper's
             problem. With one option the bound is void and the result that of contextual REPS.
+        option_targets: for ``option_epsilon = 0``: non-negative weights t_io, `N x O`
+            (normalised inside), of the joint over (s_i, o) whose option marginal and per-option
+            feature averages p keeps; ``None``: q_i p̃_io. The learner passes q_i p̃_io rescaled
+            per option to the marginal Σ_i q_i π(o | s_i) of its gating, the noise-free
+            (Rao–Blackwellised) value of the average responsibility: the M-step then does not
+            move the option prior by the sampling noise of ω either.
 
     Returns:
         :class:`DualResult` with ``weights`` p(s_i, ω_i, o) (`N x O`, summing to 1, dtype of
@@ -194,6 +201,17 @@ def solve_hireps(
         option_epsilon = float(option_epsilon)
         if not option_epsilon >= 0 or math.isnan(option_epsilon):
             raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
+    if option_targets is not None:
+        option_targets = torch.as_tensor(option_targets).to(torch.float64)
+        if not torch.isfinite(option_targets).all() or (option_targets < 0).any() \
+                or option_targets.sum() <= 0:
+            raise ValueError("option_targets must be finite and non-negative with a positive sum")
+        if option_targets.shape != responsibilities.shape:
+            raise ValueError(
+                f"option_targets must have shape {tuple(responsibilities.shape)}, "
+                f"got {tuple(option_targets.shape)}"
+            )
+        option_targets = option_targets.to(r64.device)
 
     zeros = r64.new_zeros(n)
     problem, scaling = _standardise(
@@ -201,7 +219,9 @@ def solve_hireps(
         ridge,
     )  # fmt: skip
     if option_epsilon == 0.0 and log_resp.shape[1] > 1:
-        return _solve_per_option(problem, scaling, phi64, max_iter, out_dtype)
+        return _solve_per_option(
+            problem, scaling, phi64, max_iter, out_dtype, log_q, option_targets
+        )
     if option_epsilon is not None and log_resp.shape[1] > 1:
         return _solve_with_option_bound(
             problem, scaling, phi64, option_epsilon, max_iter, out_dtype
@@ -228,10 +248,10 @@ def _option_kl(weights: torch.Tensor, log_w: torch.Tensor) -> float:
     return float(torch.where(p_o > 0, p_o * (torch.log(p_o) - log_q_o), 0.0).sum())
 
 
-def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype):
+def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype, log_q, option_targets):
     """ε_o = 0: the marginal over options (on context-feature averages) fixed and one KL bound
     per option (:class:`~torchreps.duals._option_marginal._PerOptionProblem`); ``eta`` and
-    ``theta`` of the result are the q(o)-weighted averages of the per-option η_o and V_o."""
+    ``theta`` of the result are the p(o)-weighted averages of the per-option η_o and V_o."""
     # An option with no more effective samples 1/Σ_i q(i|o)² than its value function V_o has
     # coefficients plus one cannot be reweighted meaningfully (V_o can explain its returns
     # exactly, or its KL bound cannot be reached): it keeps p(·|o) = q(·|o). Options without
@@ -242,26 +262,35 @@ def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype):
     active = torch.isfinite(log_q_o) & (ess > int(scaling.keep[0].sum()) + 1.5)
     if not bool(active.any()):
         active = torch.isfinite(log_q_o)
+    # the joint over (s_i, o) to keep: q_i p̃_io, or q_i t_io; options without samples get none
+    q_w = torch.exp(log_w_all)
+    target = q_w if option_targets is None else option_targets
+    target = torch.where(torch.isfinite(log_q_o), target, 0.0)
+    target = target / target.sum()
+    t_o = target.sum(0)
     log_w = log_w_all[:, active]
     per = per_option_problem(
         problem.r[0], problem.phi[0], log_w, problem.log_resp[0][:, active], problem.ridge[0],
-        problem.epsilon, float(problem.kappa[0]),
+        problem.epsilon, float(problem.kappa[0]), target[:, active],
     )  # fmt: skip
     per, x, iterations, done = solve_per_option(per, max_iter)
     eta, xi, lam = per.unpack(x)
-    p = torch.exp(log_w_all)  # q_i p̃_io for the options left as they are
+    # options left as they are: q(·|o) with the target's mass t(o)
+    p = torch.where(torch.isfinite(log_q_o), torch.exp(log_w_all - log_q_o) * t_o, 0.0)
     p[:, active] = torch.exp(per.weights(x))
     epsilon, kappa = problem.epsilon, per.kappa
     # per-option KL(p(·|o) ‖ q(·|o)) = Σ_i p_io log(p_io / q_i p̃_io) / q_o (marginals equal)
     terms = torch.where(p > 0, p * (torch.log(p) - torch.where(p > 0, log_w_all, 0.0)), 0.0)
     q_o = torch.exp(log_q_o)
-    kl_o = terms.sum(0)[active] / q_o[active]
+    kl_o = (terms.sum(0)[active] - t_o[active] * torch.log(t_o[active] / q_o[active])) / t_o[
+        active
+    ]
     kl = float(terms.sum())
     entropy = float(-(p * problem.log_resp[0]).sum())
-    gap = (torch.exp(log_w_all).T @ phi64 - p.T @ phi64)[active]  # per option, `O' x F`
+    gap = (target.T @ phi64 - p.T @ phi64)[active]  # per option, `O' x F`
     feature_error = float(torch.linalg.vector_norm(gap.sum(0)))
     keep = scaling.keep[0]
-    feat_grad = torch.where(keep, gap / scaling.sd[0], 0.0) / q_o[active, None]
+    feat_grad = torch.where(keep, gap / scaling.sd[0], 0.0) / t_o[active, None]
     kl_ok = ((kl_o - epsilon).abs() <= KL_TOL * epsilon) | ((kl_o <= epsilon) & (eta < 1e-5))
     ent_ok = entropy <= kappa * (1 + ENTROPY_TOL) + 1e-12
     converged = bool(kl_ok.all()) and ent_ok and bool((feat_grad.abs() <= 1e-6).all())

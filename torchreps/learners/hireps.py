@@ -163,12 +163,18 @@ class HiREPS(Learner):
         kappa, iterations, converged, relaxed = None, 0, True, False
         for em in range(self.em_iterations):
             resp = torch.exp(self.policy.log_responsibilities(s, omega))  # E-step (Eq. 9)
+            # with ε_o = 0 the M-step keeps the option marginal at that of the gating,
+            # mean_i π(o | s_i), rather than at its noisy estimate mean_i p̃_io (solve_hireps)
+            gate = None
+            if self.option_epsilon == 0.0:
+                gate = resp * (self.policy.gating.probs(s).mean(0) / resp.mean(0).clamp_min(1e-300))
             if em == 0 and self.entropy_fraction is not None:
                 kappa = self.entropy_fraction * float(responsibility_entropy(resp))
             result, dropped = relaxing_entropy_bound(
-                lambda kap, resp=resp: solve_hireps(r, phi, resp, self.epsilon, kap,
+                lambda kap, resp=resp, gate=gate: solve_hireps(r, phi, resp, self.epsilon, kap,
                                                     ridge=self.dual_ridge,
-                                                    option_epsilon=self.option_epsilon),
+                                                    option_epsilon=self.option_epsilon,
+                                                    option_targets=gate),
                 kappa,
             )
             relaxed |= dropped
