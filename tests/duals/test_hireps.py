@@ -299,7 +299,7 @@ def test_option_bound_dual_gradients_and_hessians():
     r, feats = torch.randn(n, generator=gen, dtype=F64), torch.randn(n, f, generator=gen, dtype=F64)
     ridge = torch.full((f,), 0.1, dtype=F64)
     shared = _Problem(r, feats, log_w, log_resp, torch.logsumexp(log_w, 0), ridge, 0.5, 1.0,
-                      0.05, 1, option_features=False)  # fmt: skip
+                      0.05, 1)  # fmt: skip
     per = per_option_problem(r, feats, log_w, log_resp, ridge, 0.5, 1.0)
     for problem in (replace(shared, with_xi=True, with_zeta=True), replace(shared, with_xi=True),
                     replace(per, with_xi=True), per):  # fmt: skip

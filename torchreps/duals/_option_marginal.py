@@ -9,16 +9,18 @@ it has converged. The bound added here is
     KL(p(o) ‖ q(o)) ≤ ε_o,        q(o) = Σ_i q_i p̃(o | s_i, ω_i),
 
 so the option prior moves by at most ε_o per update while the option policies move by up to ε
-(KL(p ‖ q p̃) ≥ KL(p(o) ‖ q(o)), so ε_o ≥ ε is the paper's problem). ε_o = 0 is the equality
-p(o) = q(o): each option is then improved against its own baseline and the prior changes only
-through the E-step. With marginal variables m_o, multipliers λ_o of Σ_i p_io = m_o and ζ ≥ 0 of
-the bound, maximising the Lagrangian over p and m (m on the simplex) gives the dual
+(KL(p ‖ q p̃) ≥ KL(p(o) ‖ q(o)), so ε_o ≥ ε is the paper's problem). ε_o = 0, the marginal held
+fixed, is solved as its own problem (:class:`_PerOptionProblem`, below: one trust region and one
+value function per option). For ε_o > 0, with marginal variables m_o, multipliers λ_o of
+Σ_i p_io = m_o and ζ ≥ 0 of the bound, maximising the Lagrangian over p and m (m on the
+simplex) gives the dual
 
     g = η ε + ξ κ + θᵀφ̂ + ζ ε_o + ζ log Σ_o q_o exp(λ_o / ζ)
         + η log Σ_i Σ_o q_i p̃_io^{1+ξ/η} exp((R_i − θᵀφ(s_i) − λ_o) / η)              (ε_o > 0)
 
-and, as ζ → ∞, g = η ε + ξ κ + θᵀφ̂ + Σ_o q_o λ_o + η log Σ_io (…) for ε_o = 0 (λ_o is then the
-multiplier of an equality constraint, exactly like θ for the context features). The weights are
+and, as ζ → ∞, g = η ε + ξ κ + θᵀφ̂ + Σ_o q_o λ_o + η log Σ_io (…) (λ_o then the multiplier of
+the equality p(o) = q(o) under one shared η; used to start the joint Newton once the bound is
+found active). The weights are
 p_io ∝ q_i p̃_io^{1+ξ/η} exp((R_i − V(s_i) − λ_o)/η): λ_o is a per-option baseline. The gradient is
 the constraint violation: ∂g/∂λ_o = m_o − p_o (m_o = softmax(log q_o + λ/ζ); q_o for ε_o = 0),
 ∂g/∂ζ = ε_o − KL(m ‖ q_o), ∂g/∂η = ε − KL, ∂g/∂ξ = κ − H. g is convex (perspectives of
@@ -58,7 +60,6 @@ class _Problem:
     ref: int  # the option whose λ is pinned at 0
     with_xi: bool = False
     with_zeta: bool = False
-    option_features: bool = True  # ε_o = 0: λ_o multiplies ψ = [1, φ'(s)] (else ψ = [1])
 
     @property
     def n_options(self) -> int:
@@ -69,20 +70,14 @@ class _Problem:
         return self.phi.shape[1]
 
     @property
-    def per_option(self) -> bool:
-        """Whether λ_o is a vector on ψ = [1, φ'(s)] (the ε_o = 0 equality on the context
-        profile of every option) rather than a scalar."""
-        return self.option_epsilon == 0.0 and self.option_features
-
-    @property
     def psi(self) -> torch.Tensor:
-        """ψ(s_i), `N x G`: [1] or [1, φ'(s_i)]."""
-        one = self.r.new_ones(self.r.shape[0], 1)
-        return torch.cat([one, self.phi], 1) if self.per_option else one
+        """ψ(s_i) = 1, `N x 1`: λ_o is one scalar per option (an option-level baseline)."""
+        return self.r.new_ones(self.r.shape[0], 1)
 
     @property
     def targets(self) -> torch.Tensor:
-        """c_o = Σ_i q_i p̃_io ψ(s_i), `O x G` (the right-hand side of the equality)."""
+        """c_o = q(o) = Σ_i q_i p̃_io, `O x 1` (the right-hand side of the ε_o = 0 equality, the
+        ζ → ∞ end used to start the joint Newton)."""
         return torch.exp(self.log_w).T @ self.psi
 
     def unpack(self, x: torch.Tensor):
@@ -251,7 +246,7 @@ def _zeta_start(problem: _Problem, eta, xi, theta, lam, max_iter: int):
     m = softmax(log q_o + λ/ζ) has KL(m ‖ q_o) = ε_o (bisection in log ζ; KL falls as ζ grows).
     At λ = 0 the ζ-term is linear in ζ (its Hessian is singular there), which would stall Newton.
     """
-    equality = replace(problem, option_epsilon=0.0, with_zeta=False, option_features=False)
+    equality = replace(problem, option_epsilon=0.0, with_zeta=False)
     outcome = _newton(equality, equality.pack(eta, xi, 0.0, theta, lam), max_iter)
     eta, xi, _, theta, lam = equality.unpack(outcome.x)
     if float(lam.abs().max()) == 0.0:
