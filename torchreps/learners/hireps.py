@@ -174,6 +174,10 @@ class HiREPS(OptionsLearner):
         prune_threshold: options with prior π(o) below this are removed (SPEC §2).
         policy: a ready :class:`~torchreps.policies.HierarchicalPolicy` (overrides the init).
         dual_ridge: ridge ρ on θ in the dual.
+        option_epsilon: bound ε_o on KL(p(o) ‖ q(o)), the change of the marginal over options
+            per M-step (see :func:`~torchreps.duals.solve_hireps`); keeps options on solutions
+            that score lower while they explore (a narrower optimum) from being pruned before
+            they converge. ``None``: no bound, the seed paper's M-step.
         seed: seed of the random initialisation.
         dtype, device: of the policy and of all computations.
     """
@@ -196,6 +200,7 @@ class HiREPS(OptionsLearner):
         prune_threshold: float = 1e-4,
         policy: HierarchicalPolicy | None = None,
         dual_ridge: float = 0.0,
+        option_epsilon: float | None = None,
         seed: int = 0,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
@@ -203,6 +208,9 @@ class HiREPS(OptionsLearner):
         super().__init__(context_dim, param_dim, epsilon, entropy_fraction, history,
                          em_iterations, dual_ridge)  # fmt: skip
         self.features = make_features(features)
+        if option_epsilon is not None and not float(option_epsilon) >= 0:
+            raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
+        self.option_epsilon = None if option_epsilon is None else float(option_epsilon)
         if policy is None:
             policy = self._random_policy(
                 num_options, mean=init_mean, spread=init_spread, init_std=init_std,
@@ -227,7 +235,16 @@ class HiREPS(OptionsLearner):
 
         def solve(resps, kappa):
             kap = None if kappa is None else float(kappa[0])
-            return solve_hireps(r, phi, resps[0], self.epsilon, kap, ridge=self.dual_ridge)
+            resp, gate = resps[0], None
+            if self.option_epsilon == 0.0:
+                # with ε_o = 0 the M-step keeps the option marginal at that of the gating,
+                # mean_i π(o | s_i), rather than at its noisy estimate mean_i p̃_io
+                prior = self.policy.gating.probs(s).mean(0)
+                gate = resp * (prior / resp.mean(0).clamp_min(1e-300))
+            return solve_hireps(
+                r, phi, resp, self.epsilon, kap, ridge=self.dual_ridge,
+                option_epsilon=self.option_epsilon, option_targets=gate,
+            )  # fmt: skip
 
         em = em_update(
             [self.policy], [s], [omega], solve, lambda res, resps: [res.weights],
