@@ -476,7 +476,22 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], b)
         info["min_distance"] = torch.minimum(sim_min, tail_min)
         info["travel"] = (info["target_rest"] - b).norm(dim=-1)
-        reward = -(info["min_distance"] ** 2) - (info["travel"] - d_star) ** 2
-        penalty = -self.invalid_penalty * (1.0 + info["limit_excess"].clamp(max=10.0))
-        info["return"] = torch.where(info["valid"], reward, penalty)
+        info["return"] = self.reward(
+            info["min_distance"], info["travel"], d_star, info["valid"], info["limit_excess"]
+        )
         return info
+
+    def reward(
+        self,
+        min_distance: torch.Tensor,
+        travel: torch.Tensor,
+        d_star: torch.Tensor,
+        valid: torch.Tensor,
+        limit_excess: torch.Tensor,
+    ) -> torch.Tensor:
+        """The task's return, defined once (the simulator and the learned models use it):
+        ``−min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²`` for valid episodes, else
+        ``−invalid_penalty · (1 + min(limit_excess, 10))``. All arguments broadcast (`n`)."""
+        reward = -(min_distance**2) - (travel - d_star) ** 2
+        penalty = -self.invalid_penalty * (1.0 + limit_excess.clamp(max=10.0))
+        return torch.where(valid, reward, penalty)

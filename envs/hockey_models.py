@@ -312,11 +312,13 @@ class HockeyForwardModels(ReturnModel):
         features = self.stick_features(params).repeat_interleave(L, 0)
         ctrl = self.gps["stick"].sample(features, generator=generator)
         min_dist, target_rest = self.simulate(ctrl, b, generator)
-        returns = -(min_dist**2) - ((target_rest - b).norm(dim=-1) - d_star) ** 2
-        returns = returns.view(m, L).mean(1)
+        travel = (target_rest - b).norm(dim=-1)
         excess = self.task.limit_excess(params)
-        penalty = -self.task.invalid_penalty * (1.0 + excess.clamp(max=10.0))
-        return torch.where(excess <= self.task.shooter.executor.limit_tol, returns, penalty)
+        valid = excess <= self.task.shooter.executor.limit_tol
+        returns = self.task.reward(
+            min_dist, travel, d_star, valid.repeat_interleave(L, 0), excess.repeat_interleave(L, 0)
+        )
+        return returns.view(m, L).mean(1)
 
     def simulate(
         self, ctrl: torch.Tensor, b: torch.Tensor, generator: torch.Generator
