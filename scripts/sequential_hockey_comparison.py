@@ -5,15 +5,24 @@ episodic REPS learns one 42-dimensional parameter vector for all three shots fro
 start position (:class:`~torchreps.envs.sequential_hockey.EpisodicSequentialHockey`). Both
 start from the demonstration shot with the task's exploration noise; after every update the
 greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: zone 0–3 plus
-the per-shot penalties; the optimum is 3).
+the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
+generator (seeded by the run's seed), so one learner's samples never depend on the other's.
 
-    python scripts/sequential_hockey_comparison.py            # 1,500 episodes each, ~5 min
+    python scripts/sequential_hockey_comparison.py --seeds 5              # seeds 0–4
+    python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2   # seeds 2–6
+
+Writes ``curves.json`` (per-seed learning curves) and ``learning_curves.png`` (mean and ± one
+standard deviation over seeds per learner, episodes on the x axis) to ``--out``, prints one line
+per seed and a JSON summary (per-seed final rewards, mean ± std).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import statistics
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 
 import torch
@@ -25,6 +34,9 @@ from torchreps import envs
 from torchreps.envs.sequential_hockey import EpisodicSequentialHockey
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
 
+HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
+
+
 
 @dataclasses.dataclass
 class Args:
@@ -32,26 +44,40 @@ class Args:
     """updates of each learner"""
     episodes: int = 50
     """episodes per update (the paper's 1,500 episodes = 30 × 50)"""
-    options: int = 5
+    options: int = 1
     """initial options per shot of time-indexed HiREPS"""
     epsilon: float = 0.5
-    """KL bound per update"""
+    """KL bound per update (both learners)"""
     history: int = 2
-    """iterations whose samples are reused"""
+    """iterations whose samples are reused (both learners)"""
+    rbf_centers: int = 30
+    """RBF centres of time-indexed HiREPS's value-function features"""
+    shot_duration: float = 1.5
+    """simulated time per shot (s) while learning (the task's default is 2.5 s; see the module
+    docstring); the final policies are also evaluated with the default window"""
     test_episodes: int = 100
-    seed: int = 0
+    eval_every: int = 5
+    """updates between greedy evaluations (and after the last one)"""
+    seeds: int = 1
+    """number of seeds to run"""
+    first_seed: int = 0
+    """seeds are first_seed, first_seed + 1, ..."""
+    jobs: int = 1
+    """seeds run in parallel processes (one rollout thread each)"""
     out: str = "results/sequential_hockey"
 
 
 def shot_policies(task, options: int, seed: int) -> list[HierarchicalPolicy]:
-    """Per shot: options around the demonstration (spread of one exploration std), each with
-    the task's exploration std, gating Gaussians of 1 m over the table."""
+    """Per shot: options around the demonstration (one at it, the others spread by one
+    exploration std), each with the task's exploration std, gating Gaussians of 1 m over the
+    table."""
     g = torch.Generator().manual_seed(seed)
     std = task.exploration_std()
     lo, hi = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high))
     policies = []
     for _ in range(task.horizon):
         z = torch.randn(options, task.param_dim, generator=g, dtype=torch.float64)
+        z[0] = 0.0
         means = task.initial_params() + std * z
         opts = [LinearGaussianPolicy.with_std(2, task.param_dim, m, std) for m in means]
         gating = GaussianGating(2, options, means=((lo + hi) / 2).expand(options, 2),
@@ -60,13 +86,16 @@ def shot_policies(task, options: int, seed: int) -> list[HierarchicalPolicy]:
     return policies
 
 
-def main(args: Args) -> dict:
-    task = envs.make("sequential-hockey")
+def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, list[float]]:
+    """Learning curves of both learners for one seed (greedy test return every
+    ``eval_every`` updates)."""
+    torch.set_num_threads(1)
+    task = envs.make("sequential-hockey", shot_duration=args.shot_duration, n_threads=n_threads)
     episodic_task = EpisodicSequentialHockey(task)
     test_g = 12345
     seq = torchreps.SequentialHiREPS(
         2, task.param_dim, task.horizon, epsilon=args.epsilon, history=args.history,
-        policies=shot_policies(task, args.options, args.seed),
+        rbf_centers=args.rbf_centers, policies=shot_policies(task, args.options, seed),
     )  # fmt: skip
     epi = torchreps.ContextualREPS(
         2, episodic_task.param_dim, epsilon=args.epsilon, history=args.history,
@@ -74,38 +103,103 @@ def main(args: Args) -> dict:
     )  # fmt: skip
     test_contexts = task.sample_contexts(args.test_episodes, torch.Generator().manual_seed(test_g))
 
-    def seq_score() -> float:
+    def seq_score(task=task) -> float:
         out = seq.run_episodes(task, args.test_episodes, torch.Generator().manual_seed(test_g),
                                explore=False)  # fmt: skip
         return float(out["returns"].mean())
 
-    def epi_score() -> float:
+    def epi_score(episodic_task=episodic_task) -> float:
         return float(episodic_task.evaluate(test_contexts, epi.policy.mean(test_contexts)).mean())
 
-    g = torch.Generator().manual_seed(args.seed)
-    curves = {"episodes": [0], "time-indexed HiREPS": [seq_score()],
-              "episodic REPS (42 parameters)": [epi_score()]}  # fmt: skip
-    for it in tqdm(range(args.iterations), desc="sequential hockey", unit="update"):
-        ep = seq.run_episodes(task, args.episodes, g)
+    g_seq = torch.Generator().manual_seed(seed)
+    g_epi = torch.Generator().manual_seed(10_000 + seed)
+    curves = {"episodes": [0], HIREPS: [seq_score()], REPS: [epi_score()]}
+    for it in tqdm(range(args.iterations), desc=f"seed {seed}", unit="update",
+                   disable=args.jobs > 1):  # fmt: skip
+        ep = seq.run_episodes(task, args.episodes, g_seq)
         seq.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
                  ep["final_rewards"])  # fmt: skip
-        epi.step(episodic_task, args.episodes, g)
-        curves["episodes"].append((it + 1) * args.episodes)
-        curves["time-indexed HiREPS"].append(seq_score())
-        curves["episodic REPS (42 parameters)"].append(epi_score())
+        epi.step(episodic_task, args.episodes, g_epi)
+        if (it + 1) % args.eval_every == 0 or it + 1 == args.iterations:
+            curves["episodes"].append((it + 1) * args.episodes)
+            curves[HIREPS].append(seq_score())
+            curves[REPS].append(epi_score())
+    full = envs.make("sequential-hockey", n_threads=n_threads)  # the default 2.5 s window
+    full_epi = EpisodicSequentialHockey(full)
+    curves["final_default_window"] = {"hireps": seq_score(full),
+                                      "episodic_reps": epi_score(full_epi)}
+    return curves
+
+
+def main(args: Args) -> dict:
+    for name in ("seeds", "jobs", "eval_every"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(args, name)}")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    if args.jobs > 1:
+        spawn = get_context("spawn")
+        with ProcessPoolExecutor(min(args.jobs, len(seeds)), mp_context=spawn) as pool:
+            results = list(pool.map(run_seed, [args] * len(seeds), seeds, [1] * len(seeds)))
+    else:
+        results = [run_seed(args, seed) for seed in seeds]
+    runs = dict(zip(seeds, results, strict=True))
+    for seed, c in runs.items():
+        print(f"seed {seed}: after {c['episodes'][-1]} episodes (greedy, {args.test_episodes} "
+              f"test episodes; optimum 3): time-indexed HiREPS {c[HIREPS][-1]:.3f}, episodic "
+              f"REPS {c[REPS][-1]:.3f} (initial {c[HIREPS][0]:.3f})")  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "curves.json").write_text(json.dumps({"args": dataclasses.asdict(args),
-                                                 "curves": curves}, indent=1))  # fmt: skip
-    summary = {"bench": "sequential_hockey", "episodes": curves["episodes"][-1],
-               "hireps": round(curves["time-indexed HiREPS"][-1], 3),
-               "episodic_reps": round(curves["episodic REPS (42 parameters)"][-1], 3),
-               "initial": round(curves["time-indexed HiREPS"][0], 3)}  # fmt: skip
-    print(f"after {summary['episodes']} episodes (greedy policies, {args.test_episodes} test "
-          f"episodes; optimum 3): time-indexed HiREPS {summary['hireps']}, episodic REPS "
-          f"{summary['episodic_reps']} (initial {summary['initial']})")
+                                                 "curves": runs}, indent=1))  # fmt: skip
+    _plot(runs, out / "learning_curves.png")
+    finals = {name: [runs[s][name][-1] for s in seeds] for name in (HIREPS, REPS)}
+
+    def mean_std(values: list[float]) -> tuple[float, float]:
+        return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+
+    (h_mean, h_std), (r_mean, r_std) = mean_std(finals[HIREPS]), mean_std(finals[REPS])
+    summary = {"bench": "sequential_hockey", "episodes": runs[seeds[0]]["episodes"][-1],
+               "seeds": seeds, "hireps": round(h_mean, 3), "hireps_std": round(h_std, 3),
+               "episodic_reps": round(r_mean, 3), "episodic_reps_std": round(r_std, 3),
+               "hireps_per_seed": [round(v, 3) for v in finals[HIREPS]],
+               "episodic_reps_per_seed": [round(v, 3) for v in finals[REPS]],
+               "hireps_above_in_every_seed": all(
+                   h > r for h, r in zip(finals[HIREPS], finals[REPS], strict=True)),
+               "initial": round(statistics.fmean(runs[s][HIREPS][0] for s in seeds), 3),
+               "default_window_per_seed": {
+                   name: [round(runs[s]["final_default_window"][name], 3) for s in seeds]
+                   for name in ("hireps", "episodic_reps")}}  # fmt: skip
+    print(f"{len(seeds)} seeds: time-indexed HiREPS {h_mean:.3f} ± {h_std:.3f}, episodic REPS "
+          f"{r_mean:.3f} ± {r_std:.3f} (mean ± std of the final greedy return; results in {out})")
     print(json.dumps(summary))
     return summary
+
+
+def _plot(runs: dict[int, dict[str, list[float]]], path: Path) -> None:
+    """Mean and ± one standard deviation over seeds of each learner's curve."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first = next(iter(runs.values()))
+    x = torch.tensor(first["episodes"], dtype=torch.float64)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in (HIREPS, REPS):
+        y = torch.tensor([c[name] for c in runs.values()], dtype=torch.float64)
+        mean = y.mean(0)
+        std = y.std(0) if y.shape[0] > 1 else torch.zeros_like(mean)
+        (line,) = ax.plot(x, mean, label=name)
+        ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.25)
+    ax.axhline(3.0, color="0.5", linestyle=":", linewidth=1, label="optimum (zone 3)")
+    ax.set_xlabel("episodes")
+    ax.set_ylabel("mean return (greedy policy)")
+    ax.set_title(f"sequential robot hockey, {len(runs)} seed(s), mean ± std")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -16,27 +16,29 @@ from torchreps.envs.sequential_hockey import (
     SequentialHockey,
     zone_reward,
 )
+from torchreps.learners.cmaes import CMAES
 
-# Three shots from the target start (0.9, 0.7) that end in zone 3, found by CMA-ES (popsize 12,
-# per shot, starting from SequentialHockey.aimed_params at the target's position with a
-# 2.2 m/s mallet; objective: |x − x_k| + |y − 0.7| after shot k, x_k = 1.5, 2.0, 2.4 m);
-# rounded to 1e-6. The target ends at (2.19, 0.81), 2.34 m from the robot (zone 3).
-START = (0.9, 0.7)
+# Three shots from the start box's nearest corner (0.8, 0.6) (1.0 m from the robot) that end in
+# zone 3, found by CMA-ES per shot as in test_cma_es_finds_three_shots_into_zone_3 (popsize 12,
+# 15 generations per shot, from SequentialHockey.aimed_params at the target with a 2.2 m/s
+# mallet; shot k aims at the radius 1.0 + 0.467 k m); rounded to 1e-6. The target goes to 1.41,
+# 1.91 and 2.42 m from the robot, ending at (2.28, 0.80) in zone 3; return 2.83.
+START = (0.8, 0.6)
 THREE_SHOTS = [
     [
-        1.688665, 0.957134, -0.020315, 1.06119, -0.035428,
-        1.127523, 0.061139, -1.009177, 0.062839, -1.238617,
-        0.168636, -1.323242, 0.555135, 0.032264,
+        1.647704, 1.009302, -0.03043, 1.07573, -0.013483,
+        1.09554, 0.093449, -0.969943, -0.089955, -1.400666,
+        0.117645, -0.986927, 1.055153, 0.078645,
     ],
     [
-        1.662071, 0.995497, 0.020858, 1.035725, -0.019413,
-        1.131037, 0.135749, -1.234589, -0.128878, -1.579509,
-        0.13879, -1.459568, 0.419897, -0.059768,
+        1.641893, 1.003285, -0.000658, 1.059198, -0.037736,
+        1.117737, 0.087824, -1.026762, -0.178736, -1.441509,
+        0.193852, -1.219746, 0.585558, 0.100393,
     ],
     [
-        1.704035, 1.007137, -0.060859, 1.111857, -0.058795,
-        1.109789, 0.051446, -0.944659, -0.075543, -1.507273,
-        0.353601, -1.457238, 0.166845, 0.125443,
+        1.632961, 0.930293, -0.022332, 1.092839, -0.037836,
+        1.115164, 0.059018, -1.18339, -0.154044, -1.366247,
+        0.187853, -1.300174, 0.455254, 0.109824,
     ],
 ]  # fmt: skip
 
@@ -107,44 +109,107 @@ def test_invalid_shot_is_penalised_and_leaves_the_target(task):
     torch.testing.assert_close(nxt, contexts)
 
 
+def _farthest_one_shot(task, start, generations, popsize=16):
+    """CMA-ES (the project's CMAES) maximising the target's distance from the robot after one
+    shot from ``start``: two runs of ``generations`` × ``popsize`` shots, one started at the
+    demonstration, one at a shot aimed at the target with a 2.2 m/s mallet, σ = one exploration
+    std, samples kept inside ``param_bounds``; an invalid shot scores 0. Returns the farthest
+    distance (m), its ω and the number of shots."""
+    lo, hi = task.param_bounds
+    s = torch.tensor([start], dtype=torch.float64)
+    best, best_params, shots = -1.0, None, 0
+    for run, x0 in enumerate((task.initial_params(), task.aimed_params(start, 2.2))):
+        es = CMAES(task.param_dim, init_mean=x0, init_std=task.exploration_std(),
+                   popsize=popsize, bounds=(lo, hi), seed=run)  # fmt: skip
+        for _ in range(generations):
+            params = es.ask(popsize)
+            task.reset_to(s.expand(popsize, 2).clone())
+            _, nxt = task.step(params)
+            dist = torch.where(task.last_info["valid"], nxt.norm(dim=-1), 0.0)
+            es.tell(None, params, dist)
+            shots += popsize
+            i = int(dist.argmax())
+            if float(dist[i]) > best:
+                best, best_params = float(dist[i]), params[i].clone()
+    return best, best_params, shots
+
+
+#: Margin (m) the farthest one-shot target position must keep below zone 3.
+MARGIN = 0.1
+
+
+def test_cma_es_finds_no_single_shot_into_zone_3(task):
+    """From the start box's farthest corner, 640 CMA-ES shots get no closer than MARGIN to zone 3.
+
+    The shots run with a 1 s window: every shot strong enough to matter has hit the target by
+    then (a control puck slower than ~1.3 m/s moves it < 6 cm), and the rest of both slides is
+    the same closed form as in the default 2.5 s window (checked on the best shot below).
+    """
+    short = SequentialHockey(shot_duration=1.0, n_threads=2)
+    start = task.context_high  # (1.0, 0.8), 1.28 m from the robot
+    best, params, shots = _farthest_one_shot(short, start, generations=20)
+    assert shots >= 600
+    r0 = math.hypot(*start)
+    assert best > r0 + 0.5  # the search found strong shots (zone 1 or 2) ...
+    assert best < ZONES[2][0] - MARGIN  # ... but none within MARGIN of zone 3
+    dist, valid = _one_shot_distances(task, torch.tensor([start], dtype=torch.float64),
+                                      params[None])  # fmt: skip
+    assert bool(valid[0])
+    assert float(dist[0]) == pytest.approx(best, abs=2e-3)  # same as with the full window
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("corner", ["far", "near-x", "near-y", "near", "centre"])
+def test_cma_es_finds_no_single_shot_into_zone_3_from_any_start(task, corner):
+    """The start box's corners and centre, 1,280 CMA-ES shots each, default 2.5 s window."""
+    (x0, y0), (x1, y1) = task.context_low, task.context_high
+    start = {"far": (x1, y1), "near-x": (x0, y1), "near-y": (x1, y0), "near": (x0, y0),
+             "centre": (0.5 * (x0 + x1), 0.5 * (y0 + y1))}[corner]  # fmt: skip
+    best, _, shots = _farthest_one_shot(task, start, generations=40)
+    assert shots >= 600
+    assert best > math.hypot(*start) + 0.4
+    assert best < ZONES[2][0] - MARGIN
+
+
 def _one_shot_distances(task: SequentialHockey, start: torch.Tensor, params: torch.Tensor):
     task.reset_to(start.expand(params.shape[0], 2).clone())
     _, nxt = task.step(params)
     return nxt.norm(dim=-1), task.last_info["valid"]
 
 
-def test_no_single_shot_reaches_zone_3(task):
-    """Sweeps of the shot strength and a random search from the farthest start position."""
-    start = torch.tensor([task.context_high], dtype=torch.float64)  # 1.28 m from the robot
+def test_cma_es_finds_three_shots_into_zone_3(task):
+    """From the start box's nearest corner (1.0 m from the robot), CMA-ES per shot (shot k aims
+    at the radius r_0 + k (2.4 − r_0) / 3, the middle of zone 3 after the third) finds a
+    sequence that ends in zone 3."""
     lo, hi = task.param_bounds
-    g = torch.Generator().manual_seed(0)
-    base = task.initial_params()
-    candidates = []
-    # (a) strength sweep: the demonstration with its contact velocity scaled
-    for f in torch.linspace(0.5, 1.6, 12):
-        p = base.clone()
-        p[7:] = p[7:] * f
-        candidates.append(p)
-    # (b) shots aimed at the target at mallet speeds up to the arm's limit
-    for speed in (1.8, 2.1, 2.4, 2.7):
-        for dy in (-0.04, 0.0, 0.04):
-            aim = (float(start[0, 0]), float(start[0, 1]) + dy)
-            candidates.append(task.aimed_params(aim, speed))
-    # (c) random search around strong aimed shots
-    strong = task.aimed_params(tuple(start[0].tolist()), 2.2)
-    noise = torch.randn(160, 14, generator=g, dtype=torch.float64)
-    scale = torch.cat([torch.full((7,), 0.03), torch.full((7,), 0.25)]).to(torch.float64)
-    candidates.extend(strong + noise * scale)
-    params = torch.maximum(torch.minimum(torch.stack(candidates), hi), lo)
-    dist, valid = _one_shot_distances(task, start, params)
-    assert valid.sum() >= 30  # the search really explored executable shots
-    reached = dist[valid]
-    assert reached.max() > ZONES[0][0]  # strong shots do reach zone 1 ...
-    assert reached.max() < ZONES[2][0]  # ... but never zone 3
+    pos = torch.tensor([task.context_low], dtype=torch.float64)
+    r0, popsize, shots = float(pos.norm()), 12, []
+    for k in range(task.horizon):
+        goal = r0 + (k + 1) * (2.4 - r0) / task.horizon
+        x0 = task.aimed_params(tuple(pos[0].tolist()), 2.2)
+        es = CMAES(task.param_dim, init_mean=x0, init_std=task.exploration_std(),
+                   popsize=popsize, bounds=(lo, hi), seed=k)  # fmt: skip
+        best = (-math.inf, None, None)
+        for _ in range(8):
+            params = es.ask(popsize)
+            task.reset_to(pos.expand(popsize, 2).clone())
+            _, nxt = task.step(params)
+            score = torch.where(task.last_info["valid"], -(nxt.norm(dim=-1) - goal).abs(), -5.0)
+            es.tell(None, params, score)
+            i = int(score.argmax())
+            if float(score[i]) > best[0]:
+                best = (float(score[i]), params[i].clone(), nxt[i : i + 1].clone())
+        shots.append(best[1])
+        pos = best[2]
+    out = task.run_episodes(torch.tensor([task.context_low], dtype=torch.float64),
+                            torch.stack(shots)[None])  # fmt: skip
+    assert out["valid"].all()
+    assert float(out["final"][0]) == 3.0
+    assert (out["targets"][0].norm(dim=-1).diff() > 0).all()  # every shot moved it out
 
 
 def test_three_shot_example_reaches_zone_3(task):
-    """A shipped sequence of three shots (found by CMA-ES per shot, see the example module)."""
+    """The shipped sequence of three shots (found by CMA-ES per shot, see THREE_SHOTS)."""
     out = task.run_episodes(
         torch.tensor([START], dtype=torch.float64), torch.tensor([THREE_SHOTS], dtype=torch.float64)
     )
