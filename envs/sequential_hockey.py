@@ -104,7 +104,7 @@ class SequentialHockey(SequentialTask):
         ctrl_mass: float = 0.1,
         target_mass: float = 0.4,
         restitution: float = 0.8,
-        demo_speed: float = 1.8,
+        demo_speed: float = 2.2,
         invalid_penalty: float = 1.0,
         n_threads: int | None = None,
     ) -> None:

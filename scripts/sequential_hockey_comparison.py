@@ -40,15 +40,15 @@ HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
 
 @dataclasses.dataclass
 class Args:
-    iterations: int = 30
+    iterations: int = 60
     """updates of each learner"""
-    episodes: int = 50
-    """episodes per update (the paper's 1,500 episodes = 30 × 50)"""
+    episodes: int = 25
+    """episodes per update (the paper's 1,500 episodes = 60 × 25)"""
     options: int = 1
     """initial options per shot of time-indexed HiREPS"""
     epsilon: float = 0.5
     """KL bound per update (both learners)"""
-    history: int = 2
+    history: int = 4
     """iterations whose samples are reused (both learners)"""
     rbf_centers: int = 30
     """RBF centres of time-indexed HiREPS's value-function features"""
@@ -56,7 +56,7 @@ class Args:
     """simulated time per shot (s) while learning (the task's default is 2.5 s; see the module
     docstring); the final policies are also evaluated with the default window"""
     test_episodes: int = 100
-    eval_every: int = 5
+    eval_every: int = 10
     """updates between greedy evaluations (and after the last one)"""
     seeds: int = 1
     """number of seeds to run"""

@@ -20,25 +20,24 @@ from torchreps.learners.cmaes import CMAES
 
 # Three shots from the start box's nearest corner (0.8, 0.6) (1.0 m from the robot) that end in
 # zone 3, found by CMA-ES per shot as in test_cma_es_finds_three_shots_into_zone_3 (popsize 12,
-# 15 generations per shot, from SequentialHockey.aimed_params at the target with a 2.2 m/s
-# mallet; shot k aims at the radius 1.0 + 0.467 k m); rounded to 1e-6. The target goes to 1.41,
-# 1.91 and 2.42 m from the robot, ending at (2.28, 0.80) in zone 3; return 2.83.
+# 10 generations per shot); rounded to 1e-6. The target goes to 1.47, 1.93 and 2.39 m from the
+# robot, ending at (2.22, 0.90) in zone 3; return 2.83.
 START = (0.8, 0.6)
 THREE_SHOTS = [
     [
-        1.647704, 1.009302, -0.03043, 1.07573, -0.013483,
-        1.09554, 0.093449, -0.969943, -0.089955, -1.400666,
-        0.117645, -0.986927, 1.055153, 0.078645,
+        1.631701, 0.932486, 0.009716, 1.108722, -0.049942,
+        1.06847, 0.101055, -1.411206, -0.06166, -1.475516,
+        0.17153, -1.202087, 0.447143, 0.020277,
     ],
     [
-        1.641893, 1.003285, -0.000658, 1.059198, -0.037736,
-        1.117737, 0.087824, -1.026762, -0.178736, -1.441509,
-        0.193852, -1.219746, 0.585558, 0.100393,
+        1.630753, 0.989674, 0.026253, 1.072011, -0.002401,
+        1.099804, 0.088247, -1.307978, -0.21961, -1.745327,
+        0.113451, -1.084281, 0.535331, 0.159363,
     ],
     [
-        1.632961, 0.930293, -0.022332, 1.092839, -0.037836,
-        1.115164, 0.059018, -1.18339, -0.154044, -1.366247,
-        0.187853, -1.300174, 0.455254, 0.109824,
+        1.61801, 0.988163, 0.020066, 1.089501, 0.028076,
+        1.093293, 0.083758, -1.334216, -0.313865, -1.668041,
+        0.077219, -1.147443, 0.566786, 0.154706,
     ],
 ]  # fmt: skip
 
@@ -179,18 +178,18 @@ def _one_shot_distances(task: SequentialHockey, start: torch.Tensor, params: tor
 
 def test_cma_es_finds_three_shots_into_zone_3(task):
     """From the start box's nearest corner (1.0 m from the robot), CMA-ES per shot (shot k aims
-    at the radius r_0 + k (2.4 − r_0) / 3, the middle of zone 3 after the third) finds a
-    sequence that ends in zone 3."""
+    at the radius r_0 + k (2.4 − r_0) / 3, the middle of zone 3 after the third; it starts at
+    the demonstration, later shots at the shot before) finds a sequence that ends in zone 3."""
     lo, hi = task.param_bounds
     pos = torch.tensor([task.context_low], dtype=torch.float64)
     r0, popsize, shots = float(pos.norm()), 12, []
     for k in range(task.horizon):
         goal = r0 + (k + 1) * (2.4 - r0) / task.horizon
-        x0 = task.aimed_params(tuple(pos[0].tolist()), 2.2)
+        x0 = shots[-1] if shots else task.initial_params()
         es = CMAES(task.param_dim, init_mean=x0, init_std=task.exploration_std(),
                    popsize=popsize, bounds=(lo, hi), seed=k)  # fmt: skip
         best = (-math.inf, None, None)
-        for _ in range(8):
+        for _ in range(10):
             params = es.ask(popsize)
             task.reset_to(pos.expand(popsize, 2).clone())
             _, nxt = task.step(params)
