@@ -18,28 +18,35 @@ Parameters per shot (14): the hitting DMP's final joint positions (7, rad) and v
 Physics chosen for the intended structure (SPEC §7; the seed paper's "the best reward zone is
 too far away from the robot to be reached with only one shot"): the control puck slides easily
 (μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes fast (μ_T = 0.18, 0.4 kg);
-restitution e = 0.8 for puck–puck and mallet–puck impacts. Every shot moves the target by at
-most a distance fixed by three laws:
+restitution e = 0.8 for puck–puck and mallet–puck impacts. Every shot moves the target by a
+bounded distance, set by three laws:
 
 * the mallet's speed is bounded by the arm's joint velocity limits. At the striking poses
   around :data:`~.hockey.CTRL_START` the box |q̇_j| ≤ q̇_max,j maps to planar mallet speeds of at
   most 4.2 m/s (every joint at its limit with the best signs, a vertex of the box); a hitting
-  DMP from the fixed rest pose does not get close to that: CMA-ES over the 14 parameters finds
-  at most v_m ≈ 2.6 m/s at contact (joints 1 and 3 at 0.90 and 0.96 of their limits);
-* impacts: the mallet, driven by the servoed arm, launches the control puck at
-  v_c = M (1 + e) / (M + m_c) v_m ≤ 1.8 v_m (measured 1.73 v_m, an effective mass M ≈ 2.3 kg),
-  which keeps ≥ 95 % of its speed over the 2.3 m to the farthest target (v² drops by 2 μ_c g d);
-  a head-on hit gives the target v_T = m_c (1 + e) / (m_c + m_T) v_c = 0.36 v_c;
+  DMP from the fixed rest pose gets nowhere near that: the farthest shots CMA-ES finds strike at
+  v_m = 2.73 m/s (joints 1 and 3 at their limits);
+* impacts: the servoed arm launches the control puck at v_c = M (1 + e) / (M + m_c) v_m
+  ≤ 1.8 v_m (measured 1.71 v_m: M ≈ 1.9 kg at the mallet), which keeps ≥ 95 % of its speed over
+  the ≤ 2.3 m to the target (v² drops by 2 μ_c g d); the target gets
+  v_T = m_c (1 + e) / (m_c + m_T) v_c cos φ ≤ 0.36 v_c (φ the angle between the line of centres
+  and the control puck's path; measured 0.35 v_c for the farthest shot);
 * slide: the target stops after v_T² / (2 μ_T g) = v_T² / 3.53 m/s².
 
-So one shot moves the target at most (0.36 · 1.8 · 2.6 m/s)² / 3.53 m/s² = 0.80 m, which takes
-the farthest start (1.0, 0.8) (1.28 m from the robot) to 2.08 m, 12 cm short of zone 3, and any
-start of the box to at most 2.08 m. CMA-ES confirms it with margin (``tests/envs/
-test_sequential_hockey.py``, 2 × 640 shots from each corner and the centre of the box, from
-the demonstration and from a 2.2 m/s shot aimed at the target): the farthest target after one
-shot is {FARTHEST}, against 2.45 m (zone 3) with the earlier μ_T = 0.1. Two or three shots of
-0.45–0.55 m (mallet ≈ 2.1–2.3 m/s) do reach the middle of zone 3: CMA-ES per shot from the
-nearest start (0.8, 0.6) (1.0 m) takes the target to 1.41, 1.91 and 2.42 m (return 2.83).
+With the measured factors the farthest shot moves the target (0.35 · 1.71 · 2.73 m/s)² /
+3.53 m/s² = 0.75 m (the ideal 0.36 · 1.8 give 0.89 m), which takes the farthest start (1.0, 0.8)
+(1.28 m from the robot) to 2.03 m. CMA-ES, not a random search, checks this from every corner
+and the centre of the start box (``tests/envs/test_sequential_hockey.py``: 2 × 640 shots from
+each, started at the demonstration and at a 2.2 m/s shot aimed at the target, σ = one
+exploration std): the farthest target after one shot is {FARTHEST} — at least 10 cm short of
+zone 3 everywhere (with the earlier μ_T = 0.1 the same search reached 2.45 m, inside zone 3).
+Two or three shots of 0.45–0.5 m reach the middle of zone 3: CMA-ES per shot from the nearest
+start (0.8, 0.6) (1.0 m) takes the target to 1.47, 1.93 and 2.39 m (return 2.83).
+
+The demonstration (:meth:`initial_params`) strikes the control puck at 2.2 m/s towards the
+centre of the start box; executed through the DMP it moves a target at the box centre by
+0.23 m. (With a 1.8 m/s demonstration it is 0.18 m, and time-indexed HiREPS needs more updates
+to learn strong enough shots; see ``scripts/sequential_hockey_comparison.py``.)
 """
 
 from __future__ import annotations

@@ -8,12 +8,37 @@ greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: z
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
 generator (seeded by the run's seed), so one learner's samples never depend on the other's.
 
-    python scripts/sequential_hockey_comparison.py --seeds 5              # seeds 0–4
-    python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2   # seeds 2–6
+    python scripts/sequential_hockey_comparison.py --seeds 5 --jobs 5            # seeds 0–4
+    python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2 --jobs 5  # 2–6
 
 Writes ``curves.json`` (per-seed learning curves) and ``learning_curves.png`` (mean and ± one
 standard deviation over seeds per learner, episodes on the x axis) to ``--out``, prints one line
 per seed and a JSON summary (per-seed final rewards, mean ± std).
+
+The shots are simulated for 1.5 s (``--shot-duration``) instead of the task's 2.5 s: a control
+puck that has not reached the target 1.3 s after the strike is slower than 1.8 m/s and would
+move it ≤ 0.12 m, and the rest of both slides is closed-form either way; it halves the cost.
+The final greedy policies are evaluated with the default 2.5 s window as well
+(``default_window_per_seed`` in the summary).
+
+Settings the seed paper leaves open, chosen on seeds 0 and 1 (time-indexed HiREPS alone, 1,500
+episodes, greedy return on the 100 test episodes; optimum 3):
+
+* 5 options per shot (the earlier default) fits each option from ~10 effective samples in 14
+  dimensions: its covariance loses most directions in the first update (option entropy −26 →
+  −65 … −120 nats) and what is left depends on the draw (with the earlier μ_T = 0.1, seed 7
+  ends at 0.48 against 1.14 for episodic REPS, the same seed with the learners on separate
+  random streams at 1.65; the greedy shot 1 never leaves zone 0 there). One option
+  per shot (a time-indexed contextual REPS; the per-shot context does the adapting) with
+  the earlier 30 × 50 episodes and history 2: 0.98; history 4: 0.72; 2 × the exploration std:
+  0.76 (seed 0);
+* the demonstration at 2.2 m/s instead of 1.8 m/s (:class:`~torchreps.envs.SequentialHockey`'s
+  ``demo_speed``): 1.78 (seed 0); with ε = 1 instead of 0.5: 0.71;
+* 60 updates of 25 episodes with history 4 (the same 1,500 episodes; each fit still sees 100
+  episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
+  the 1.8 m/s demonstration 1.70 (seed 0).
+
+Episodic REPS gets the same ε, history and schedule.
 """
 
 from __future__ import annotations
