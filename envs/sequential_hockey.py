@@ -38,8 +38,10 @@ With the measured factors the farthest shot moves the target (0.35 · 1.71 · 2.
 (1.28 m from the robot) to 2.03 m. CMA-ES, not a random search, checks this from every corner
 and the centre of the start box (``tests/envs/test_sequential_hockey.py``: 2 × 640 shots from
 each, started at the demonstration and at a 2.2 m/s shot aimed at the target, σ = one
-exploration std): the farthest target after one shot is {FARTHEST} — at least 10 cm short of
-zone 3 everywhere (with the earlier μ_T = 0.1 the same search reached 2.45 m, inside zone 3).
+exploration std): the farthest target after one shot is 2.00 m from the farthest corner, 1.80
+and 1.83 m from (0.8, 0.8) and (1.0, 0.6), all ≥ 10 cm short of zone 3 (the test asserts it
+for the other corner and the centre too); with the earlier μ_T = 0.1 the same kind of search
+reached 2.45 m, inside zone 3.
 Two or three shots of 0.45–0.5 m reach the middle of zone 3: CMA-ES per shot from the nearest
 start (0.8, 0.6) (1.0 m) takes the target to 1.47, 1.93 and 2.39 m (return 2.83).
 
