@@ -36,7 +36,7 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   ``demo_speed``): 1.78 (seed 0); with ε = 1 instead of 0.5: 0.71;
 * 60 updates of 25 episodes with history 4 (the same 1,500 episodes; each fit still sees 100
   episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
-  the 1.8 m/s demonstration 1.70 (seed 0).
+  the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
 
 Episodic REPS gets the same ε, history and schedule.
 """
