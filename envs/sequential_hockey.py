@@ -15,24 +15,40 @@ Same table, arm and stick as :mod:`.hockey` (robot base frame, metres). Per epis
 Parameters per shot (14): the hitting DMP's final joint positions (7, rad) and velocities
 (7, rad/s); its time scale is fixed to the demonstration's.
 
-Physics chosen for the intended structure (SPEC §7): the control puck slides easily
-(μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes faster (μ_T = 0.1, 0.4 kg);
-restitution 0.8. A head-on impact gives the target ``v_T = m_c (1 + e) / (m_c + m_T) v_c =
-0.36 v_c`` and it stops after ``v_T² / (2 μ_T g)``; the stick's speed is bounded by the arm's
-joint velocity limits, so every shot moves the target a bounded distance and zone 3 is out of
-reach of one shot from the start but reachable in two or three.
+Physics chosen for the intended structure (SPEC §7; the seed paper's "the best reward zone is
+too far away from the robot to be reached with only one shot"): the control puck slides easily
+(μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes fast (μ_T = 0.18, 0.4 kg);
+restitution e = 0.8 for puck–puck and mallet–puck impacts. Every shot moves the target by a
+bounded distance, set by three laws:
 
-Structure check (``tests/envs/test_sequential_hockey.py``, default physics, 2 ms steps):
+* the mallet's speed is bounded by the arm's joint velocity limits. At the striking poses
+  around :data:`~.hockey.CTRL_START` the box |q̇_j| ≤ q̇_max,j maps to planar mallet speeds of at
+  most 4.2 m/s (every joint at its limit with the best signs, a vertex of the box); a hitting
+  DMP from the fixed rest pose gets nowhere near that: the farthest shots CMA-ES finds strike at
+  v_m = 2.73 m/s (joints 1 and 3 at their limits);
+* impacts: the servoed arm launches the control puck at v_c = M (1 + e) / (M + m_c) v_m
+  ≤ 1.8 v_m (measured 1.71 v_m: M ≈ 1.9 kg at the mallet), which keeps ≥ 95 % of its speed over
+  the ≤ 2.3 m to the target (v² drops by 2 μ_c g d); the target gets
+  v_T = m_c (1 + e) / (m_c + m_T) v_c cos φ ≤ 0.36 v_c (φ the angle between the line of centres
+  and the control puck's path; measured 0.35 v_c for the farthest shot);
+* slide: the target stops after v_T² / (2 μ_T g) = v_T² / 3.53 m/s².
 
-* shot-strength sweep from (0.9, 0.7) (1.14 m from the robot), the demonstration's contact
-  velocity scaled by f = 0.6 … 1.4: target travel 0.07 … 0.66 m, distance up to 1.78 m
-  (f ≥ 1.5 leaves the joint velocity limits); shots aimed at the target with a mallet speed of
-  1.8 / 2.1 / 2.4 m/s: travel 0.33 / 0.48 / 0.61 m (2.7 m/s is beyond the limits);
-* from the farthest start (1.0, 0.8) (1.28 m): aimed shots travel 0.32 / 0.44 / 0.54 m (up to
-  1.82 m from the robot); a random search of 400 shots around a strong aimed shot: 75 within
-  the limits, longest travel 0.77 m, farthest target 1.99 m — zone 2 at best, never zone 3;
-* three shots (found by CMA-ES per shot, shipped in the test) take the target from 1.14 m to
-  1.68 m, 2.30 m and 2.34 m: zone 3 after two or three shots, return 2.81.
+With the measured factors the farthest shot moves the target (0.35 · 1.71 · 2.73 m/s)² /
+3.53 m/s² = 0.75 m (the ideal 0.36 · 1.8 give 0.89 m), which takes the farthest start (1.0, 0.8)
+(1.28 m from the robot) to 2.03 m. CMA-ES, not a random search, checks this from every corner
+and the centre of the start box (``tests/envs/test_sequential_hockey.py``: 2 × 640 shots from
+each, started at the demonstration and at a 2.2 m/s shot aimed at the target, σ = one
+exploration std): the farthest target after one shot is 2.00 m from the farthest corner, 1.80
+and 1.83 m from (0.8, 0.8) and (1.0, 0.6), all ≥ 10 cm short of zone 3 (the test asserts it
+for the other corner and the centre too); with the earlier μ_T = 0.1 the same kind of search
+reached 2.45 m, inside zone 3.
+Two or three shots of 0.45–0.5 m reach the middle of zone 3: CMA-ES per shot from the nearest
+start (0.8, 0.6) (1.0 m) takes the target to 1.47, 1.93 and 2.39 m (return 2.83).
+
+The demonstration (:meth:`initial_params`) strikes the control puck at 2.2 m/s towards the
+centre of the start box; executed through the DMP it moves a target at the box centre by
+0.23 m. (With a 1.8 m/s demonstration it is 0.18 m, and time-indexed HiREPS needs more updates
+to learn strong enough shots; see ``scripts/sequential_hockey_comparison.py``.)
 """
 
 from __future__ import annotations
@@ -93,11 +109,11 @@ class SequentialHockey(SequentialTask, MujocoTask):
         movement_duration: float = 0.5,
         n_basis: int = 20,
         ctrl_friction: float = 0.02,
-        target_friction: float = 0.1,
+        target_friction: float = 0.18,
         ctrl_mass: float = 0.1,
         target_mass: float = 0.4,
         restitution: float = 0.8,
-        demo_speed: float = 1.8,
+        demo_speed: float = 2.2,
         invalid_penalty: float = 1.0,
         n_threads: int | None = None,
     ) -> None:
