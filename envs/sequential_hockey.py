@@ -53,15 +53,18 @@ to learn strong enough shots; see ``scripts/sequential_hockey_comparison.py``.)
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 
 from torchreps.primitives import ParamLayout
 
 from . import _hockey_common as hc
-from .base import ContextualTask, MujocoTask, SequentialTask
+from .base import MujocoTask, SequentialTask
 from .hockey import CTRL_START, HockeyShooter, hit_demonstration
 from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .wrappers import OpenLoopTask
 
 __all__ = ["ZONES", "EpisodicSequentialHockey", "SequentialHockey", "zone_reward"]
 
@@ -275,10 +278,6 @@ class SequentialHockey(SequentialTask, MujocoTask):
             )
         return params.detach().to("cpu", torch.float64)
 
-    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Whole episodes at once (:meth:`run_episodes`), the :class:`MujocoTask` contract."""
-        return self.run_episodes(contexts, params)
-
     def run_episodes(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
         """Run whole episodes with one parameter vector per shot.
 
@@ -287,9 +286,11 @@ class SequentialHockey(SequentialTask, MujocoTask):
             params: `n x horizon x 14` (or `n x 42`, shots concatenated).
 
         Returns:
-            dict with ``return`` (Σ_k r_k + r_F) `n`, ``rewards`` `n x horizon`, ``final``
-            (r_F) `n`, ``targets`` `n x (horizon + 1) x 2` (target positions before each shot
-            and at the end) and ``valid`` `n x horizon`.
+            dict with the keys and layout of
+            :meth:`torchreps.SequentialHiREPS.run_episodes` (steps first): ``returns``
+            (Σ_k r_k + r_F) `n`, ``rewards`` `horizon x n`, ``final_rewards`` (r_F) `n`,
+            ``targets`` `(horizon + 1) x n x 2` (target positions before each shot and at the
+            end) and ``valid`` `horizon x n`.
         """
         params = self._episode_params(contexts, params)
         targets = [self.reset_to(contexts)]
@@ -300,45 +301,28 @@ class SequentialHockey(SequentialTask, MujocoTask):
             valid.append(self.last_info["valid"])
             targets.append(nxt)
         final = self.final_reward()
-        rewards_t = torch.stack(rewards, dim=1)
+        rewards_t = torch.stack(rewards)
         return {
-            "return": rewards_t.sum(1) + final,
+            "returns": rewards_t.sum(0) + final,
             "rewards": rewards_t,
-            "final": final,
-            "targets": torch.stack(targets, dim=1),
-            "valid": torch.stack(valid, dim=1),
+            "final_rewards": final,
+            "targets": torch.stack(targets),
+            "valid": torch.stack(valid),
         }
 
 
-class EpisodicSequentialHockey(ContextualTask):
-    """The sequential task as one contextual episode: ω = the three shots' 42 parameters.
-
-    For the episodic-REPS baseline of SPEC §6; the return is Σ_k r_k + r_F of
-    :class:`SequentialHockey`.
-
-    Args:
-        sequential: the sequential task to wrap (default: ``SequentialHockey()``).
-    """
-
-    context_dim = 2
-    param_dim = 42
+class EpisodicSequentialHockey(OpenLoopTask):
+    """Deprecated: ``OpenLoopTask(SequentialHockey())`` (:class:`~torchreps.envs.OpenLoopTask`),
+    the same 42-dimensional episodic view; the old name goes away in the next release."""
 
     def __init__(self, sequential: SequentialHockey | None = None) -> None:
-        self.sequential = SequentialHockey() if sequential is None else sequential
+        warnings.warn(
+            "EpisodicSequentialHockey is now torchreps.envs.OpenLoopTask(SequentialHockey())",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        super().__init__(SequentialHockey() if sequential is None else sequential)
 
     @property
-    def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
-        lo, hi = self.sequential.param_bounds
-        return lo.repeat(3), hi.repeat(3)
-
-    def initial_params(self) -> torch.Tensor:
-        return self.sequential.initial_params().repeat(3)
-
-    def exploration_std(self) -> torch.Tensor:
-        return self.sequential.exploration_std().repeat(3)
-
-    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.sequential.sample_contexts(n, generator)
-
-    def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
-        return self.sequential.run_episodes(contexts, params)["return"]
+    def sequential(self) -> SequentialHockey:
+        return self.task

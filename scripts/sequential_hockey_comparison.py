@@ -2,7 +2,7 @@
 
 Time-indexed HiREPS learns one gated policy per shot (context: where the target puck is now);
 episodic REPS learns one 42-dimensional parameter vector for all three shots from the target's
-start position (:class:`~torchreps.envs.sequential_hockey.EpisodicSequentialHockey`). Both
+start position (:class:`~torchreps.envs.OpenLoopTask`). Both
 start from the demonstration shot with the task's exploration noise; after every update the
 greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: zone 0–3 plus
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
@@ -56,7 +56,7 @@ from tqdm import tqdm
 
 import torchreps
 from torchreps import envs
-from torchreps.envs.sequential_hockey import EpisodicSequentialHockey
+from torchreps.envs.wrappers import OpenLoopTask
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
@@ -116,7 +116,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
     ``eval_every`` updates)."""
     torch.set_num_threads(1)
     task = envs.make("sequential-hockey", shot_duration=args.shot_duration, n_threads=n_threads)
-    episodic_task = EpisodicSequentialHockey(task)
+    episodic_task = OpenLoopTask(task)
     test_g = 12345
     seq = torchreps.SequentialHiREPS(
         2, task.param_dim, task.horizon, epsilon=args.epsilon, history=args.history,
@@ -150,7 +150,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
             curves[HIREPS].append(seq_score())
             curves[REPS].append(epi_score())
     full = envs.make("sequential-hockey", n_threads=n_threads)  # the default 2.5 s window
-    full_epi = EpisodicSequentialHockey(full)
+    full_epi = OpenLoopTask(full)
     curves["final_default_window"] = {"hireps": seq_score(full),
                                       "episodic_reps": epi_score(full_epi)}
     return curves

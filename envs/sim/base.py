@@ -33,9 +33,5 @@ class MujocoTask(ABC):
     )  # fmt: skip
 
     @abstractmethod
-    def rollout(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Run the episodes and return per-episode information (at least ``"return"``)."""
-
-    @abstractmethod
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """Joint positions of the whole scene over the episodes, `n x T x nq`."""

@@ -16,6 +16,7 @@ from torchreps.envs.sequential_hockey import (
     SequentialHockey,
     zone_reward,
 )
+from torchreps.envs.wrappers import OpenLoopTask
 from torchreps.learners.cmaes import CMAES
 
 # Three shots from the start box's nearest corner (0.8, 0.6) (1.0 m from the robot) that end in
@@ -203,8 +204,8 @@ def test_cma_es_finds_three_shots_into_zone_3(task):
     out = task.run_episodes(torch.tensor([task.context_low], dtype=torch.float64),
                             torch.stack(shots)[None])  # fmt: skip
     assert out["valid"].all()
-    assert float(out["final"][0]) == 3.0
-    assert (out["targets"][0].norm(dim=-1).diff() > 0).all()  # every shot moved it out
+    assert float(out["final_rewards"][0]) == 3.0
+    assert (out["targets"][:, 0].norm(dim=-1).diff() > 0).all()  # every shot moved it out
 
 
 def test_three_shot_example_reaches_zone_3(task):
@@ -213,23 +214,26 @@ def test_three_shot_example_reaches_zone_3(task):
         torch.tensor([START], dtype=torch.float64), torch.tensor([THREE_SHOTS], dtype=torch.float64)
     )
     assert out["valid"].all()
-    assert float(out["final"][0]) == 3.0
-    assert float(out["return"][0]) > 2.5
+    assert float(out["final_rewards"][0]) == 3.0
+    assert float(out["returns"][0]) > 2.5
     # the target moved out with every shot
-    dist = out["targets"][0].norm(dim=-1)
+    dist = out["targets"][:, 0].norm(dim=-1)
     assert (dist.diff() > 0).all()
 
 
 def test_episodic_view_matches_the_sequential_episode(task):
     """The 42-dimensional episodic task (episodic-REPS baseline) returns Σ r_k + r_F."""
-    episodic = EpisodicSequentialHockey(task)
+    episodic = OpenLoopTask(task)
     assert episodic.param_dim == 42 and episodic.context_dim == 2
     contexts = torch.tensor([START], dtype=torch.float64)
     flat = torch.tensor([THREE_SHOTS], dtype=torch.float64).reshape(1, 42)
-    expected = task.run_episodes(contexts, flat)["return"]
+    expected = task.run_episodes(contexts, flat)["returns"]
     torch.testing.assert_close(episodic.evaluate(contexts, flat), expected)
     lo, hi = episodic.param_bounds
     assert lo.shape == hi.shape == episodic.initial_params().shape == (42,)
+    with pytest.warns(DeprecationWarning, match="OpenLoopTask"):
+        old = EpisodicSequentialHockey(task)
+    torch.testing.assert_close(old.evaluate(contexts, flat), expected)
 
 
 def test_gym_wrapper_pays_the_zone_at_the_last_shot(task):
@@ -247,5 +251,5 @@ def test_gym_wrapper_pays_the_zone_at_the_last_shot(task):
     assert k == 3 and info["final_reward"] == 3.0
     expected = task.run_episodes(
         torch.tensor([START], dtype=torch.float64), torch.tensor([THREE_SHOTS], dtype=torch.float64)
-    )["return"]
+    )["returns"]
     assert total == pytest.approx(float(expected[0]))
