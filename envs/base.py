@@ -3,7 +3,7 @@
 A *contextual task* is a black-box episodic objective ``R(s, ω)``: contexts ``s`` are drawn by the
 task, parameters ``ω`` are chosen by the learner, and one call to :meth:`ContextualTask.evaluate`
 runs a whole batch of episodes. A *sequential task* is the multi-step variant used by
-time-indexed HiREPS (SPEC §1, Eq. 12–15): ``K`` decisions per episode, a reward after each
+time-indexed HiREPS (seed paper, Eq. 12–15): ``K`` decisions per episode, a reward after each
 decision and a final reward.
 """
 

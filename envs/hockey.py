@@ -1,4 +1,4 @@
-"""Robot hockey target shooting (SPEC §7; Kupcsik et al., AAAI 2013, Sec. 5).
+"""Robot hockey target shooting, a task of the seed paper (Kupcsik et al., AAAI 2013, Sec. 5).
 
 Geometry (metres, robot base frame, z up; the table top is z = 0, see :mod:`._hockey_common`):
 
@@ -20,7 +20,8 @@ swing from rest, 0.2 m behind the control puck, that strikes it at 1.1 m/s towar
 of the target range (the target then travels ≈ 0.5 m); :meth:`initial_params` returns that
 demonstration's ω. After the movement the DMP brakes (its follow-through) and the arm holds.
 
-Return (SPEC §7): ``R = −min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²`` with d_T the distance between
+Return (the seed paper's): ``R = −min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²`` with d_T the distance
+between
 the target puck's start and rest positions. The episode is simulated for ``duration`` s
 (default 2.5 s = 1250 steps of 2 ms); the
 remaining free slide of each puck afterwards is added in closed form (a puck at speed v on

@@ -1,4 +1,4 @@
-"""The GPREPS forward models of robot hockey target shooting (SPEC §5; Kupcsik et al. 2013).
+"""The GPREPS forward models of robot hockey target shooting (Kupcsik et al., AAAI 2013).
 
 Three GPs (:class:`~torchreps.models.GPForwardModel`, ARD squared exponential, standardised,
 hyperparameters by marginal likelihood), each learned from the real episodes' ``info``:
@@ -42,7 +42,7 @@ the predictive distributions at every prediction step, all M · L advanced toget
    detected geometrically: the control puck's straight segment of the step comes within two
    puck radii of the resting target, at the first such point of the segment;
 3. at contact, (c) gives both pucks' states ``release`` seconds later;
-4. the return of SPEC §7, ``−min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²``, with the closest approach
+4. the task's return, ``−min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²``, with the closest approach
    measured on every segment and d_T where the target puck stops (the trajectory runs for
    ``horizon`` seconds; a puck still moving then is advanced to its Coulomb rest point).
 

@@ -1,4 +1,5 @@
-"""Sequential robot hockey: three shots to push the target puck into the best zone (SPEC §7).
+"""Sequential robot hockey (a task of the seed paper): three shots to push the target puck into
+the best zone.
 
 Same table, arm and stick as :mod:`.hockey` (robot base frame, metres). Per episode:
 
@@ -15,7 +16,7 @@ Same table, arm and stick as :mod:`.hockey` (robot base frame, metres). Per epis
 Parameters per shot (14): the hitting DMP's final joint positions (7, rad) and velocities
 (7, rad/s); its time scale is fixed to the demonstration's.
 
-Physics chosen for the intended structure (SPEC §7; the seed paper's "the best reward zone is
+Physics chosen for the structure the seed paper describes (its "the best reward zone is
 too far away from the robot to be reached with only one shot"): the control puck slides easily
 (μ_c = 0.02, 0.1 kg), the target puck is heavier and brakes fast (μ_T = 0.18, 0.4 kg);
 restitution e = 0.8 for puck–puck and mallet–puck impacts. Every shot moves the target by a

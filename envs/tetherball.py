@@ -1,4 +1,4 @@
-"""Robot tetherball (SPEC §7; Daniel, Neumann, Peters, AISTATS 2012, Sec. 4.3).
+"""Robot tetherball, a task of the seed paper (Daniel, Neumann, Peters, AISTATS 2012, Sec. 4.3).
 
 Geometry (metres, robot base frame, z up, the floor is z = 0):
 

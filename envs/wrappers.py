@@ -31,7 +31,7 @@ __all__ = ["Box", "GymWrapper", "OpenLoopTask"]
 class OpenLoopTask(ContextualTask):
     """A :class:`SequentialTask` as one contextual episode: ω = [ω_1, …, ω_K] chosen at s_1.
 
-    The episodic baseline of the sequential experiments (Sec. 5.3 of the seed paper: episodic
+    The episodic baseline of the sequential experiments (the seed paper's episodic
     REPS with one parameter vector for all steps). :meth:`sample_contexts` starts a batch of
     episodes; :meth:`evaluate` runs all K steps and returns the total reward Σ_k r_k + r_F. It
     must be called with the contexts of the last :meth:`sample_contexts`, unless the task can

@@ -1,8 +1,9 @@
 """Learned models (``torchreps.models``), usable without any policy-search code.
 
-The model interfaces (:class:`ForwardModel`, :class:`ReturnModel`) and the GPREPS models of
-Sec. 4 of the seed paper: a multi-output exact GP forward model, a batched trajectory sampler
-that draws from a one-step model's predictive distribution, context densities μ̂(s), and the
+The model interfaces (:class:`ForwardModel`, :class:`ReturnModel`) and the models of GPREPS
+(the seed paper's model-based contextual REPS; Kupcsik et al., AAAI 2013): a multi-output
+exact GP forward model, a batched trajectory sampler that draws from a one-step model's
+predictive distribution, context densities μ̂(s), and the
 reward GP of the "GP direct" baseline (:class:`GPRewardModel`, and :class:`GPDirect`, the same
 GP as a :class:`ReturnModel`).
 

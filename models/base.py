@@ -19,7 +19,7 @@ class ForwardModel(nn.Module, abc.ABC):
 
     Subclasses implement :meth:`fit` and :meth:`predict`; :meth:`sample` draws from the
     predictive distribution N(μ(x), diag σ²(x)) independently per input point and output
-    dimension, which is how GPREPS propagates sampled trajectories (SPEC §5).
+    dimension, which is how GPREPS propagates sampled trajectories (Kupcsik et al., AAAI 2013).
     """
 
     @abc.abstractmethod

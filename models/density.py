@@ -1,4 +1,4 @@
-"""Context densities μ̂(s) fitted by maximum likelihood (GPREPS, SPEC §5)."""
+"""Context densities μ̂(s) fitted by maximum likelihood (GPREPS: Kupcsik et al., AAAI 2013)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Multi-output exact GP forward model (SPEC §5): one batch GP, one independent output per dim."""
+"""Multi-output exact GP forward model (as in GPREPS, Kupcsik et al., AAAI 2013): one batch GP,
+one independent output per dimension."""
 
 from __future__ import annotations
 

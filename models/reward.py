@@ -1,4 +1,4 @@
-"""Reward model of the "GP direct" baseline: one GP from (s, ω) to R (SPEC §5–6)."""
+"""Reward model of the seed paper's "GP direct" baseline: one GP from (s, ω) to R."""
 
 from __future__ import annotations
 

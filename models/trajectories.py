@@ -1,4 +1,4 @@
-"""Batched sampling of trajectories through a one-step probabilistic model (SPEC §5)."""
+"""Batched sampling of trajectories through a one-step probabilistic model (as in GPREPS)."""
 
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def sample_trajectories(
 ) -> TrajectoryBatch:
     """Propagates sampled trajectories x_{t+1} ~ p(· | x_t, u) for ``horizon`` steps.
 
-    GPREPS (SPEC §5; Kupcsik et al., AAAI 2013, Sec. 3) estimates the return of an artificial
+    GPREPS (Kupcsik et al., AAAI 2013, Sec. 3) estimates the return of an artificial
     pair (s_j, ω_j) by sampling L trajectories from the learned model, drawing from the
     predictive distribution at every prediction step. Here all M·L trajectories advance together:
     each step is ONE ``model.sample`` call on the rows that are still active; a trajectory whose

@@ -1,4 +1,4 @@
-"""Robot hockey target shooting: learning curves over real episodes (SPEC §8, first result).
+"""Robot hockey target shooting: learning curves over real episodes (the seed paper's first result).
 
 Runs GPREPS (hockey forward models), GP direct, model-free contextual REPS and CrKR on the same
 task from the same demonstration and the same initial exploration (the task's

@@ -1,4 +1,4 @@
-"""Sequential robot hockey: time-indexed HiREPS against episodic REPS (SPEC §8, third result).
+"""Sequential robot hockey: time-indexed HiREPS against episodic REPS (the paper's third result).
 
 Time-indexed HiREPS learns one gated policy per shot (context: where the target puck is now);
 episodic REPS learns one 42-dimensional parameter vector for all three shots from the target's

@@ -1,4 +1,4 @@
-"""Robot tetherball with HiREPS: are both solutions found? (SPEC §8, second result.)
+"""Robot tetherball with HiREPS: are both solutions found? (the seed paper's tetherball result.)
 
 HiREPS with 15 options and 15 rollouts per iteration for 50 iterations on the tetherball task,
 which has two mirror-image solutions (the ball winds to the left or to the right around the

@@ -1,4 +1,4 @@
-"""Tests of torchreps.primitives: hitting DMP (SPEC §4) and ParamLayout."""
+"""Tests of torchreps.primitives: the hitting DMP of the seed paper and ParamLayout."""
 
 import math
 
@@ -101,7 +101,7 @@ def test_reaches_goal_with_goal_velocity():
 
 
 def test_forced_matches_ode_solver():
-    """With a forcing term: agreement with SPEC §4's ODE (phase as a state) solved by DOP853."""
+    """With a forcing term: agreement with the hitting DMP's ODE (phase as a state), by DOP853."""
     gen = torch.Generator().manual_seed(10)
     dmp = DMP(2, 15, duration=0.5, dt=0.005, horizon=1.0)
     y0, yd0, g, gd = (a[0] for a in _random_state(gen, (1,), dofs=2))

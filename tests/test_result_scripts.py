@@ -1,4 +1,4 @@
-"""The SPEC §8 result scripts run end to end (tiny settings) and print their JSON summary."""
+"""The result scripts run end to end (tiny settings) and print their JSON summary."""
 
 from __future__ import annotations
 

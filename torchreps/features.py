@@ -1,4 +1,4 @@
-"""Context features φ(s) for the value function V(s) = θᵀφ(s) of contextual REPS (SPEC §1).
+"""Context features φ(s) of the value function V(s) = θᵀφ(s) of contextual REPS (seed paper, Eq. 4).
 
 Every feature map is a callable ``phi(contexts) -> features`` (`n x d_s` → `n x F`); maps that
 depend on data (radial basis functions centred at sample points) are refitted with :meth:`fit`

@@ -1,4 +1,4 @@
-"""Dynamic Movement Primitives for hitting movements (SPEC §4).
+"""Dynamic Movement Primitives for hitting movements (Kober et al. 2010, as in the seed paper).
 
 Per joint, a spring-damper transformation system with a moving goal is driven by a phase ``x``:
 
@@ -21,7 +21,8 @@ goal frozen at ``g`` and goal velocity 0, i.e. a critically damped braking phase
 movement needs (position, velocity continuous; the acceleration jumps at ``T``; the forcing
 term keeps fading with x). A movement longer than the grid is simply cut at the end of the grid.
 
-Shape and goal. As in SPEC §4 the forcing term is not scaled by ``g − y(0)``: imitated weights
+Shape and goal. As in the seed paper's hitting DMPs the forcing term is not scaled by
+``g − y(0)``: imitated weights
 reproduce the demonstration for its own start and goal, and moving g (or ġ) by Δ adds the
 unforced spring-damper's response to Δ, whose velocity peaks near ``4.6 Δ / T`` right after the
 start. Keep explored goals near the demonstration's, or rescale the weights per sample (they
@@ -60,7 +61,7 @@ __all__ = ["DMP", "ParamLayout"]
 
 
 class DMP(nn.Module):
-    """Batched hitting DMP for ``n_dofs`` joints on a fixed time grid (SPEC §4).
+    """Batched hitting DMP for ``n_dofs`` joints on a fixed time grid (the seed paper's DMPs).
 
     Args:
         n_dofs: Number of joints D.
@@ -469,7 +470,7 @@ class DMP(nn.Module):
 
         The demonstration ``y(t_k)``, ``t_k = k dt``, k = 0 .. N − 1, defines the movement:
         ``T = (N − 1) dt`` (so ``tau = T / duration``), ``g = y(T)``, ``ġ = ẏ(T)``, start
-        state ``(y(0), ẏ(0))``. The forcing target is SPEC §4 solved for f,
+        state ``(y(0), ẏ(0))``. The forcing target is the transformation system solved for f,
 
             f_target = τ² ÿ − α_z (β_z (g_m − y) + τ ġ − τ ẏ),
 

@@ -1,7 +1,8 @@
 """The 7-DoF arm shared by all MuJoCo tasks: model file, limits and kinematics.
 
 The model (``assets/arm.xml``) has the link offsets, joint axes and limits of the KUKA LBR
-iiwa 14 R820 (SPEC §7): base at the world origin, z up, joint axes z, y, z, y, z, y, z, and a site
+iiwa 14 R820 (as in the seed paper's simulations): base at the world origin, z up, joint axes z,
+y, z, y, z, y, z, and a site
 ``tool`` on the media flange of link 7. Its 14 actuators take ``ctrl = [q_des (7), qd_des (7)]``
 (position and velocity servo per joint on top of gravity compensation).
 

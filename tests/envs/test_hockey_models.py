@@ -305,8 +305,8 @@ def test_gpreps_learns_target_shooting_from_few_real_episodes(task):
     "at the edge of the box (b_y > 0.9 m with d* > 0.5 m) still miss by 0.4-0.6 m (README)",
 )
 def test_gpreps_places_the_target_within_5_cm_in_100_real_episodes(task):
-    """SPEC §8's headline on seed 0 (the hardest of three): after 20 + 80 real episodes, median
-    |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the test contexts."""
+    """The seed paper's headline on seed 0 (the hardest of three): after 20 + 80 real episodes,
+    median |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the test contexts."""
     learner = _gpreps(task, seed=0)
     learner.optimize(task, 81, 1, generator=torch.Generator().manual_seed(0))
     mean_return, median_miss, contact = _test_score(task, learner)

@@ -1,4 +1,4 @@
-"""Sequential hockey: zones, the per-shot protocol and the structure of the task (SPEC §7)."""
+"""Sequential hockey: zones, the per-shot protocol and the structure the seed paper describes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""GPREPS: contextual REPS on artificial samples of learned return models (SPEC §5)."""
+"""GPREPS: contextual REPS on artificial samples of learned return models (Kupcsik et al. 2013)."""
 
 from __future__ import annotations
 

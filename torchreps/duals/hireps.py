@@ -1,4 +1,4 @@
-"""HiREPS dual: contextual REPS with latent options and an entropy bound (SPEC §1; Eq. 7–11).
+"""HiREPS dual: contextual REPS with latent options and an entropy bound (seed paper, Eq. 7–11).
 
 Given responsibilities p̃(o | s_i, ω_i) from the E-step (Eq. 9), the M-step maximises the expected
 return of p(s, ω, o) subject to KL(p ‖ q p̃) ≤ ε (Eq. 8), the expected responsibility entropy

@@ -1,4 +1,4 @@
-"""Duals of episodic and contextual REPS (SPEC §1; Eq. 2–5 of the seed paper).
+"""Duals of episodic and contextual REPS (Eq. 2–5 of the seed paper).
 
 Contextual REPS maximises Σ p(s, ω) R_sω subject to KL(p || q) ≤ ε and to the context marginal
 of p matching the observed one on feature averages, Σ p φ(s) = φ̂. Its Lagrangian dual is
@@ -37,7 +37,7 @@ from .result import DualResult
 
 __all__ = ["creps_dual", "reps_dual", "solve_creps", "solve_reps"]
 
-KL_TOL = 1e-3  # |KL − ε| ≤ KL_TOL·ε for a solve to count as converged (SPEC §1)
+KL_TOL = 1e-3  # |KL − ε| ≤ KL_TOL·ε for a solve to count as converged
 _NEWTON_KL_TOL = 1e-7  # what Newton iterates to, far inside KL_TOL
 _FEATURE_TOL = 1e-6  # feature mismatch (in standardised feature units) for convergence
 _NEWTON_FEATURE_TOL = 1e-10

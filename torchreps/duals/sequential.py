@@ -1,4 +1,4 @@
-"""Time-indexed (sequential) HiREPS dual (SPEC §1; Eq. 12–15 of the seed paper).
+"""Time-indexed (sequential) HiREPS dual (Eq. 12–15 of the seed paper).
 
 An episode has K decision steps. Step k has samples (s_k, ω_k, r_k, s'_k) with sample weights
 q_k, responsibilities p̃_k(o | s, ω) (`N x O`) and a value function V_k(s) = θ_kᵀφ_k(s). The

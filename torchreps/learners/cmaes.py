@@ -1,4 +1,4 @@
-"""CMA-ES as an ask/tell learner: the black-box baseline of SPEC §6, through the ``cma`` package.
+"""CMA-ES as an ask/tell learner, through the ``cma`` package: the black-box baseline users pick.
 
 CMA-ES (Hansen's covariance matrix adaptation evolution strategy, as implemented by pycma) adapts
 one Gaussian search distribution over ω from the *ranks* of the returns; it ignores contexts, so

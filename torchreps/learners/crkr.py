@@ -1,4 +1,4 @@
-"""Cost-regularised kernel regression (CrKR) as an ask/tell learner, a baseline of SPEC §6.
+"""Cost-regularised kernel regression (CrKR) as an ask/tell learner, a baseline of the seed paper.
 
 Each update refits :class:`~torchreps.policies.CrKRPolicy` on the samples of the last
 ``history`` iterations, with costs from the ranks of the returns:

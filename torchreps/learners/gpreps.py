@@ -1,4 +1,4 @@
-"""GPREPS: contextual REPS on artificial samples from learned models (SPEC §5; Kupcsik et al.,
+"""GPREPS: contextual REPS on artificial samples from learned models (Kupcsik et al.,
 "Data-efficient generalization of robot skills with contextual policy search", AAAI 2013).
 
 One update from a batch of *real* episodes:

@@ -1,4 +1,4 @@
-"""HiREPS learner: contextual REPS with a hierarchical (gated mixture) policy (SPEC §3; Eq. 7–11).
+"""HiREPS learner: contextual REPS with a gated mixture of options (seed paper, Eq. 7–11).
 
 One update appends the batch to the sample set q (the last ``history`` iterations), then runs a
 few EM iterations on it:
@@ -82,7 +82,7 @@ def em_update(
     entropy_fraction: float | None,
     em_iterations: int,
 ) -> EMOutcome:
-    """The EM loop of HiREPS (Sec. 3.2 of the seed paper), for one policy or one per step.
+    """The EM loop of HiREPS (seed paper, Eq. 8–11), for one policy or one per step.
 
     Each iteration: E-step, the responsibilities p̃(o | s, ω) of every policy on its samples
     (Eq. 9, log space); M-step, ``solve(resps, kappa)`` (the dual), whose per-policy weights
@@ -171,7 +171,7 @@ class HiREPS(OptionsLearner):
         init_spread: standard deviation of the option means around ``init_mean``.
         init_std: initial exploration standard deviation of every option.
         context_mean, context_std: initial gating Gaussians N(context_mean, context_std² I).
-        prune_threshold: options with prior π(o) below this are removed (SPEC §2).
+        prune_threshold: options with prior π(o) below this are removed.
         policy: a ready :class:`~torchreps.policies.HierarchicalPolicy` (overrides the init).
         dual_ridge: ridge ρ on θ in the dual.
         option_epsilon: bound ε_o on KL(p(o) ‖ q(o)), the change of the marginal over options

@@ -1,4 +1,4 @@
-"""Episodic and contextual REPS learners (SPEC §3; Eq. 2–6 of the seed paper).
+"""Episodic and contextual REPS learners (Eq. 2–6 of the seed paper).
 
 One update: append the batch to the sample set q (the last ``history`` iterations), solve the
 dual for the weights p_i (:func:`~torchreps.duals.solve_creps`), and refit the linear-Gaussian

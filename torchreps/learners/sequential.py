@@ -1,4 +1,4 @@
-"""Time-indexed HiREPS learner: one hierarchical policy per decision step (SPEC §3; Eq. 12–15).
+"""Time-indexed HiREPS learner: one hierarchical policy per decision step (seed paper, Eq. 12–15).
 
 An episode has K steps; step k draws ω_k ~ π_k(ω | s_k) from its own hierarchical policy, the
 task returns the step reward r_k and the next context s_{k+1}, and the final reward r_F(s_{K+1})
@@ -73,7 +73,7 @@ class SequentialHiREPS(OptionsLearner):
             ``None`` disables the bound.
         features: value-function features per step (each step gets its own copy, fitted to the
             step's samples); ``None`` gives RBF features at up to ``rbf_centers`` sample points
-            with the median bandwidth (SPEC §1).
+            with the median bandwidth.
         rbf_centers: number of RBF centres for the default features.
         history: H, iterations of episodes kept in the sample set.
         em_iterations: EM iterations per update.

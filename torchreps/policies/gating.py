@@ -1,4 +1,4 @@
-"""Gaussian gating π(o | s) ∝ π(o) N(s | μ_o, Σ_o) of the hierarchical policy (Eq. 7; SPEC §2)."""
+"""Gaussian gating π(o | s) ∝ π(o) N(s | μ_o, Σ_o) of a hierarchical policy (seed paper, Eq. 7)."""
 
 from __future__ import annotations
 

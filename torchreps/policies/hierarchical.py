@@ -32,7 +32,7 @@ class HierarchicalPolicy(nn.Module):
         options: O :class:`LinearGaussianPolicy` option policies (all at ``init_std`` around zero
             if ``None``; see :meth:`random` for a spread-out initialisation).
         init_std: initial exploration standard deviation of default options.
-        prune_threshold: options with π(o) below this are removed by :meth:`fit` (SPEC §2: 1e-4).
+        prune_threshold: options with π(o) below this are removed by :meth:`fit` (default 1e-4).
         ridge, min_eigenvalue: passed to default option policies.
         dtype, device: of the buffers.
     """
@@ -189,7 +189,7 @@ class HierarchicalPolicy(nn.Module):
     ) -> HierarchicalPolicy:
         """Weighted ML of gating and options from p(s_i, ω_i, o), then :meth:`prune`, in place.
 
-        Option o is refitted with the weights ``weights[:, o]`` (SPEC §2). An option whose weight
+        Option o is refitted with the weights ``weights[:, o]``. An option whose weight
         sits on a single sample (the unbiased covariance is undefined) keeps its parameters; its
         prior is updated like every other one.
 

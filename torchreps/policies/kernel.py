@@ -1,5 +1,6 @@
 """Cost-regularised kernel regression policy (CrKR; Kober et al., "Reinforcement learning to adjust
-parametrized motor primitives to new situations", Autonomous Robots 2012), SPEC §6.
+parametrized motor primitives to new situations", Autonomous Robots 2012), a baseline of the
+seed paper.
 
 From samples (s_i, ω_i) with costs c_i > 0, kernel matrix K_ij = k(s_i, s_j) and C = diag(c):
 

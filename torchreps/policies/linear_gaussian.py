@@ -57,7 +57,8 @@ def weighted_residual_covariance(
     * E[S] = c Σ with c = tr M = 1 − 2 tr(G⁻¹D) + tr(G⁻¹ C G⁻¹ D), C = XᵀWX, D = XᵀW²X; for
       Λ = 0 this is c = 1 − Σ_i w̃_i h_ii (h_ii = w̃_i x_iᵀ G⁻¹ x_i, the weighted leverages), the
       regression's degrees of freedom taken off. Without context (X = 1) c = 1 − Σ w̃²: the
-      "reliability-weights" normalisation of SPEC §2, which ignores the d_s coefficients per
+      "reliability-weights" normalisation (the previous default), which ignores the d_s
+      coefficients per
       output of A. ``"leverage"`` returns S / c.
     * The estimation error Δ = Σ^{-1/2}(S/c − Σ)Σ^{-1/2} has E tr Δ² = d(d + 1)/ν with
       ν = c² / tr M² (tr M² = Σ w̃² − 2 tr(G⁻¹XᵀW³X) + tr((G⁻¹D)²) at Λ = 0; ν is the
@@ -289,7 +290,7 @@ class LinearGaussianPolicy(nn.Module):
     def fit(
         self, contexts: torch.Tensor | int, params: torch.Tensor, weights: torch.Tensor
     ) -> LinearGaussianPolicy:
-        """Weighted ML update in place (SPEC §2).
+        """Weighted ML update in place.
 
         [a, A] = argmin Σ_i w_i ‖ω_i − a − A s_i‖² + λ‖A‖² (ridge on A only), then Σ from the
         weighted scatter Σ_i w̃_i r_i r_iᵀ of the residuals r_i = ω_i − a − A s_i of the *new* mean
