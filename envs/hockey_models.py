@@ -149,8 +149,10 @@ class HockeyForwardModels(ReturnModel):
         ok = info["valid"].cpu()
         if not bool(ok.any()):
             return
-        cpu = {k: info[k][ok].to("cpu", torch.float64) for k in
-               ("ctrl_path", "target_path", "ctrl_vel", "target_vel")}  # fmt: skip
+        cpu = {
+            k: info[k][ok].to("cpu", torch.float64)
+            for k in ("ctrl_path", "target_path", "ctrl_vel", "target_vel")
+        }
         features = self.stick_features(params[ok])
         n, t = cpu["ctrl_path"].shape[:2]
         rows = torch.arange(n)
@@ -184,9 +186,16 @@ class HockeyForwardModels(ReturnModel):
             end_c, end_t = ctrl[c, after[c]], target[c, after[c]]
             moved_c = end_c[:, :2] - late * end_c[:, 2:] - touch
             moved_t = end_t[:, :2] - late * end_t[:, 2:] - b
-            y = torch.cat([_to_frame(end_c[:, 2:], normal), _to_frame(end_t[:, 2:], normal),
-                           _to_frame(moved_c, normal), _to_frame(moved_t, normal)], -1)
-            self.data["contact"].append((x, y / speed))  # fmt: skip
+            y = torch.cat(
+                [
+                    _to_frame(end_c[:, 2:], normal),
+                    _to_frame(end_t[:, 2:], normal),
+                    _to_frame(moved_c, normal),
+                    _to_frame(moved_t, normal),
+                ],
+                -1,
+            )
+            self.data["contact"].append((x, y / speed))
 
         # Free slides: the control puck from its release to shortly before the contact, the
         # target puck from the end of the contact on (both on the grid of the step).
@@ -201,8 +210,11 @@ class HockeyForwardModels(ReturnModel):
             now, change = now[keep], (later - now)[keep]
             heading = _unit(now[:, 2:])
             xs.append(now[:, 2:].norm(dim=-1, keepdim=True))
-            ys.append(torch.cat([_to_frame(change[:, :2], heading),
-                                 _to_frame(change[:, 2:], heading)], -1))  # fmt: skip
+            ys.append(
+                torch.cat(
+                    [_to_frame(change[:, :2], heading), _to_frame(change[:, 2:], heading)], -1
+                )
+            )
         self.data["slide"].append((torch.cat(xs), torch.cat(ys)))
 
     def _training_set(self, name: str) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -292,8 +304,11 @@ class HockeyForwardModels(ReturnModel):
         out = self.contact_prior(sine)
         if "contact" in self.gps:
             gp = self.gps["contact"]
-            out = out + (gp.sample(sine, generator=generator) if generator is not None
-                         else gp.predict(sine, observation_noise=False)[0])  # fmt: skip
+            out = out + (
+                gp.sample(sine, generator=generator)
+                if generator is not None
+                else gp.predict(sine, observation_noise=False)[0]
+            )
         return out
 
     # ------------------------------------------------------------------ prediction
@@ -348,9 +363,10 @@ class HockeyForwardModels(ReturnModel):
             frac = _first_approach(ctrl[:, :2], new_ctrl[:, :2], b, self.radius)
             contact = moving_c & ~hit & (frac <= 1.0)
             seg_end = torch.where(
-                contact[:, None], ctrl[:, :2] + frac.clamp(max=1.0)[:, None] *
-                (new_ctrl[:, :2] - ctrl[:, :2]), new_ctrl[:, :2],
-            )  # fmt: skip
+                contact[:, None],
+                ctrl[:, :2] + frac.clamp(max=1.0)[:, None] * (new_ctrl[:, :2] - ctrl[:, :2]),
+                new_ctrl[:, :2],
+            )
             closest = hc.closest_approach(ctrl[:, :2], seg_end, b)
             min_dist = torch.where(moving_c, torch.minimum(min_dist, closest), min_dist)
             if bool(contact.any()):
@@ -361,10 +377,14 @@ class HockeyForwardModels(ReturnModel):
                 speed = at[:, 2:].norm(dim=-1, keepdim=True)
                 sine = _to_frame(at[:, 2:], normal)[:, 1:] / speed
                 out = speed * self.contact_outcome(sine, generator)  # `release` s later
-                new_ctrl[idx] = torch.cat([at[:, :2] + _from_frame(out[:, 4:6], normal),
-                                           _from_frame(out[:, :2], normal)], -1)  # fmt: skip
-                new_target[idx] = torch.cat([b[idx] + _from_frame(out[:, 6:8], normal),
-                                             _from_frame(out[:, 2:4], normal)], -1)  # fmt: skip
+                new_ctrl[idx] = torch.cat(
+                    [at[:, :2] + _from_frame(out[:, 4:6], normal), _from_frame(out[:, :2], normal)],
+                    -1,
+                )
+                new_target[idx] = torch.cat(
+                    [b[idx] + _from_frame(out[:, 6:8], normal), _from_frame(out[:, 2:4], normal)],
+                    -1,
+                )
                 hit[idx] = True
             ctrl, target = new_ctrl, new_target
         # Whatever still moves slides on to its Coulomb rest point along a straight line.
@@ -442,4 +462,3 @@ def _first_approach(
     hit = (disc >= 0.0) & (root >= 0.0) & (root <= 1.0) & (a > 0)
     inf = torch.full_like(a, float("inf"))
     return torch.where(inside, torch.zeros_like(a), torch.where(hit, root, inf))
-

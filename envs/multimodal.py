@@ -54,8 +54,9 @@ class Bimodal(ContextualTask):
         self.widths = torch.tensor(widths, dtype=torch.float64)
         g = torch.Generator().manual_seed(seed)
         scale = 0.5 / max(self.context_dim, 1) ** 0.5
-        self.M = scale * torch.randn(self.param_dim, self.context_dim, generator=g,
-                                     dtype=torch.float64)  # fmt: skip
+        self.M = scale * torch.randn(
+            self.param_dim, self.context_dim, generator=g, dtype=torch.float64
+        )
         self.c = 0.5 * torch.randn(self.param_dim, generator=g, dtype=torch.float64)
         self.c[0] = 0.0  # the optima are symmetric about ω_1 = (M s)_1
         self.offset = torch.zeros(self.param_dim, dtype=torch.float64)

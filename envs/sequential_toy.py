@@ -56,8 +56,11 @@ class SequentialPush(SequentialTask):
         for name, value in (("max_push", max_push), ("zone_width", zone_width)):
             if not float(value) > 0:
                 raise ValueError(f"{name} must be > 0, got {value}")
-        for name, value in (("noise_std", noise_std), ("effort", effort),
-                            ("start_spread", start_spread)):  # fmt: skip
+        for name, value in (
+            ("noise_std", noise_std),
+            ("effort", effort),
+            ("start_spread", start_spread),
+        ):
             if not float(value) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {value}")
         if len(zones) < 1:

@@ -275,7 +275,11 @@ class Tetherball(ContextualTask, MujocoTask):
         rest = self.q_rest.expand(n, N_DOFS)
         s1 = self._forcing_scale(p["goal_1"] - rest, self._amp_1)[:, None]
         q1, qd1, _ = self.dmp_1.trajectory(
-            rest, torch.zeros(n, N_DOFS, dtype=torch.float64), p["goal_1"], p["goal_vel_1"], 1.0,
+            rest,
+            torch.zeros(n, N_DOFS, dtype=torch.float64),
+            p["goal_1"],
+            p["goal_vel_1"],
+            1.0,
             acceleration=False,
         )
         q1 = q1 + s1 * self._forced_1[0]

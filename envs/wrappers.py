@@ -70,8 +70,10 @@ class OpenLoopTask(ContextualTask):
 
     def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         check_batch(self, contexts, params)
-        same = self._contexts is not None and contexts.shape == self._contexts.shape and bool(
-            torch.equal(contexts.to(self._contexts), self._contexts)
+        same = (
+            self._contexts is not None
+            and contexts.shape == self._contexts.shape
+            and bool(torch.equal(contexts.to(self._contexts), self._contexts))
         )
         if not same:
             if not hasattr(self.task, "reset_to"):

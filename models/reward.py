@@ -157,8 +157,9 @@ class GPDirect(ReturnModel):
         self._data: list[tuple[torch.Tensor, ...]] = []
 
     def add(self, contexts, params, returns, info=None) -> None:
-        self._data.append(tuple(t.detach().to("cpu", torch.float64) for t in (contexts, params,
-                                                                            returns)))  # fmt: skip
+        self._data.append(
+            tuple(t.detach().to("cpu", torch.float64) for t in (contexts, params, returns))
+        )
 
     def fit(self) -> None:
         s, omega, r = (torch.cat(parts) for parts in zip(*self._data, strict=True))

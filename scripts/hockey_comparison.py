@@ -70,8 +70,9 @@ def evaluate(task, policy_mean, contexts) -> dict[str, float]:
 
 def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -> dict:
     g = torch.Generator().manual_seed(seed)
-    curve = {"episodes": [0]} | {k: [v] for k, v in evaluate(task, learner.policy.mean,
-                                                                test).items()}  # fmt: skip
+    curve = {"episodes": [0]} | {
+        k: [v] for k, v in evaluate(task, learner.policy.mean, test).items()
+    }
     start = time.perf_counter()
     episodes = 0
     for _ in tqdm(range(updates), desc=name, unit="update"):
@@ -92,23 +93,49 @@ def learners(task, args: Args, seed: int) -> dict:
     # 500 artificial samples per update determine its 150 coefficients, the 50 real episodes of
     # a model-free update do not (quadratic: mean return −0.46 after 2,000 episodes).
     common = {"init_mean": task.initial_params(), "init_cov": task.exploration_cov()}
-    low, high = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low,
-                                                                task.context_high))  # fmt: skip
+    low, high = (
+        torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high)
+    )
     quadratic = {"policy_features": CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low))}
     d_s, d_w = task.context_dim, task.param_dim
     return {
-        "GPREPS": (torchreps.GPREPS(d_s, d_w, HockeyForwardModels(task), epsilon=args.epsilon,
-                                    initial_samples=args.initial_samples, seed=seed,
-                                    density="uniform", **common, **quadratic),
-                   args.gpreps_updates, 1),
-        "GP direct": (torchreps.GPREPS(d_s, d_w, GPDirect(), epsilon=args.epsilon,
-                                       initial_samples=args.initial_samples, seed=seed,
-                                       density="uniform", **common, **quadratic),
-                   args.gpreps_updates, 1),
-        "REPS": (torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
-                 args.model_free_updates, args.samples),
+        "GPREPS": (
+            torchreps.GPREPS(
+                d_s,
+                d_w,
+                HockeyForwardModels(task),
+                epsilon=args.epsilon,
+                initial_samples=args.initial_samples,
+                seed=seed,
+                density="uniform",
+                **common,
+                **quadratic,
+            ),
+            args.gpreps_updates,
+            1,
+        ),
+        "GP direct": (
+            torchreps.GPREPS(
+                d_s,
+                d_w,
+                GPDirect(),
+                epsilon=args.epsilon,
+                initial_samples=args.initial_samples,
+                seed=seed,
+                density="uniform",
+                **common,
+                **quadratic,
+            ),
+            args.gpreps_updates,
+            1,
+        ),
+        "REPS": (
+            torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
+            args.model_free_updates,
+            args.samples,
+        ),
         "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
-    }  # fmt: skip
+    }
 
 
 def main(args: Args) -> dict:
@@ -122,32 +149,43 @@ def main(args: Args) -> dict:
     curves = {name: _mean_curve(c) for name, c in runs.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "curves.json").write_text(json.dumps({"args": dataclasses.asdict(args), "mean": curves,
-                                                 "runs": runs}, indent=1))  # fmt: skip
+    (out / "curves.json").write_text(
+        json.dumps({"args": dataclasses.asdict(args), "mean": curves, "runs": runs}, indent=1)
+    )
     _plot(curves, out / "curves.png")
 
     print(f"mean over {args.seeds} seed(s); spread = (min, max) over seeds")
-    print(f"{'learner':10s} {'episodes':>8s} {'return':>8s} {'spread':>17s} "
-          f"{'median |d_T − d*|':>18s} {'contact':>8s} {'to match GPREPS':>16s} "
-          f"{'s/seed':>7s}")  # fmt: skip
+    print(
+        f"{'learner':10s} {'episodes':>8s} {'return':>8s} {'spread':>17s} "
+        f"{'median |d_T − d*|':>18s} {'contact':>8s} {'to match GPREPS':>16s} "
+        f"{'s/seed':>7s}"
+    )
     target = curves["GPREPS"]["median_miss"][-1]
     summary = {}
     for name, c in curves.items():
         finals = [r["return"][-1] for r in runs[name]]
-        match = next((e for e, m in zip(c["episodes"], c["median_miss"], strict=True)
-                      if m <= target), None)  # fmt: skip
+        match = next(
+            (e for e, m in zip(c["episodes"], c["median_miss"], strict=True) if m <= target), None
+        )
         shown = f"{match:d}" if match is not None else f"> {c['episodes'][-1]}"
-        print(f"{name:10s} {c['episodes'][-1]:8d} {c['return'][-1]:8.3f} "
-              f"({min(finals):6.3f}, {max(finals):6.3f}) {c['median_miss'][-1]:18.3f} "
-              f"{c['contact'][-1]:8.2f} {shown:>16s} {c['seconds']:7.0f}")  # fmt: skip
-        summary[name] = {"episodes": c["episodes"][-1], "return": round(c["return"][-1], 4),
-                         "return_min": round(min(finals), 4),
-                         "return_max": round(max(finals), 4),
-                         "median_miss": round(c["median_miss"][-1], 4),
-                         "contact": round(c["contact"][-1], 3),
-                         "episodes_to_match_gpreps": match}  # fmt: skip
-    print(f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
-          f"{curves['REPS']['median_miss'][0]:.3f} m; results in {out})")
+        print(
+            f"{name:10s} {c['episodes'][-1]:8d} {c['return'][-1]:8.3f} "
+            f"({min(finals):6.3f}, {max(finals):6.3f}) {c['median_miss'][-1]:18.3f} "
+            f"{c['contact'][-1]:8.2f} {shown:>16s} {c['seconds']:7.0f}"
+        )
+        summary[name] = {
+            "episodes": c["episodes"][-1],
+            "return": round(c["return"][-1], 4),
+            "return_min": round(min(finals), 4),
+            "return_max": round(max(finals), 4),
+            "median_miss": round(c["median_miss"][-1], 4),
+            "contact": round(c["contact"][-1], 3),
+            "episodes_to_match_gpreps": match,
+        }
+    print(
+        f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
+        f"{curves['REPS']['median_miss'][0]:.3f} m; results in {out})"
+    )
     print(json.dumps({"bench": "hockey_comparison", "seeds": args.seeds, **summary}))
     return curves
 
@@ -175,8 +213,9 @@ def _plot(curves: dict, path: Path) -> None:
         x = c["episodes"][1:]  # after the first update (log axis)
         for ax, key in zip(axes, ("median_miss", "return"), strict=True):
             (line,) = ax.plot(x, c[key][1:], label=name)
-            ax.fill_between(x, c[f"{key}_min"][1:], c[f"{key}_max"][1:], alpha=0.2,
-                            color=line.get_color())  # fmt: skip
+            ax.fill_between(
+                x, c[f"{key}_min"][1:], c[f"{key}_max"][1:], alpha=0.2, color=line.get_color()
+            )
     axes[0].axhline(0.05, color="grey", ls=":", lw=1)  # the paper's 5 cm
     labels = (r"median $|d_T - d^*|$ (m)", "mean return")
     for ax, label in zip(axes, labels, strict=True):

@@ -62,7 +62,6 @@ from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussia
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
 
 
-
 @dataclasses.dataclass
 class Args:
     iterations: int = 60
@@ -105,8 +104,7 @@ def shot_policies(task, options: int, seed: int) -> list[HierarchicalPolicy]:
         z[0] = 0.0
         means = task.initial_params() + std * z
         opts = [LinearGaussianPolicy.with_std(2, task.param_dim, m, std) for m in means]
-        gating = GaussianGating(2, options, means=((lo + hi) / 2).expand(options, 2),
-                                init_std=1.0)  # fmt: skip
+        gating = GaussianGating(2, options, means=((lo + hi) / 2).expand(options, 2), init_std=1.0)
         policies.append(HierarchicalPolicy(2, task.param_dim, gating=gating, options=opts))
     return policies
 
@@ -119,18 +117,28 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
     episodic_task = OpenLoopTask(task)
     test_g = 12345
     seq = torchreps.SequentialHiREPS(
-        2, task.param_dim, task.horizon, epsilon=args.epsilon, history=args.history,
-        rbf_centers=args.rbf_centers, policies=shot_policies(task, args.options, seed),
-    )  # fmt: skip
+        2,
+        task.param_dim,
+        task.horizon,
+        epsilon=args.epsilon,
+        history=args.history,
+        rbf_centers=args.rbf_centers,
+        policies=shot_policies(task, args.options, seed),
+    )
     epi = torchreps.ContextualREPS(
-        2, episodic_task.param_dim, epsilon=args.epsilon, history=args.history,
-        init_mean=episodic_task.initial_params(), init_std=episodic_task.exploration_std(),
-    )  # fmt: skip
+        2,
+        episodic_task.param_dim,
+        epsilon=args.epsilon,
+        history=args.history,
+        init_mean=episodic_task.initial_params(),
+        init_std=episodic_task.exploration_std(),
+    )
     test_contexts = task.sample_contexts(args.test_episodes, torch.Generator().manual_seed(test_g))
 
     def seq_score(task=task) -> float:
-        out = seq.run_episodes(task, args.test_episodes, torch.Generator().manual_seed(test_g),
-                               explore=False)  # fmt: skip
+        out = seq.run_episodes(
+            task, args.test_episodes, torch.Generator().manual_seed(test_g), explore=False
+        )
         return float(out["returns"].mean())
 
     def epi_score(episodic_task=episodic_task) -> float:
@@ -139,11 +147,13 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
     g_seq = torch.Generator().manual_seed(seed)
     g_epi = torch.Generator().manual_seed(10_000 + seed)
     curves = {"episodes": [0], HIREPS: [seq_score()], REPS: [epi_score()]}
-    for it in tqdm(range(args.iterations), desc=f"seed {seed}", unit="update",
-                   disable=args.jobs > 1):  # fmt: skip
+    for it in tqdm(
+        range(args.iterations), desc=f"seed {seed}", unit="update", disable=args.jobs > 1
+    ):
         ep = seq.run_episodes(task, args.episodes, g_seq)
-        seq.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
-                 ep["final_rewards"])  # fmt: skip
+        seq.tell(
+            ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"], ep["final_rewards"]
+        )
         epi.step(episodic_task, args.episodes, g_epi)
         if (it + 1) % args.eval_every == 0 or it + 1 == args.iterations:
             curves["episodes"].append((it + 1) * args.episodes)
@@ -151,8 +161,10 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
             curves[REPS].append(epi_score())
     full = envs.make("sequential-hockey", n_threads=n_threads)  # the default 2.5 s window
     full_epi = OpenLoopTask(full)
-    curves["final_default_window"] = {"hireps": seq_score(full),
-                                      "episodic_reps": epi_score(full_epi)}
+    curves["final_default_window"] = {
+        "hireps": seq_score(full),
+        "episodic_reps": epi_score(full_epi),
+    }
     return curves
 
 
@@ -169,13 +181,16 @@ def main(args: Args) -> dict:
         results = [run_seed(args, seed) for seed in seeds]
     runs = dict(zip(seeds, results, strict=True))
     for seed, c in runs.items():
-        print(f"seed {seed}: after {c['episodes'][-1]} episodes (greedy, {args.test_episodes} "
-              f"test episodes; optimum 3): time-indexed HiREPS {c[HIREPS][-1]:.3f}, episodic "
-              f"REPS {c[REPS][-1]:.3f} (initial {c[HIREPS][0]:.3f})")  # fmt: skip
+        print(
+            f"seed {seed}: after {c['episodes'][-1]} episodes (greedy, {args.test_episodes} "
+            f"test episodes; optimum 3): time-indexed HiREPS {c[HIREPS][-1]:.3f}, episodic "
+            f"REPS {c[REPS][-1]:.3f} (initial {c[HIREPS][0]:.3f})"
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "curves.json").write_text(json.dumps({"args": dataclasses.asdict(args),
-                                                 "curves": runs}, indent=1))  # fmt: skip
+    (out / "curves.json").write_text(
+        json.dumps({"args": dataclasses.asdict(args), "curves": runs}, indent=1)
+    )
     _plot(runs, out / "learning_curves.png")
     finals = {name: [runs[s][name][-1] for s in seeds] for name in (HIREPS, REPS)}
 
@@ -183,19 +198,29 @@ def main(args: Args) -> dict:
         return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
 
     (h_mean, h_std), (r_mean, r_std) = mean_std(finals[HIREPS]), mean_std(finals[REPS])
-    summary = {"bench": "sequential_hockey", "episodes": runs[seeds[0]]["episodes"][-1],
-               "seeds": seeds, "hireps": round(h_mean, 3), "hireps_std": round(h_std, 3),
-               "episodic_reps": round(r_mean, 3), "episodic_reps_std": round(r_std, 3),
-               "hireps_per_seed": [round(v, 3) for v in finals[HIREPS]],
-               "episodic_reps_per_seed": [round(v, 3) for v in finals[REPS]],
-               "hireps_above_in_every_seed": all(
-                   h > r for h, r in zip(finals[HIREPS], finals[REPS], strict=True)),
-               "initial": round(statistics.fmean(runs[s][HIREPS][0] for s in seeds), 3),
-               "default_window_per_seed": {
-                   name: [round(runs[s]["final_default_window"][name], 3) for s in seeds]
-                   for name in ("hireps", "episodic_reps")}}  # fmt: skip
-    print(f"{len(seeds)} seeds: time-indexed HiREPS {h_mean:.3f} ± {h_std:.3f}, episodic REPS "
-          f"{r_mean:.3f} ± {r_std:.3f} (mean ± std of the final greedy return; results in {out})")
+    summary = {
+        "bench": "sequential_hockey",
+        "episodes": runs[seeds[0]]["episodes"][-1],
+        "seeds": seeds,
+        "hireps": round(h_mean, 3),
+        "hireps_std": round(h_std, 3),
+        "episodic_reps": round(r_mean, 3),
+        "episodic_reps_std": round(r_std, 3),
+        "hireps_per_seed": [round(v, 3) for v in finals[HIREPS]],
+        "episodic_reps_per_seed": [round(v, 3) for v in finals[REPS]],
+        "hireps_above_in_every_seed": all(
+            h > r for h, r in zip(finals[HIREPS], finals[REPS], strict=True)
+        ),
+        "initial": round(statistics.fmean(runs[s][HIREPS][0] for s in seeds), 3),
+        "default_window_per_seed": {
+            name: [round(runs[s]["final_default_window"][name], 3) for s in seeds]
+            for name in ("hireps", "episodic_reps")
+        },
+    }
+    print(
+        f"{len(seeds)} seeds: time-indexed HiREPS {h_mean:.3f} ± {h_std:.3f}, episodic REPS "
+        f"{r_mean:.3f} ± {r_std:.3f} (mean ± std of the final greedy return; results in {out})"
+    )
     print(json.dumps(summary))
     return summary
 

@@ -58,8 +58,9 @@ def initial_policy(task, num_options: int, seed: int) -> HierarchicalPolicy:
     means = task.neutral_params() + z * task.winding_direction()
     cov = torch.diag((0.5 * task.exploration_std()) ** 2)
     options = [LinearGaussianPolicy(0, task.param_dim, mean=m, cov=cov) for m in means]
-    return HierarchicalPolicy(0, task.param_dim, gating=GaussianGating(0, num_options),
-                              options=options)  # fmt: skip
+    return HierarchicalPolicy(
+        0, task.param_dim, gating=GaussianGating(0, num_options), options=options
+    )
 
 
 def windings(task, policy) -> list[dict]:
@@ -67,8 +68,14 @@ def windings(task, policy) -> list[dict]:
     means = policy.option_means(1)[0]  # O x d_ω (no context)
     info = task.rollout(task.sample_contexts(means.shape[0]), means)
     prior = policy.gating.prior
-    return [{"winding": int(info["winding"][o]), "return": round(float(info["return"][o]), 3),
-             "prior": round(float(prior[o]), 4)} for o in range(means.shape[0])]  # fmt: skip
+    return [
+        {
+            "winding": int(info["winding"][o]),
+            "return": round(float(info["return"][o]), 3),
+            "prior": round(float(prior[o]), 4),
+        }
+        for o in range(means.shape[0])
+    ]
 
 
 def main(args: Args) -> dict:
@@ -76,10 +83,15 @@ def main(args: Args) -> dict:
     results = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         learner = torchreps.HiREPS(
-            0, task.param_dim, epsilon=args.epsilon, entropy_fraction=args.entropy_fraction,
-            features="constant", history=args.history, option_epsilon=args.option_epsilon,
+            0,
+            task.param_dim,
+            epsilon=args.epsilon,
+            entropy_fraction=args.entropy_fraction,
+            features="constant",
+            history=args.history,
+            option_epsilon=args.option_epsilon,
             policy=initial_policy(task, args.options, seed),
-        )  # fmt: skip
+        )
         g = torch.Generator().manual_seed(seed)
         for _ in tqdm(range(args.iterations), desc=f"HiREPS seed {seed}", unit="it"):
             info = learner.step(task, args.rollouts, g)
@@ -94,25 +106,35 @@ def main(args: Args) -> dict:
             "reps_return": None,
         }
         if args.compare_reps:
-            reps = torchreps.REPS(task.param_dim, epsilon=args.epsilon, history=args.history,
-                                  init_mean=task.neutral_params(),
-                                  init_std=task.exploration_std())  # fmt: skip
+            reps = torchreps.REPS(
+                task.param_dim,
+                epsilon=args.epsilon,
+                history=args.history,
+                init_mean=task.neutral_params(),
+                init_std=task.exploration_std(),
+            )
             for _ in tqdm(range(args.iterations), desc=f"REPS seed {seed}", unit="it"):
                 reps.step(task, args.rollouts, g)
             reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
             row["reps_winding"] = int(reps_info["winding"][0])
             row["reps_return"] = round(float(reps_info["return"][0]), 3)
         results.append(row)
-        print(f"seed {seed}: {len(options)} options left, windings "
-              f"{[o['winding'] for o in options]}, returns {[o['return'] for o in options]}; "
-              f"both solutions: {row['both_found']}; one Gaussian (REPS): winding "
-              f"{row['reps_winding']}, return {row['reps_return']}")  # fmt: skip
+        print(
+            f"seed {seed}: {len(options)} options left, windings "
+            f"{[o['winding'] for o in options]}, returns {[o['return'] for o in options]}; "
+            f"both solutions: {row['both_found']}; one Gaussian (REPS): winding "
+            f"{row['reps_winding']}, return {row['reps_return']}"
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "options.json").write_text(json.dumps({"args": dataclasses.asdict(args),
-                                                  "runs": results}, indent=1))  # fmt: skip
-    summary = {"bench": "tetherball_options", "seeds": args.seeds,
-               "both_found": sum(r["both_found"] for r in results)}  # fmt: skip
+    (out / "options.json").write_text(
+        json.dumps({"args": dataclasses.asdict(args), "runs": results}, indent=1)
+    )
+    summary = {
+        "bench": "tetherball_options",
+        "seeds": args.seeds,
+        "both_found": sum(r["both_found"] for r in results),
+    }
     print(json.dumps(summary))
     return summary
 

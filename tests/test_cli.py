@@ -84,9 +84,7 @@ def test_user_errors_are_one_line_and_leave_nothing_behind(tmp_path, capsys, arg
     assert not run.exists()
 
 
-def test_an_existing_run_is_not_overwritten_and_a_damaged_checkpoint_is_reported(
-    tmp_path, capsys
-):
+def test_an_existing_run_is_not_overwritten_and_a_damaged_checkpoint_is_reported(tmp_path, capsys):
     run = tmp_path / "run"
     assert _run([*FAST, "--run-dir", run], capsys)[0] == 0
     code, out = _run([*FAST, "--run-dir", run], capsys)
@@ -110,10 +108,13 @@ def test_sequential_tasks_run_per_step_or_open_loop(tmp_path, capsys, algo):
     assert code == 0, out.err
     policy = torchreps.load_policy(run / "policy.pt")
     metrics = cli.evaluate(
-        cli.OpenLoopTask(torchreps.envs.make("sequential-toy")) if algo == "reps"
+        cli.OpenLoopTask(torchreps.envs.make("sequential-toy"))
+        if algo == "reps"
         else torchreps.envs.make("sequential-toy"),
-        policy, 8, 0,
-    )  # fmt: skip
+        policy,
+        8,
+        0,
+    )
     assert set(metrics) >= {"return"}
 
 
@@ -127,8 +128,11 @@ def test_saved_policy_round_trip_and_evaluate_script(tmp_path):
         torch.testing.assert_close(value, state[key])
     done = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "evaluate.py"), str(run), "--contexts", "8"],
-        check=True, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["algo"] == "hireps" and "return" in summary
     with pytest.raises(ValueError, match=r"expected .torchreps\.policy"):
@@ -144,8 +148,9 @@ def test_stop_request_ends_after_the_update_with_a_checkpoint(tmp_path):
         calls.append(1)
         return len(calls) >= 2
 
-    history = train(learner, task, 10, 20, checkpoint_path=tmp_path / "c.pt",
-                    checkpoint_every=5, stop=stop)  # fmt: skip
+    history = train(
+        learner, task, 10, 20, checkpoint_path=tmp_path / "c.pt", checkpoint_every=5, stop=stop
+    )
     assert len(history) == 2 and history[-1]["episodes"] == 40
     assert load_checkpoint(tmp_path / "c.pt")["iteration"] == 2  # saved although not due
     flag = cli._StopFlag()
@@ -156,8 +161,13 @@ def test_stop_request_ends_after_the_update_with_a_checkpoint(tmp_path):
 
 
 def test_console_script_and_script_are_the_same_program():
-    done = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), "--help"],
-                          check=True, capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "train.py"), "--help"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     for name in torchreps.learners.registered():
         assert name in done.stdout
     assert "--hireps.num-options" in done.stdout and "--resume" in done.stdout

@@ -47,6 +47,7 @@ def test_sequential_optimize_old_keyword_warns():
     task = make("sequential-toy")
     learner = torchreps.SequentialHiREPS(1, 1, horizon=task.horizon, num_options=2)
     with pytest.warns(DeprecationWarning, match="samples_per_iteration"):
-        history = learner.optimize(task, 1, episodes_per_iteration=20,
-                                   generator=torch.Generator().manual_seed(0))  # fmt: skip
+        history = learner.optimize(
+            task, 1, episodes_per_iteration=20, generator=torch.Generator().manual_seed(0)
+        )
     assert len(history) == 1 and history[0]["samples"] == 20

@@ -108,8 +108,9 @@ def test_runs_killed_at_random_points_resume_to_the_uninterrupted_result(tmp_pat
     script = tmp_path / "run.py"
     script.write_text(_KILLED_RUN)
     ref, out = tmp_path / "ref.pt", tmp_path / "out.pt"
-    subprocess.run([sys.executable, str(script), str(tmp_path / "ref.ckpt"), str(ref)],
-                   check=True, timeout=300)  # fmt: skip
+    subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "ref.ckpt"), str(ref)], check=True, timeout=300
+    )
     ckpt = tmp_path / "killed.ckpt"
     rng = torch.Generator().manual_seed(7)
     for _ in range(5):

@@ -92,8 +92,11 @@ def test_no_top_level_models_or_envs_imports():
     bad = []
     for package in PACKAGES:
         for module, path in _modules(package).items():
-            bad += [f"{module} imports {n}" for n in imports_of(module, path)
-                    if n.split(".")[0] in ("models", "envs")]  # fmt: skip
+            bad += [
+                f"{module} imports {n}"
+                for n in imports_of(module, path)
+                if n.split(".")[0] in ("models", "envs")
+            ]
     assert bad == []
 
 

@@ -125,10 +125,12 @@ def test_forced_matches_ode_solver():
     first = t_grid <= ts
     s0 = np.concatenate([y0.numpy(), ts * yd0.numpy(), [1.0]])
     opts = {"method": "DOP853", "rtol": 1e-12, "atol": 1e-12}
-    sol1 = scipy.integrate.solve_ivp(rhs, (0, ts), s0, t_eval=t_grid[first], args=(True,),
-                                     dense_output=True, **opts)
-    sol2 = scipy.integrate.solve_ivp(rhs, (ts, t_grid[-1]), sol1.sol(ts), args=(False,),
-                                     t_eval=t_grid[~first], **opts)
+    sol1 = scipy.integrate.solve_ivp(
+        rhs, (0, ts), s0, t_eval=t_grid[first], args=(True,), dense_output=True, **opts
+    )
+    sol2 = scipy.integrate.solve_ivp(
+        rhs, (ts, t_grid[-1]), sol1.sol(ts), args=(False,), t_eval=t_grid[~first], **opts
+    )
     ref = np.concatenate([sol1.y, sol2.y], axis=1).T
     assert_close(pos, torch.from_numpy(ref[:, :2]), atol=1e-7, rtol=0)
     assert_close(vel, torch.from_numpy(ref[:, 2:4] / ts), atol=1e-6, rtol=0)
@@ -307,9 +309,7 @@ def test_param_layout_hockey_and_tetherball():
     assert parts["goal"].shape == (2, 7) and parts["tau"].shape == (2, 1)
     assert_close(parts["goal_vel"], omega[:, 7:14])
     assert_close(hockey.join(parts), omega)
-    tether = ParamLayout(
-        {"goal_1": 7, "goal_vel_1": 7, "wait": 1, "goal_2": 7, "goal_vel_2": 7}
-    )
+    tether = ParamLayout({"goal_1": 7, "goal_vel_1": 7, "wait": 1, "goal_2": 7, "goal_vel_2": 7})
     assert tether.dim == 29 and tether.names[2] == "wait"
     with pytest.raises(ValueError, match="omega"):
         hockey.split(torch.zeros(14))

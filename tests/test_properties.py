@@ -15,8 +15,7 @@ import torchreps
 from torchreps.duals import KL_TOL, solve_creps, solve_reps
 from torchreps.envs import make
 
-PROFILE = settings(max_examples=40, deadline=None,
-                   suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+PROFILE = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 exponents = st.integers(-250, 250)
 sizes = st.integers(1, 60)
@@ -55,12 +54,19 @@ def test_episodic_dual_answers_or_says_why(n, scale, offset, eps, seed):
 
 
 @PROFILE
-@given(n=sizes, f=st.integers(0, 4), scale=exponents, feature_scale=exponents,
-       eps=st.floats(1e-3, 5.0), seed=seeds)  # fmt: skip
+@given(
+    n=sizes,
+    f=st.integers(0, 4),
+    scale=exponents,
+    feature_scale=exponents,
+    eps=st.floats(1e-3, 5.0),
+    seed=seeds,
+)
 def test_contextual_dual_answers_or_says_why(n, f, scale, feature_scale, eps, seed):
     returns = _draw(seed, n) * 10.0**scale
-    features = torch.cat([torch.ones(n, 1, dtype=torch.float64),
-                          _draw(seed + 1, n, f) * 10.0**feature_scale], 1)  # fmt: skip
+    features = torch.cat(
+        [torch.ones(n, 1, dtype=torch.float64), _draw(seed + 1, n, f) * 10.0**feature_scale], 1
+    )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = solve_creps(returns, features, eps)
@@ -71,8 +77,13 @@ def test_contextual_dual_answers_or_says_why(n, f, scale, feature_scale, eps, se
 
 
 @PROFILE
-@given(n=st.integers(0, 30), width=st.integers(0, 3), scale=exponents,
-       bad=st.sampled_from(["none", "nan", "inf", "shape"]), seed=seeds)  # fmt: skip
+@given(
+    n=st.integers(0, 30),
+    width=st.integers(0, 3),
+    scale=exponents,
+    bad=st.sampled_from(["none", "nan", "inf", "shape"]),
+    seed=seeds,
+)
 def test_learner_tell_and_ask_answer_or_raise_value_error(n, width, scale, bad, seed):
     learner = torchreps.ContextualREPS(2, 3)
     contexts = _draw(seed, n, 2 if width != 3 else 3)

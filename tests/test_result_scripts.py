@@ -13,8 +13,18 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CASES = {
     "hockey_comparison.py": (
-        ["--gpreps-updates", "1", "--initial-samples", "5", "--model-free-updates", "1",
-         "--samples", "5", "--test-contexts", "4"],
+        [
+            "--gpreps-updates",
+            "1",
+            "--initial-samples",
+            "5",
+            "--model-free-updates",
+            "1",
+            "--samples",
+            "5",
+            "--test-contexts",
+            "4",
+        ],
         {"GPREPS", "GP direct", "REPS", "CrKR"},
     ),
     "tetherball_options.py": (["--seeds", "1", "--iterations", "1"], {"both_found", "seeds"}),
@@ -22,7 +32,7 @@ CASES = {
         ["--iterations", "1", "--episodes", "6", "--test-episodes", "4"],
         {"hireps", "episodic_reps", "initial"},
     ),
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("script", sorted(CASES))

@@ -27,8 +27,15 @@ def test_resume_continues_where_the_run_stopped(tmp_path):
     train(interrupted, task, 4, 20, seed=1, checkpoint_path=ckpt)
     assert load_checkpoint(ckpt)["iteration"] == 4
     resumed = torchreps.ContextualREPS(2, 3)
-    history = train(resumed, task, 6, 20, seed=1, checkpoint_path=ckpt,
-                    log=lambda tag, v, step: logged.append((tag, step)))  # fmt: skip
+    history = train(
+        resumed,
+        task,
+        6,
+        20,
+        seed=1,
+        checkpoint_path=ckpt,
+        log=lambda tag, v, step: logged.append((tag, step)),
+    )
     assert len(history) == 2  # only the two missing updates ran
     assert_close(resumed.policy.a, uninterrupted.policy.a)
     assert ("charts/return", 100) in logged and ("reps/eta", 120) in logged
@@ -61,8 +68,18 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
 )
 def test_train_script_writes_tensorboard_events(tmp_path, algo, tags):
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "scripts" / "train.py"), "--iterations", "3",
-           "--samples", "10", "--algo", algo, "--run-dir", str(run_dir)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(ROOT / "scripts" / "train.py"),
+        "--iterations",
+        "3",
+        "--samples",
+        "10",
+        "--algo",
+        algo,
+        "--run-dir",
+        str(run_dir),
+    ]
     subprocess.run(cmd, check=True, capture_output=True, timeout=300)
     assert (run_dir / "checkpoint.pt").exists()
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

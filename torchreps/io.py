@@ -46,8 +46,7 @@ def save(path: str | Path, obj: Any, format: str) -> None:
     buffer = io.BytesIO()
     torch.save(obj, buffer)
     payload = buffer.getvalue()
-    header = {"format": format, "sha256": hashlib.sha256(payload).hexdigest(),
-              "size": len(payload)}  # fmt: skip
+    header = {"format": format, "sha256": hashlib.sha256(payload).hexdigest(), "size": len(payload)}
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

@@ -263,8 +263,12 @@ class DMP(nn.Module):
             tau = tau[..., 0]
         if not bool(torch.all(tau > 0)):
             raise ValueError("tau: expected strictly positive time scales")
-        v = self.weights if weights is None else self._check_weights(
-            torch.as_tensor(weights, dtype=self.dtype, device=self.device), "weights"
+        v = (
+            self.weights
+            if weights is None
+            else self._check_weights(
+                torch.as_tensor(weights, dtype=self.dtype, device=self.device), "weights"
+            )
         )
         batch = torch.broadcast_shapes(
             y0.shape[:-1], yd0.shape[:-1], g.shape[:-1], gd.shape[:-1], tau.shape, v.shape[:-2]
@@ -343,17 +347,21 @@ class DMP(nn.Module):
         sigma = s_1 + moving  # s while moving, s − 1 after
         c0, c1 = _transition(sigma, self.alpha_z, self.beta_z, 1.0, self._omega_bar_sq)
         c0m, c1m = c0 * moving, c1 * moving
-        return torch.stack(
-            [c0m, c1m, c0 - c0m, c1 - c1m, ramp, moving, torch.ones_like(s)], dim=-1
-        )
+        return torch.stack([c0m, c1m, c0 - c0m, c1 - c1m, ramp, moving, torch.ones_like(s)], dim=-1)
 
     def _unforced_map(self) -> Tensor:
         """The constant `7 x 3 x 4` map (features -> order, X) of :meth:`_unforced_coefficients`."""
         kb, db = self.alpha_z * self.beta_z, self.alpha_z
-        c0_1, c1_1 = (float(c) for c in _transition(
-            torch.ones((), dtype=torch.float64), self.alpha_z, self.beta_z, 1.0,
-            self._omega_bar_sq,
-        ))
+        c0_1, c1_1 = (
+            float(c)
+            for c in _transition(
+                torch.ones((), dtype=torch.float64),
+                self.alpha_z,
+                self.beta_z,
+                1.0,
+                self._omega_bar_sq,
+            )
+        )
         # Direction vectors over (Δ, V, G): moving and braking phase.
         m_move = torch.tensor([[1.0, 0.0, 1.0], [0.0, 1.0, -1.0]], dtype=torch.float64)
         e1 = c0_1 * m_move[0] + c1_1 * m_move[1]

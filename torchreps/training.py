@@ -69,8 +69,11 @@ def load_checkpoint(path: str | Path, fallback: bool = False) -> dict[str, Any]:
         if not fallback or not prev.exists():
             raise
         state = tio.load(prev, CHECKPOINT_FORMAT)
-        warnings.warn(f"{err}; resuming from the previous checkpoint {prev} instead",
-                      CheckpointWarning, stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{err}; resuming from the previous checkpoint {prev} instead",
+            CheckpointWarning,
+            stacklevel=2,
+        )
         return state
 
 

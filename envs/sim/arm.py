@@ -59,14 +59,14 @@ TOOL_SITE: str = "tool"
 _DEG = math.pi / 180.0
 
 #: Joint position limits ``|q_j| <= POSITION_LIMITS[j]`` in rad; shape `7` (float64).
-POSITION_LIMITS: torch.Tensor = torch.tensor(
-    [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0], dtype=torch.float64
-) * _DEG
+POSITION_LIMITS: torch.Tensor = (
+    torch.tensor([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0], dtype=torch.float64) * _DEG
+)
 
 #: Joint velocity limits ``|qd_j| <= VELOCITY_LIMITS[j]`` in rad/s; shape `7` (float64).
-VELOCITY_LIMITS: torch.Tensor = torch.tensor(
-    [85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0], dtype=torch.float64
-) * _DEG
+VELOCITY_LIMITS: torch.Tensor = (
+    torch.tensor([85.0, 85.0, 100.0, 75.0, 130.0, 135.0, 135.0], dtype=torch.float64) * _DEG
+)
 
 #: A rest configuration away from all joint limits (elbow bent, flange near upright); shape `7`.
 HOME: torch.Tensor = torch.tensor([0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0], dtype=torch.float64)

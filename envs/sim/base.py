@@ -29,8 +29,11 @@ class MujocoTask(ABC):
 
     model: mujoco.MjModel
     camera: tuple[tuple[float, float, float], float, float, float] = (
-        (0.5, 0.0, 0.5), 3.0, 135.0, -25.0,
-    )  # fmt: skip
+        (0.5, 0.0, 0.5),
+        3.0,
+        135.0,
+        -25.0,
+    )
 
     @abstractmethod
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:

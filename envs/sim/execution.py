@@ -416,7 +416,12 @@ class Executor:
             states = flat[: b * t * self.nstate].reshape(b, t, self.nstate)
             sensors = np.empty((b, t, m.nsensordata))
             self._rollout.rollout(
-                [m] * b, self._datas, init_all, ctrl, skip_checks=True, nstep=t,
+                [m] * b,
+                self._datas,
+                init_all,
+                ctrl,
+                skip_checks=True,
+                nstep=t,
                 state=flat[self.nstate :].reshape(b, t, self.nstate),
                 sensordata=sensors if m.nsensordata else None,
             )  # sensordata[i] belongs to the state before step i: our row i (no shift)

@@ -92,8 +92,15 @@ def scipy_creps(
         if time.perf_counter() - start > time_budget:
             raise StopIteration
 
-    res = minimize(dual, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=budget,
-                   options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 100_000})  # fmt: skip
+    res = minimize(
+        dual,
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        callback=budget,
+        options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 100_000},
+    )
     eta, theta = res.x[0], res.x[1:]
     z = (r - phi @ theta) / eta
     log_p = z - logsumexp(z)
@@ -124,8 +131,10 @@ def main(args: Args) -> None:
     sizes = [1_000, 100_000] + ([] if args.quick else [1_000_000])
     solve_creps(*make_problem(100, 3, 0), args.epsilon)  # warm-up (first autograd call)
     figures: dict[str, float | str] = {"bench": "duals"}
-    header = (f"{'features':>8} {'N':>9} {'F':>3} | {'torchreps s':>11} {'scipy s':>9} "
-              f"{'speedup':>8} | {'|KL-eps|/eps ours':>17} {'scipy':>9}")  # fmt: skip
+    header = (
+        f"{'features':>8} {'N':>9} {'F':>3} | {'torchreps s':>11} {'scipy s':>9} "
+        f"{'speedup':>8} | {'|KL-eps|/eps ours':>17} {'scipy':>9}"
+    )
     print(f"torch threads: {torch.get_num_threads()}")
     print(header)
     for kind in ("rbf", "gaussian"):
@@ -145,8 +154,10 @@ def main(args: Args) -> None:
                 err_ours = abs(res.kl - args.epsilon) / args.epsilon
                 err_scipy = abs(kl_scipy - args.epsilon) / args.epsilon
                 speedup = t_scipy / t_ours
-                print(f"{kind:>8} {n:>9} {f:>3} | {t_ours:>11.4f} {t_scipy:>9.4f} "
-                      f"{speedup:>7.2f}x | {err_ours:>17.2e} {err_scipy:>9.2e}")  # fmt: skip
+                print(
+                    f"{kind:>8} {n:>9} {f:>3} | {t_ours:>11.4f} {t_scipy:>9.4f} "
+                    f"{speedup:>7.2f}x | {err_ours:>17.2e} {err_scipy:>9.2e}"
+                )
                 key = f"{kind}_n{n:.0e}_f{f}".replace("+0", "").replace("+", "")
                 figures[f"speedup_{key}"] = round(speedup, 3)
                 figures[f"kl_relerr_{key}"] = float(f"{err_ours:.3e}")

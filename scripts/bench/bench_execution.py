@@ -103,10 +103,12 @@ def hockey_like_scene() -> mujoco.MjModel:
     """The arm with a stick on the tool site, a table and two sliding pucks (contacts)."""
     spec = arm_spec()
     stick = spec.body("link7").add_body(name="stick", pos=[0, 0, 0.045], gravcomp=1.0)
-    stick.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, 0, 0, 0.5],
-                   size=[0.02, 0, 0], mass=0.3)
-    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, pos=[1.5, 0, 0.05],
-                            size=[1.2, 1.0, 0.05])
+    stick.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=[0, 0, 0, 0, 0, 0.5], size=[0.02, 0, 0], mass=0.3
+    )
+    spec.worldbody.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_BOX, pos=[1.5, 0, 0.05], size=[1.2, 1.0, 0.05]
+    )
     for name, x in (("puck_ctrl", 0.9), ("puck_target", 1.8)):
         puck = spec.worldbody.add_body(name=name, pos=[x, 0.3, 0.125])
         puck.add_freejoint(name=f"{name}_free")
@@ -228,37 +230,46 @@ def main(args: Args) -> dict:
         "dmp_threads": args.dmp_threads,
     }
     for name, r in scenes.items():
-        figures.update({
-            f"{name}_ok": r["ok"],
-            f"{name}_a_project_s": round(r["a"], 4),
-            f"{name}_b_raw_rollout_s": round(r["b"], 4),
-            f"{name}_c_python_loop_s": round(r["c"], 4),
-            f"{name}_b1_rollout_1thread_s": round(r["b1"], 4),
-            f"{name}_a_over_b": round(r["a"] / r["b"], 3),
-            f"{name}_c_over_a": round(r["c"] / r["a"], 2),
-            f"{name}_a_over_b_min": round(r["a_min"] / r["b_min"], 3),
-            f"{name}_c_over_a_min": round(r["c_min"] / r["a_min"], 2),
-            f"{name}_c_over_b1": round(r["c"] / r["b1"], 2),
-            f"{name}_b1_over_b": round(r["b1"] / r["b"], 2),
-        })
-    figures.update({
-        "dmp_batch": args.dmp_batch,
-        "dmp_steps": dmp_big.n_steps,
-        "dmp_s": round(t_dmp, 4),
-        "fk_configs": args.fk_configs,
-        "fk_s": round(t_fk, 4),
-        "device": str(dev),
-    })
-    print(f"{args.episodes} episodes x {scenes['arm']['steps']} steps, {args.threads} rollout "
-          f"threads, {args.torch_threads} torch threads ({args.dmp_threads} for DMP / FK alone)")
+        figures.update(
+            {
+                f"{name}_ok": r["ok"],
+                f"{name}_a_project_s": round(r["a"], 4),
+                f"{name}_b_raw_rollout_s": round(r["b"], 4),
+                f"{name}_c_python_loop_s": round(r["c"], 4),
+                f"{name}_b1_rollout_1thread_s": round(r["b1"], 4),
+                f"{name}_a_over_b": round(r["a"] / r["b"], 3),
+                f"{name}_c_over_a": round(r["c"] / r["a"], 2),
+                f"{name}_a_over_b_min": round(r["a_min"] / r["b_min"], 3),
+                f"{name}_c_over_a_min": round(r["c_min"] / r["a_min"], 2),
+                f"{name}_c_over_b1": round(r["c"] / r["b1"], 2),
+                f"{name}_b1_over_b": round(r["b1"] / r["b"], 2),
+            }
+        )
+    figures.update(
+        {
+            "dmp_batch": args.dmp_batch,
+            "dmp_steps": dmp_big.n_steps,
+            "dmp_s": round(t_dmp, 4),
+            "fk_configs": args.fk_configs,
+            "fk_s": round(t_fk, 4),
+            "device": str(dev),
+        }
+    )
+    print(
+        f"{args.episodes} episodes x {scenes['arm']['steps']} steps, {args.threads} rollout "
+        f"threads, {args.torch_threads} torch threads ({args.dmp_threads} for DMP / FK alone)"
+    )
     print(f"{'model':12s} {'path':32s} {'median s':>9s} {'min s':>8s}   relative (median)")
     for name, r in scenes.items():
         rows = [
             ("(a) ω -> DMP -> Executor.run", "a", f"{r['a'] / r['b']:.3f} x (b)"),
             ("(b) raw mujoco.rollout", "b", "1.000 x (b)"),
             ("(c) Python mj_step loop", "c", f"{r['c'] / r['a']:.2f} x (a)"),
-            ("(b1) raw rollout, 1 thread", "b1",
-             f"(c)/(b1) {r['c'] / r['b1']:.2f}, (b1)/(b) {r['b1'] / r['b']:.2f}"),
+            (
+                "(b1) raw rollout, 1 thread",
+                "b1",
+                f"(c)/(b1) {r['c'] / r['b1']:.2f}, (b1)/(b) {r['b1'] / r['b']:.2f}",
+            ),
         ]
         for path, key, rel in rows:
             print(f"{name:12s} {path:32s} {r[key]:9.4f} {r[key + '_min']:8.4f}   {rel}")

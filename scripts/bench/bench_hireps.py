@@ -75,8 +75,9 @@ def sequential_problem(k: int, n: int, o: int, g: torch.Generator):
     s[0] = torch.rand(n, 3, generator=g, dtype=torch.float64)
     omega = torch.randn(k, n, 3, generator=g, dtype=torch.float64)
     for step in range(k):
-        s[step + 1] = s[step] + 0.3 * omega[step] + 0.05 * torch.randn(n, 3, generator=g,
-                                                                        dtype=torch.float64)
+        s[step + 1] = (
+            s[step] + 0.3 * omega[step] + 0.05 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+        )
     rewards = -0.1 * (omega**2).sum(-1)
     final = -((s[-1] - 1.0) ** 2).sum(-1)
     features = torch.stack([features_of(s[step]) for step in range(k)])
@@ -127,8 +128,14 @@ def scipy_sequential(rewards, features, final, resp, epsilon, kappa):
     x0 = np.concatenate([np.ones(k_steps), np.zeros(k_steps), np.zeros(k_steps * f)])
     xi_bounds = [(0.0, None) if b else (0.0, 0.0) for b in bounded]
     bounds = [(1e-8, None)] * k_steps + xi_bounds + [(None, None)] * (k_steps * f)
-    res = minimize(dual, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 20000, "maxfun": 40000})
+    res = minimize(
+        dual,
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={"ftol": 1e-15, "gtol": 1e-10, "maxiter": 20000, "maxfun": 40000},
+    )
     z = parts(res.x)[4]
     lse = logsumexp(z.reshape(k_steps, -1), axis=1)
     return torch.from_numpy(np.exp(z - lse[:, None, None]))
@@ -172,13 +179,15 @@ def run(args: Args) -> dict:
     for o in args.options:
         returns, phi, resp = hireps_problem(args.n, o, g)
         kappa = args.entropy_fraction * float(responsibility_entropy(resp)) if o > 1 else math.inf
+
         def ours_solve(returns=returns, phi=phi, resp=resp, kappa=kappa):
             return solve_hireps(returns, phi, resp, args.epsilon, kappa)
 
         def scipy_solve(returns=returns, phi=phi, resp=resp, kappa=kappa):
             zeros = torch.zeros(args.n, dtype=torch.float64)
-            return scipy_sequential(returns[None], phi[None], zeros, resp[None], args.epsilon,
-                                    [kappa])  # fmt: skip
+            return scipy_sequential(
+                returns[None], phi[None], zeros, resp[None], args.epsilon, [kappa]
+            )
 
         t_ours, res = timed(ours_solve, args.repeats)
         t_scipy, p_scipy = timed(scipy_solve, args.repeats)
@@ -196,35 +205,60 @@ def run(args: Args) -> dict:
 
     rewards, phi, final, resp = sequential_problem(args.steps, args.n, args.sequential_options, g)
     kappa = args.entropy_fraction * torch.stack([responsibility_entropy(r) for r in resp])
-    t_ours, res = timed(lambda: solve_sequential_hireps(rewards, phi, final, resp, args.epsilon,
-                                                        kappa), args.repeats)  # fmt: skip
-    t_scipy, p_scipy = timed(lambda: scipy_sequential(rewards, phi, final, resp, args.epsilon,
-                                                      kappa.tolist()), args.repeats)  # fmt: skip
+    t_ours, res = timed(
+        lambda: solve_sequential_hireps(rewards, phi, final, resp, args.epsilon, kappa),
+        args.repeats,
+    )
+    t_scipy, p_scipy = timed(
+        lambda: scipy_sequential(rewards, phi, final, resp, args.epsilon, kappa.tolist()),
+        args.repeats,
+    )
     ours = achieved(res.weights, phi, resp, args.epsilon, kappa)
     ref = achieved(p_scipy, phi, resp, args.epsilon, kappa)
-    rows.append((f"sequential K={args.steps} O={args.sequential_options}", t_ours, t_scipy, ours,
-                 ref, res.iterations, [round(float(x), 4) for x in res.xi]))  # fmt: skip
+    rows.append(
+        (
+            f"sequential K={args.steps} O={args.sequential_options}",
+            t_ours,
+            t_scipy,
+            ours,
+            ref,
+            res.iterations,
+            [round(float(x), 4) for x in res.xi],
+        )
+    )
     key = f"sequential_k{args.steps}"
-    figures.update({
-        f"{key}_time_s": t_ours, f"{key}_scipy_time_s": t_scipy, f"{key}_speedup": t_scipy / t_ours,
-        f"{key}_kl_rel_err": ours["kl_rel_err"], f"{key}_scipy_kl_rel_err": ref["kl_rel_err"],
-        f"{key}_entropy_excess": ours["entropy_excess"],
-        f"{key}_scipy_entropy_excess": ref["entropy_excess"],
-        f"{key}_feature_err": ours["feature_err"], f"{key}_scipy_feature_err": ref["feature_err"],
-        f"{key}_converged": res.converged,
-    })  # fmt: skip
+    figures.update(
+        {
+            f"{key}_time_s": t_ours,
+            f"{key}_scipy_time_s": t_scipy,
+            f"{key}_speedup": t_scipy / t_ours,
+            f"{key}_kl_rel_err": ours["kl_rel_err"],
+            f"{key}_scipy_kl_rel_err": ref["kl_rel_err"],
+            f"{key}_entropy_excess": ours["entropy_excess"],
+            f"{key}_scipy_entropy_excess": ref["entropy_excess"],
+            f"{key}_feature_err": ours["feature_err"],
+            f"{key}_scipy_feature_err": ref["feature_err"],
+            f"{key}_converged": res.converged,
+        }
+    )
 
-    print(f"N = {args.n}, ε = {args.epsilon}, κ = {args.entropy_fraction} × entropy, "
-          f"{args.threads} thread(s), median of {args.repeats}")  # fmt: skip
-    head = (f"{'dual':<22}{'torchreps s':>12}{'scipy s':>10}{'speedup':>9}{'|KL-ε|/ε':>11}"
-            f"{'scipy':>10}{'H-κ':>10}{'scipy':>10}{'feat err':>10}{'scipy':>10}{'iters':>7}  ξ")
+    print(
+        f"N = {args.n}, ε = {args.epsilon}, κ = {args.entropy_fraction} × entropy, "
+        f"{args.threads} thread(s), median of {args.repeats}"
+    )
+    head = (
+        f"{'dual':<22}{'torchreps s':>12}{'scipy s':>10}{'speedup':>9}{'|KL-ε|/ε':>11}"
+        f"{'scipy':>10}{'H-κ':>10}{'scipy':>10}{'feat err':>10}{'scipy':>10}{'iters':>7}  ξ"
+    )
     print(head)
     print("-" * len(head))
     for name, t1, t2, a, b, it, xi in rows:
         fmt = lambda v: "   -" if v is None else f"{v:.1e}"  # noqa: E731
-        print(f"{name:<22}{t1:>12.3f}{t2:>10.3f}{t2 / t1:>9.1f}{a['kl_rel_err']:>11.1e}"
-              f"{b['kl_rel_err']:>10.1e}{fmt(a['entropy_excess']):>10}{fmt(b['entropy_excess']):>10}"
-              f"{a['feature_err']:>10.1e}{b['feature_err']:>10.1e}{it:>7}  {xi}")  # fmt: skip
+        print(
+            f"{name:<22}{t1:>12.3f}{t2:>10.3f}{t2 / t1:>9.1f}{a['kl_rel_err']:>11.1e}"
+            f"{b['kl_rel_err']:>10.1e}{fmt(a['entropy_excess']):>10}{fmt(b['entropy_excess']):>10}"
+            f"{a['feature_err']:>10.1e}{b['feature_err']:>10.1e}{it:>7}  {xi}"
+        )
     return figures
 
 

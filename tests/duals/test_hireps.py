@@ -66,8 +66,14 @@ def _scipy_hireps(returns, features, resp, epsilon, kappa):
 
     x0 = np.concatenate([[1.0, 0.0], np.zeros(phi.shape[1])])
     bounds = [(1e-8, None), (0.0, None)] + [(None, None)] * phi.shape[1]
-    res = minimize(g, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"ftol": 1e-15, "gtol": 1e-11, "maxiter": 20000})  # fmt: skip
+    res = minimize(
+        g,
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={"ftol": 1e-15, "gtol": 1e-11, "maxiter": 20000},
+    )
     z = z_of(res.x)
     return np.exp(z - logsumexp(z)), res.x[1] * scale, res.fun * scale + r.max()
 
@@ -174,8 +180,9 @@ def test_dual_gradcheck_with_zero_responsibilities():
 
 def test_float32_inputs_give_float32_weights():
     returns, phi, resp = _problem(300, 3, seed=10)
-    res = solve_hireps(returns.float(), phi.float(), resp.float() / resp.float().sum(1, True),
-                       0.5, 0.6)  # fmt: skip
+    res = solve_hireps(
+        returns.float(), phi.float(), resp.float() / resp.float().sum(1, True), 0.5, 0.6
+    )
     assert res.weights.dtype == torch.float32
     assert res.converged
 
@@ -286,11 +293,22 @@ def test_option_bound_dual_gradients_and_hessians():
     theta.requires_grad_(True)
     lam.requires_grad_(True)
     for option_epsilon in (0.0, 0.05):
+
         def g(x, theta, lam, option_epsilon=option_epsilon):
             return hireps_dual(
-                x[0], x[1], theta, returns, phi, resp, 0.5, 0.6, option_lambda=lam, zeta=x[2],
+                x[0],
+                x[1],
+                theta,
+                returns,
+                phi,
+                resp,
+                0.5,
+                0.6,
+                option_lambda=lam,
+                zeta=x[2],
                 option_epsilon=option_epsilon,
             )
+
         assert torch.autograd.gradcheck(g, (x, theta, lam))
     gen = torch.Generator().manual_seed(3)
     n, o, f = 50, 4, 2
@@ -298,11 +316,16 @@ def test_option_bound_dual_gradients_and_hessians():
     log_w = log_resp - math.log(n)
     r, feats = torch.randn(n, generator=gen, dtype=F64), torch.randn(n, f, generator=gen, dtype=F64)
     ridge = torch.full((f,), 0.1, dtype=F64)
-    shared = _Problem(r, feats, log_w, log_resp, torch.logsumexp(log_w, 0), ridge, 0.5, 1.0,
-                      0.05, 1)  # fmt: skip
+    shared = _Problem(
+        r, feats, log_w, log_resp, torch.logsumexp(log_w, 0), ridge, 0.5, 1.0, 0.05, 1
+    )
     per = per_option_problem(r, feats, log_w, log_resp, ridge, 0.5, 1.0)
-    for problem in (replace(shared, with_xi=True, with_zeta=True), replace(shared, with_xi=True),
-                    replace(per, with_xi=True), per):  # fmt: skip
+    for problem in (
+        replace(shared, with_xi=True, with_zeta=True),
+        replace(shared, with_xi=True),
+        replace(per, with_xi=True),
+        per,
+    ):
         size = problem.pack(*_zeros(problem)).shape[0]
         point = 0.5 + torch.rand(size, generator=gen, dtype=F64)
         assert_close(problem.hessian(point), hessian(problem.dual)(point), atol=1e-10, rtol=1e-8)
@@ -331,8 +354,9 @@ def test_fixed_option_marginal_keeps_given_targets():
     targets = torch.softmax(torch.randn(300, 4, generator=g, dtype=F64), 1) / 300
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConvergenceWarning)
-        res = solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=0.0,
-                           option_targets=targets)  # fmt: skip
+        res = solve_hireps(
+            returns, phi, resp, 0.5, None, option_epsilon=0.0, option_targets=targets
+        )
     p = res.weights.to(F64)
     t = targets
     assert_close(p.sum(0), t.sum(0), atol=1e-9, rtol=0)
@@ -342,5 +366,6 @@ def test_fixed_option_marginal_keeps_given_targets():
     kl_o = (p_cond * (torch.log(p_cond) - torch.log(q_cond))).sum(0)
     assert_close(kl_o, torch.full_like(kl_o, 0.5), rtol=1e-3, atol=0)
     with pytest.raises(ValueError, match="option_targets"):
-        solve_hireps(returns, phi, resp, 0.5, None, option_epsilon=0.0,
-                     option_targets=targets[:, :2])  # fmt: skip
+        solve_hireps(
+            returns, phi, resp, 0.5, None, option_epsilon=0.0, option_targets=targets[:, :2]
+        )

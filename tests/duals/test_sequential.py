@@ -37,8 +37,9 @@ def _episodes(k_steps: int, n: int, n_options: int, seed: int):
     centres = torch.linspace(-1.5, 2.5, 4, dtype=F64)
 
     def phi(x):
-        return torch.cat([torch.ones(*x.shape, 1, dtype=F64),
-                          torch.exp(-((x[..., None] - centres) ** 2))], -1)  # fmt: skip
+        return torch.cat(
+            [torch.ones(*x.shape, 1, dtype=F64), torch.exp(-((x[..., None] - centres) ** 2))], -1
+        )
 
     features = phi(s[:k_steps])
     resp = torch.softmax(1.5 * torch.randn(k_steps, n, n_options, generator=g, dtype=F64), -1)
@@ -122,8 +123,14 @@ def _scipy_sequential(rewards, features, final, resp, epsilon, kappa):
 
     x0 = np.concatenate([np.ones(k_steps), np.zeros(k_steps), np.zeros(k_steps * f)])
     bounds = [(1e-8, None)] * k_steps + [(0.0, None)] * k_steps + [(None, None)] * (k_steps * f)
-    res = minimize(g, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options={"ftol": 1e-15, "gtol": 1e-11, "maxiter": 50000, "maxfun": 50000})
+    res = minimize(
+        g,
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=bounds,
+        options={"ftol": 1e-15, "gtol": 1e-11, "maxiter": 50000, "maxfun": 50000},
+    )
     _, xi, _, _, z = parts(res.x)
     lse = logsumexp(z.reshape(k_steps, -1), axis=1)
     return np.exp(z - lse[:, None, None]), xi * scale, res.fun * scale
@@ -162,8 +169,9 @@ def test_dual_value_matches_reference_dual_and_gradient_vanishes():
 def test_next_features_default_is_features_of_the_next_step():
     rewards, features, final, resp, _ = _episodes(3, 200, 2, seed=4)
     a = solve_sequential_hireps(rewards, features, final, resp, 0.5, 0.5)
-    b = solve_sequential_hireps(rewards, features, final, resp, 0.5, 0.5,
-                                next_features=features[1:])  # fmt: skip
+    b = solve_sequential_hireps(
+        rewards, features, final, resp, 0.5, 0.5, next_features=features[1:]
+    )
     torch.testing.assert_close(a.weights, b.weights)
 
 
@@ -176,8 +184,9 @@ def test_gradcheck_of_the_joint_dual():
     theta = torch.randn(2, features.shape[2], generator=g, dtype=F64).requires_grad_(True)
 
     def fn(eta, xi, theta):
-        return sequential_hireps_dual(eta, xi, theta, rewards, features, final, resp, 0.5, 0.6,
-                                      next_features=nxt)  # fmt: skip
+        return sequential_hireps_dual(
+            eta, xi, theta, rewards, features, final, resp, 0.5, 0.6, next_features=nxt
+        )
 
     assert torch.autograd.gradcheck(fn, (eta, xi, theta))
 
@@ -188,8 +197,9 @@ def test_closed_form_hessian_matches_autograd(free):
     log_q = torch.full((3, 50), -math.log(50), dtype=F64)
     log_resp = torch.log(resp)
     kappa = torch.full((3,), 0.5, dtype=F64)
-    problem, _ = _standardise(rewards, features, features[1:], final, log_q, log_resp, 0.5,
-                              kappa, ridge=0.01)  # fmt: skip
+    problem, _ = _standardise(
+        rewards, features, features[1:], final, log_q, log_resp, 0.5, kappa, ridge=0.01
+    )
     problem = dataclasses.replace(problem, free=torch.tensor(free, dtype=torch.long))
     eta, theta = _least_squares_start(problem)
     xi = torch.full((3,), 0.3, dtype=F64)

@@ -15,8 +15,9 @@ def test_known_optimum(name):
     s = task.sample_contexts(50, generator=torch.Generator().manual_seed(0))
     best = task.optimal_params(s)
     assert_close(task.evaluate(s, best), task.optimum(s))
-    worse = best + 0.1 * torch.randn(best.shape, generator=torch.Generator().manual_seed(1),
-                                     dtype=best.dtype)  # fmt: skip
+    worse = best + 0.1 * torch.randn(
+        best.shape, generator=torch.Generator().manual_seed(1), dtype=best.dtype
+    )
     assert (task.evaluate(s, worse) < task.optimum(s)).all()
 
 

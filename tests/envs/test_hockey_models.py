@@ -55,8 +55,10 @@ def _contact_shots(task, n, seed):
 
 
 def _rows(info, rows):
-    return {k: v[rows] if v.ndim and v.shape[0] == info["return"].shape[0] else v
-            for k, v in info.items()}  # fmt: skip
+    return {
+        k: v[rows] if v.ndim and v.shape[0] == info["return"].shape[0] else v
+        for k, v in info.items()
+    }
 
 
 def _fit(task, s, w, info):
@@ -112,8 +114,9 @@ def test_stick_features_are_the_mallets_planned_state(task):
 
     model = HockeyForwardModels(task)
     g = torch.Generator().manual_seed(5)
-    w = task.initial_params() + task.exploration_std() * torch.randn(6, 15, generator=g,
-                                                                     dtype=torch.float64)
+    w = task.initial_params() + task.exploration_std() * torch.randn(
+        6, 15, generator=g, dtype=torch.float64
+    )
     features = model.stick_features(w)
     m = task.model
     data = mujoco.MjData(m)
@@ -268,13 +271,19 @@ def _gpreps(task, seed):
     import torchreps
     from torchreps.features import CenteredQuadratic
 
-    low, high = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low,
-                                                                task.context_high))  # fmt: skip
+    low, high = (
+        torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high)
+    )
     return torchreps.GPREPS(
-        3, 15, HockeyForwardModels(task), init_mean=task.initial_params(),
-        init_cov=task.exploration_cov(), density="uniform", seed=seed,
+        3,
+        15,
+        HockeyForwardModels(task),
+        init_mean=task.initial_params(),
+        init_cov=task.exploration_cov(),
+        density="uniform",
+        seed=seed,
         policy_features=CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low)),
-    )  # fmt: skip
+    )
 
 
 def _test_score(task, learner):

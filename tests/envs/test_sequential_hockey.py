@@ -26,21 +26,54 @@ from torchreps.learners.cmaes import CMAES
 START = (0.8, 0.6)
 THREE_SHOTS = [
     [
-        1.631701, 0.932486, 0.009716, 1.108722, -0.049942,
-        1.06847, 0.101055, -1.411206, -0.06166, -1.475516,
-        0.17153, -1.202087, 0.447143, 0.020277,
+        1.631701,
+        0.932486,
+        0.009716,
+        1.108722,
+        -0.049942,
+        1.06847,
+        0.101055,
+        -1.411206,
+        -0.06166,
+        -1.475516,
+        0.17153,
+        -1.202087,
+        0.447143,
+        0.020277,
     ],
     [
-        1.630753, 0.989674, 0.026253, 1.072011, -0.002401,
-        1.099804, 0.088247, -1.307978, -0.21961, -1.745327,
-        0.113451, -1.084281, 0.535331, 0.159363,
+        1.630753,
+        0.989674,
+        0.026253,
+        1.072011,
+        -0.002401,
+        1.099804,
+        0.088247,
+        -1.307978,
+        -0.21961,
+        -1.745327,
+        0.113451,
+        -1.084281,
+        0.535331,
+        0.159363,
     ],
     [
-        1.61801, 0.988163, 0.020066, 1.089501, 0.028076,
-        1.093293, 0.083758, -1.334216, -0.313865, -1.668041,
-        0.077219, -1.147443, 0.566786, 0.154706,
+        1.61801,
+        0.988163,
+        0.020066,
+        1.089501,
+        0.028076,
+        1.093293,
+        0.083758,
+        -1.334216,
+        -0.313865,
+        -1.668041,
+        0.077219,
+        -1.147443,
+        0.566786,
+        0.154706,
     ],
-]  # fmt: skip
+]
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +84,18 @@ def task() -> SequentialHockey:
 @pytest.mark.parametrize(
     ("distance", "zone"),
     [
-        (1.0, 0.0), (1.39, 0.0), (1.41, 1.0), (1.79, 1.0), (1.81, 2.0), (2.19, 2.0),
-        (2.21, 3.0), (2.59, 3.0), (2.61, 0.0), (3.5, 0.0),
+        (1.0, 0.0),
+        (1.39, 0.0),
+        (1.41, 1.0),
+        (1.79, 1.0),
+        (1.81, 2.0),
+        (2.19, 2.0),
+        (2.21, 3.0),
+        (2.59, 3.0),
+        (2.61, 0.0),
+        (3.5, 0.0),
     ],
-)  # fmt: skip
+)
 @pytest.mark.parametrize("angle", [0.0, 0.6, -1.2])
 def test_zone_boundaries(distance, zone, angle):
     xy = distance * torch.tensor([[math.cos(angle), math.sin(angle)]], dtype=torch.float64)
@@ -119,8 +160,14 @@ def _farthest_one_shot(task, start, generations, popsize=16):
     s = torch.tensor([start], dtype=torch.float64)
     best, best_params, shots = -1.0, None, 0
     for run, x0 in enumerate((task.initial_params(), task.aimed_params(start, 2.2))):
-        es = CMAES(task.param_dim, init_mean=x0, init_std=task.exploration_std(),
-                   popsize=popsize, bounds=(lo, hi), seed=run)  # fmt: skip
+        es = CMAES(
+            task.param_dim,
+            init_mean=x0,
+            init_std=task.exploration_std(),
+            popsize=popsize,
+            bounds=(lo, hi),
+            seed=run,
+        )
         for _ in range(generations):
             params = es.ask(popsize)
             task.reset_to(s.expand(popsize, 2).clone())
@@ -152,8 +199,9 @@ def test_cma_es_finds_no_single_shot_into_zone_3(task):
     r0 = math.hypot(*start)
     assert best > r0 + 0.5  # the search found strong shots (zone 1 or 2) ...
     assert best < ZONES[2][0] - MARGIN  # ... but none within MARGIN of zone 3
-    dist, valid = _one_shot_distances(task, torch.tensor([start], dtype=torch.float64),
-                                      params[None])  # fmt: skip
+    dist, valid = _one_shot_distances(
+        task, torch.tensor([start], dtype=torch.float64), params[None]
+    )
     assert bool(valid[0])
     assert float(dist[0]) == pytest.approx(best, abs=2e-3)  # same as with the full window
 
@@ -163,8 +211,13 @@ def test_cma_es_finds_no_single_shot_into_zone_3(task):
 def test_cma_es_finds_no_single_shot_into_zone_3_from_any_start(task, corner):
     """The start box's corners and centre, 1,280 CMA-ES shots each, default 2.5 s window."""
     (x0, y0), (x1, y1) = task.context_low, task.context_high
-    start = {"far": (x1, y1), "near-x": (x0, y1), "near-y": (x1, y0), "near": (x0, y0),
-             "centre": (0.5 * (x0 + x1), 0.5 * (y0 + y1))}[corner]  # fmt: skip
+    start = {
+        "far": (x1, y1),
+        "near-x": (x0, y1),
+        "near-y": (x1, y0),
+        "near": (x0, y0),
+        "centre": (0.5 * (x0 + x1), 0.5 * (y0 + y1)),
+    }[corner]
     best, _, shots = _farthest_one_shot(task, start, generations=40)
     assert shots >= 600
     assert best > math.hypot(*start) + 0.4
@@ -187,8 +240,14 @@ def test_cma_es_finds_three_shots_into_zone_3(task):
     for k in range(task.horizon):
         goal = r0 + (k + 1) * (2.4 - r0) / task.horizon
         x0 = shots[-1] if shots else task.initial_params()
-        es = CMAES(task.param_dim, init_mean=x0, init_std=task.exploration_std(),
-                   popsize=popsize, bounds=(lo, hi), seed=k)  # fmt: skip
+        es = CMAES(
+            task.param_dim,
+            init_mean=x0,
+            init_std=task.exploration_std(),
+            popsize=popsize,
+            bounds=(lo, hi),
+            seed=k,
+        )
         best = (-math.inf, None, None)
         for _ in range(10):
             params = es.ask(popsize)
@@ -201,8 +260,9 @@ def test_cma_es_finds_three_shots_into_zone_3(task):
                 best = (float(score[i]), params[i].clone(), nxt[i : i + 1].clone())
         shots.append(best[1])
         pos = best[2]
-    out = task.run_episodes(torch.tensor([task.context_low], dtype=torch.float64),
-                            torch.stack(shots)[None])  # fmt: skip
+    out = task.run_episodes(
+        torch.tensor([task.context_low], dtype=torch.float64), torch.stack(shots)[None]
+    )
     assert out["valid"].all()
     assert float(out["final_rewards"][0]) == 3.0
     assert (out["targets"][:, 0].norm(dim=-1).diff() > 0).all()  # every shot moved it out

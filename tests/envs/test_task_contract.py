@@ -191,9 +191,14 @@ def test_render_image_strip(tmp_path):
     task = make("tetherball")
     try:
         frames = render(
-            task, torch.zeros(1, 0), task.initial_params()[None], tmp_path / "strip.png",
-            n_frames=3, width=64, height=48,
-        )  # fmt: skip
+            task,
+            torch.zeros(1, 0),
+            task.initial_params()[None],
+            tmp_path / "strip.png",
+            n_frames=3,
+            width=64,
+            height=48,
+        )
     except Exception as err:  # no OpenGL context on this machine (set MUJOCO_GL=egl)
         pytest.skip(f"offscreen rendering unavailable: {err}")
     assert frames.shape == (1, 3, 48, 64, 3)

@@ -43,14 +43,25 @@ def test_is_pycma_in_scaled_coordinates():
         return draws.pop(0)
 
     es = cma.CMAEvolutionStrategy(
-        np.zeros(3), 1.0, {"popsize": 7, "randn": randn, "seed": math.nan, "verbose": -9,
-                           "verb_log": 0, "verb_disp": 0},
-    )  # fmt: skip
+        np.zeros(3),
+        1.0,
+        {
+            "popsize": 7,
+            "randn": randn,
+            "seed": math.nan,
+            "verbose": -9,
+            "verb_log": 0,
+            "verb_disp": 0,
+        },
+    )
     for it in range(6):
         g = torch.Generator().manual_seed(it)
         params = learner.ask(7, generator=g)
-        draws.append(torch.randn(7, 3, generator=torch.Generator().manual_seed(it),
-                                 dtype=torch.float64).numpy())  # fmt: skip
+        draws.append(
+            torch.randn(
+                7, 3, generator=torch.Generator().manual_seed(it), dtype=torch.float64
+            ).numpy()
+        )
         z = np.asarray(es.ask())
         torch.testing.assert_close(params, mean + std * torch.from_numpy(z), rtol=0, atol=1e-12)
         returns = _bowl(params)
@@ -102,8 +113,9 @@ def test_resume_continues_exactly(tmp_path):
 
 def test_samples_stay_within_bounds():
     low, high = torch.tensor([-0.1, -0.2, 0.0]), torch.tensor([0.1, 0.2, 0.05])
-    es = torchreps.CMAES(3, init_mean=torch.tensor([0.0, 0.0, 0.01]), init_std=1.0,
-                         popsize=50, bounds=(low, high))  # fmt: skip
+    es = torchreps.CMAES(
+        3, init_mean=torch.tensor([0.0, 0.0, 0.01]), init_std=1.0, popsize=50, bounds=(low, high)
+    )
     for it in range(3):
         x = es.ask(50, generator=torch.Generator().manual_seed(it))
         assert ((x >= low) & (x <= high)).all()

@@ -20,16 +20,26 @@ from torchreps.envs import make
 pytestmark = pytest.mark.filterwarnings("ignore:GP hyperparameter fit stopped")
 
 CONTEXTUAL = ["creps", "reps", "hireps", "crkr", "cmaes", "gpdirect"]
-SMALL = {"hireps": {"num_options": 3}, "gpdirect": {"initial_samples": 12,
-         "artificial_samples": 50, "gp_options": {"max_iter": 20}}}  # fmt: skip
+SMALL = {
+    "hireps": {"num_options": 3},
+    "gpdirect": {"initial_samples": 12, "artificial_samples": 50, "gp_options": {"max_iter": 20}},
+}
 
 
 def _equal(a, b) -> bool:
     if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.shape == b.shape and bool(
-            torch.equal(a, b) or (a.is_floating_point() and torch.isnan(a).any()
-                                  and torch.equal(a.nan_to_num(), b.nan_to_num()))
-        )  # fmt: skip
+        return (
+            isinstance(b, torch.Tensor)
+            and a.shape == b.shape
+            and bool(
+                torch.equal(a, b)
+                or (
+                    a.is_floating_point()
+                    and torch.isnan(a).any()
+                    and torch.equal(a.nan_to_num(), b.nan_to_num())
+                )
+            )
+        )
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)):
@@ -123,8 +133,10 @@ def test_state_dict_resumes_exactly(name):
     torch.testing.assert_close(b1[1], b2[1], rtol=0, atol=0)
     i1, i2 = learner.tell(*b1), twin.tell(*b2)
     assert i1.keys() == i2.keys()
-    torch.testing.assert_close(learner.ask(b1[0], torch.Generator().manual_seed(4)),
-                               twin.ask(b2[0], torch.Generator().manual_seed(4)))  # fmt: skip
+    torch.testing.assert_close(
+        learner.ask(b1[0], torch.Generator().manual_seed(4)),
+        twin.ask(b2[0], torch.Generator().manual_seed(4)),
+    )
 
 
 def test_sequential_learner_shares_the_contract():

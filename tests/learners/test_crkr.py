@@ -37,8 +37,9 @@ def test_mean_and_variance_match_the_closed_form(bandwidth):
     h = bandwidth or float(off[(off.size - 1) // 2])  # the lower median, as torch.median
     assert pol.bandwidth == pytest.approx(h, rel=1e-12)
     query = torch.rand(25, 2, generator=g, dtype=torch.float64) * 2 - 0.5
-    mean, var = _reference(s.numpy(), omega.numpy(), costs.numpy(), query.numpy(), 0.3, h,
-                           prior.numpy())  # fmt: skip
+    mean, var = _reference(
+        s.numpy(), omega.numpy(), costs.numpy(), query.numpy(), 0.3, h, prior.numpy()
+    )
     assert_close(pol.mean(query), torch.from_numpy(mean), rtol=0, atol=1e-10)
     assert_close(pol.variance(query), torch.from_numpy(var), rtol=0, atol=1e-10)
     assert (pol.variance(query) >= 0.3).all()
@@ -63,8 +64,10 @@ def test_costly_samples_pull_less_and_leave_more_variance():
     assert_close(equal.mean(s[:1]), torch.zeros(1, 2, dtype=torch.float64), atol=1e-12, rtol=0)
     assert (skewed.mean(s[:1]) > 0.6).all()  # = 49.5 / 75.5 by hand
     assert_close(skewed.mean(s[:1])[0, 0], torch.tensor(49.5 / 75.5, dtype=torch.float64))
-    one = [CrKRPolicy(1, 2, bandwidth=1.0).fit(s[:1], omega[:1], torch.tensor([c]))
-           for c in (1.0, 10.0, 100.0)]  # fmt: skip
+    one = [
+        CrKRPolicy(1, 2, bandwidth=1.0).fit(s[:1], omega[:1], torch.tensor([c]))
+        for c in (1.0, 10.0, 100.0)
+    ]
     variances = [float(p.variance(s[:1])) for p in one]
     assert variances[0] < variances[1] < variances[2] < 1.5
 

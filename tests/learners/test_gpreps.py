@@ -86,8 +86,7 @@ def test_resume_continues_exactly(tmp_path):
     task = make("linear-quadratic", context_dim=1, param_dim=2, seed=1)
 
     def learner():
-        return torchreps.GPREPS(1, 2, GPDirect(), initial_samples=8,
-                                artificial_samples=100)  # fmt: skip
+        return torchreps.GPREPS(1, 2, GPDirect(), initial_samples=8, artificial_samples=100)
 
     whole = learner()
     train(whole, task, 5, 1, seed=3)
@@ -104,9 +103,11 @@ def test_a_full_initial_covariance_is_the_policys():
     g = torch.Generator().manual_seed(0)
     root = torch.randn(3, 3, generator=g, dtype=torch.float64)
     cov = root @ root.mT + 0.1 * torch.eye(3, dtype=torch.float64)
-    for learner in (torchreps.GPREPS(1, 3, GPDirect(), init_cov=cov),
-                    torchreps.ContextualREPS(1, 3, init_cov=cov),
-                    torchreps.REPS(3, init_cov=cov)):  # fmt: skip
+    for learner in (
+        torchreps.GPREPS(1, 3, GPDirect(), init_cov=cov),
+        torchreps.ContextualREPS(1, 3, init_cov=cov),
+        torchreps.REPS(3, init_cov=cov),
+    ):
         assert_close(learner.policy.cov, cov)
     with pytest.raises(ValueError, match="init_cov"):
         torchreps.GPREPS(1, 3, GPDirect(), init_cov=torch.eye(2, dtype=torch.float64))

@@ -19,8 +19,17 @@ SETTINGS = {"epsilon": 0.2, "history": 2}
 
 
 def _hireps(seed: int, entropy_fraction: float | None = 0.8) -> HiREPS:
-    return HiREPS(1, 2, num_options=15, entropy_fraction=entropy_fraction, init_spread=2.0,
-                  init_std=1.0, em_iterations=2, seed=seed, **SETTINGS)  # fmt: skip
+    return HiREPS(
+        1,
+        2,
+        num_options=15,
+        entropy_fraction=entropy_fraction,
+        init_spread=2.0,
+        init_std=1.0,
+        em_iterations=2,
+        seed=seed,
+        **SETTINGS,
+    )
 
 
 def _run(learner, seed: int):
@@ -72,8 +81,17 @@ def test_tell_reports_options_entropy_and_xi():
     omega = learner.ask(s, g)
     assert omega.shape == (100, 2)
     info = learner.tell(s, omega, TASK.evaluate(s, omega))
-    for key in ("kl", "eta", "xi", "kappa", "responsibility_entropy", "active_options",
-                "entropy", "mean_return", "converged"):  # fmt: skip
+    for key in (
+        "kl",
+        "eta",
+        "xi",
+        "kappa",
+        "responsibility_entropy",
+        "active_options",
+        "entropy",
+        "mean_return",
+        "converged",
+    ):
         assert key in info
     assert info["kl"] == pytest.approx(0.2, rel=1e-3)
     assert info["responsibility_entropy"] <= info["kappa"] * (1 + 1e-3)
@@ -216,10 +234,17 @@ def test_fixed_option_marginal_keeps_a_context_free_prior_exactly():
     """With option_epsilon = 0 and no context the M-step keeps π(o) as it was (the marginal is
     held at the gating's own prior, not at the noisy average responsibility), so options on
     lower-scoring solutions are not pruned while they converge; the options still move."""
-    learner = HiREPS(0, 2, num_options=6, features="constant", init_spread=2.0, init_std=0.5,
-                     option_epsilon=0.0, seed=4)  # fmt: skip
-    paper = HiREPS(0, 2, num_options=6, features="constant", init_spread=2.0, init_std=0.5,
-                   seed=4)  # fmt: skip
+    learner = HiREPS(
+        0,
+        2,
+        num_options=6,
+        features="constant",
+        init_spread=2.0,
+        init_std=0.5,
+        option_epsilon=0.0,
+        seed=4,
+    )
+    paper = HiREPS(0, 2, num_options=6, features="constant", init_spread=2.0, init_std=0.5, seed=4)
     g = torch.Generator().manual_seed(5)
     for _ in range(5):
         before = learner.policy.gating.prior.clone()
@@ -247,8 +272,17 @@ def test_fixed_option_marginal_on_unequal_widths_contextual():
     kept, paper = [], []
     for seed in (0, 1, 2):
         for option_epsilon, out in ((0.0, kept), (None, paper)):
-            learner = HiREPS(1, 4, num_options=15, init_spread=2.0, init_std=1.0, epsilon=0.5,
-                             history=2, option_epsilon=option_epsilon, seed=seed)  # fmt: skip
+            learner = HiREPS(
+                1,
+                4,
+                num_options=15,
+                init_spread=2.0,
+                init_std=1.0,
+                epsilon=0.5,
+                history=2,
+                option_epsilon=option_epsilon,
+                seed=seed,
+            )
             with warnings.catch_warnings():
                 warnings.simplefilter("error")
                 learner.optimize(UNEQUAL, 10, 200, generator=torch.Generator().manual_seed(seed))
@@ -258,8 +292,9 @@ def test_fixed_option_marginal_on_unequal_widths_contextual():
 
 def test_one_option_with_fixed_marginal_is_contextual_reps():
     task = LinearQuadratic(context_dim=1, param_dim=2)
-    hireps = HiREPS(1, 2, num_options=1, option_epsilon=0.0, em_iterations=1,
-                    init_spread=0.0, init_std=1.0)  # fmt: skip
+    hireps = HiREPS(
+        1, 2, num_options=1, option_epsilon=0.0, em_iterations=1, init_spread=0.0, init_std=1.0
+    )
     creps = ContextualREPS(1, 2, init_std=1.0)
     for it in range(3):
         g = torch.Generator().manual_seed(it)

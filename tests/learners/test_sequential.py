@@ -17,8 +17,17 @@ ITERATIONS, EPISODES, HISTORY, EPSILON = 30, 50, 2, 0.5
 
 
 def _sequential(seed: int) -> SequentialHiREPS:
-    return SequentialHiREPS(1, 1, TASK.horizon, num_options=3, epsilon=EPSILON, history=HISTORY,
-                            init_spread=0.5, rbf_centers=10, seed=seed)  # fmt: skip
+    return SequentialHiREPS(
+        1,
+        1,
+        TASK.horizon,
+        num_options=3,
+        epsilon=EPSILON,
+        history=HISTORY,
+        init_spread=0.5,
+        rbf_centers=10,
+        seed=seed,
+    )
 
 
 def _greedy_return(learner: SequentialHiREPS) -> float:
@@ -57,8 +66,9 @@ def test_run_episodes_shapes_and_tell_info():
     assert torch.equal(ep["next_contexts"][:-1], ep["contexts"][1:])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        info = learner.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
-                            ep["final_rewards"])  # fmt: skip
+        info = learner.tell(
+            ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"], ep["final_rewards"]
+        )
     assert info["kl"] <= EPSILON * (1 + 1e-3)
     for key in ("eta", "xi", "responsibility_entropy", "active_options", "mean_return"):
         assert key in info
@@ -82,8 +92,13 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="step"):
         learner.ask(torch.zeros(2, 1, dtype=F64), 3)
     with pytest.raises(ValueError, match="final_rewards"):
-        learner.tell(torch.zeros(3, 4, 1), torch.zeros(3, 4, 1), torch.zeros(3, 4),
-                     torch.zeros(3, 4, 1), torch.zeros(5))  # fmt: skip
+        learner.tell(
+            torch.zeros(3, 4, 1),
+            torch.zeros(3, 4, 1),
+            torch.zeros(3, 4),
+            torch.zeros(3, 4, 1),
+            torch.zeros(5),
+        )
 
 
 def _sequential_return(seed: int) -> float:

@@ -26,10 +26,13 @@ def test_log_probs_match_scipy():
     gating = _gating()
     s = torch.randn(50, 2, generator=torch.Generator().manual_seed(1), dtype=F64)
     prior = gating.prior.numpy()
-    dens = np.stack([
-        prior[o] * multivariate_normal(gating.means[o].numpy(), gating.covs[o].numpy()).pdf(s)
-        for o in range(3)
-    ], 1)  # fmt: skip
+    dens = np.stack(
+        [
+            prior[o] * multivariate_normal(gating.means[o].numpy(), gating.covs[o].numpy()).pdf(s)
+            for o in range(3)
+        ],
+        1,
+    )
     expected = torch.from_numpy(dens / dens.sum(1, keepdims=True))
     assert_close(gating.probs(s), expected, rtol=1e-10, atol=1e-12)
     assert_close(gating.probs(s).sum(-1), torch.ones(50, dtype=F64))
@@ -73,8 +76,10 @@ def test_option_without_weight_keeps_its_gaussian_and_gets_zero_prior():
 
 def test_context_free_gating_is_the_prior():
     gating = GaussianGating(0, 4, prior=torch.tensor([1.0, 2.0, 3.0, 4.0]))
-    assert_close(gating.probs(torch.zeros(5, 0, dtype=F64)), (torch.arange(1.0, 5.0) / 10).to(
-        F64).expand(5, 4))  # fmt: skip
+    assert_close(
+        gating.probs(torch.zeros(5, 0, dtype=F64)),
+        (torch.arange(1.0, 5.0) / 10).to(F64).expand(5, 4),
+    )
     gating.fit(torch.zeros(3, 0, dtype=F64), torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=F64))
     assert_close(gating.prior, torch.tensor([1.0, 0, 0, 0], dtype=F64))
 

@@ -19,12 +19,17 @@ def _policy(seed: int = 0, num_options: int = 3) -> HierarchicalPolicy:
     g = torch.Generator().manual_seed(seed)
     options = []
     for _ in range(num_options):
-        pol = LinearGaussianPolicy(1, 2, mean=3 * torch.randn(2, generator=g, dtype=F64),
-                                   init_std=0.5)  # fmt: skip
+        pol = LinearGaussianPolicy(
+            1, 2, mean=3 * torch.randn(2, generator=g, dtype=F64), init_std=0.5
+        )
         pol.A.copy_(torch.randn(2, 1, generator=g, dtype=F64))
         options.append(pol)
-    gating = GaussianGating(1, num_options, prior=torch.rand(num_options, generator=g) + 0.2,
-                            means=torch.randn(num_options, 1, generator=g, dtype=F64))  # fmt: skip
+    gating = GaussianGating(
+        1,
+        num_options,
+        prior=torch.rand(num_options, generator=g) + 0.2,
+        means=torch.randn(num_options, 1, generator=g, dtype=F64),
+    )
     return HierarchicalPolicy(1, 2, gating=gating, options=options)
 
 
@@ -115,8 +120,15 @@ def test_option_with_all_weight_on_one_sample_keeps_its_parameters():
 
 
 def test_random_initialisation_spreads_many_options():
-    pol = HierarchicalPolicy.random(1, 2, 20, mean=torch.tensor([1.0, -1.0]), spread=3.0,
-                                    init_std=0.5, generator=torch.Generator().manual_seed(8))
+    pol = HierarchicalPolicy.random(
+        1,
+        2,
+        20,
+        mean=torch.tensor([1.0, -1.0]),
+        spread=3.0,
+        init_std=0.5,
+        generator=torch.Generator().manual_seed(8),
+    )
     assert pol.num_options == 20
     means = pol.option_means(torch.zeros(1, 1, dtype=F64))[0]
     assert float(means.std(0).min()) > 1.5

@@ -199,8 +199,9 @@ def test_context_features_fit_a_quadratic_mean():
     psi = CenteredQuadratic(torch.tensor([2.0, 0.75, 0.5]), torch.tensor([0.5, 0.25, 0.5]))
     s = torch.rand(200, 3, generator=g, dtype=torch.float64) + torch.tensor([1.5, 0.5, 0.0])
     z = (s - psi.center) / psi.scale
-    assert_close(psi(s)[:, 3:], torch.stack([z[:, i] * z[:, j] for i in range(3)
-                                             for j in range(i, 3)], -1))  # fmt: skip
+    assert_close(
+        psi(s)[:, 3:], torch.stack([z[:, i] * z[:, j] for i in range(3) for j in range(i, 3)], -1)
+    )
     a = torch.randn(2, generator=g, dtype=torch.float64)
     A = torch.randn(2, 9, generator=g, dtype=torch.float64)
     omega = a + psi(s) @ A.mT

@@ -13,6 +13,7 @@ __all__ = [
     "log_sample_weights",
 ]
 
+
 def check_returns(returns: torch.Tensor, name: str = "returns") -> torch.Tensor:
     """Returns as a detached float64 vector (lists and tensors that require grad are accepted;
     the dual's solution is not differentiated through); rejects wrong rank, N = 0 and NaN/inf."""

@@ -235,9 +235,15 @@ def _newton(problem: _Problem, x0: torch.Tensor, max_iter: int):
         )
 
     return minimize_newton(
-        problem.dual, problem.derivatives, x0, problem.positive(), is_done, max_iter=max_iter,
-        boundary_fraction=0.5, flat_tol=1e-13,
-    )  # fmt: skip
+        problem.dual,
+        problem.derivatives,
+        x0,
+        problem.positive(),
+        is_done,
+        max_iter=max_iter,
+        boundary_fraction=0.5,
+        flat_tol=1e-13,
+    )
 
 
 def _zeta_start(problem: _Problem, eta, xi, theta, lam, max_iter: int):
@@ -286,11 +292,15 @@ def solve_option_marginal(problem: _Problem, max_iter: int = 100):
         option_kl = float((p_o * (torch.log(p_o.clamp_min(1e-300)) - problem.log_q_o)).sum())
         violated = math.isfinite(problem.kappa) and entropy > problem.kappa * (1 + 1e-7) + 1e-12
         add_xi = not problem.with_xi and violated
-        add_zeta = (not problem.with_zeta and problem.option_epsilon > 0.0
-                    and option_kl > problem.option_epsilon * (1 + 1e-7))  # fmt: skip
+        add_zeta = (
+            not problem.with_zeta
+            and problem.option_epsilon > 0.0
+            and option_kl > problem.option_epsilon * (1 + 1e-7)
+        )
         drop_xi = problem.with_xi and float(xi) < _MULT_FLOOR and entropy < problem.kappa
-        drop_zeta = (problem.with_zeta and float(zeta) < _MULT_FLOOR
-                     and option_kl < problem.option_epsilon)  # fmt: skip
+        drop_zeta = (
+            problem.with_zeta and float(zeta) < _MULT_FLOOR and option_kl < problem.option_epsilon
+        )
         if not (add_xi or add_zeta or drop_xi or drop_zeta):
             break
         new = replace(
@@ -448,9 +458,15 @@ def _per_option_newton(problem: _PerOptionProblem, x0: torch.Tensor, max_iter: i
         )
 
     return minimize_newton(
-        problem.dual, problem.derivatives, x0, problem.positive(), is_done, max_iter=max_iter,
-        boundary_fraction=0.5, flat_tol=1e-13,
-    )  # fmt: skip
+        problem.dual,
+        problem.derivatives,
+        x0,
+        problem.positive(),
+        is_done,
+        max_iter=max_iter,
+        boundary_fraction=0.5,
+        flat_tol=1e-13,
+    )
 
 
 def solve_per_option(problem: _PerOptionProblem, max_iter: int = 100):

@@ -89,9 +89,11 @@ class _Problem:
         lse = torch.logsumexp(z.reshape(self.steps, -1), 1)
         xi_kappa = (xi[self.free] * self.kappa[self.free]).sum()  # free steps have finite κ
         return (
-            (eta * self.epsilon).sum() + xi_kappa + (eta * lse).sum()
+            (eta * self.epsilon).sum()
+            + xi_kappa
+            + (eta * lse).sum()
             + (self.ridge * theta**2).sum()
-        )  # fmt: skip
+        )
 
     def weights(self, x: torch.Tensor) -> torch.Tensor:
         """log p_k(s, ω, o), normalised per step (Eq. 15), `K x N x O`."""
@@ -127,16 +129,20 @@ class _Problem:
             mean = torch.cat([(-U[k].sum() / e)[None], L[k].sum()[None], P[k] @ psi])
             top = torch.stack([UU[k] / e**2, -UL[k] / e, UL[k].new_zeros(()), LL[k]])
             cross_u, cross_l = -(U[k] @ psi) / e, L[k] @ psi
-            second = torch.cat([
-                torch.cat([top[:2], cross_u])[None],
-                torch.cat([top[1:2], top[3:], cross_l])[None],
-                torch.cat([cross_u[:, None], cross_l[:, None], (psi.T * P[k]) @ psi], 1),
-            ])  # fmt: skip
+            second = torch.cat(
+                [
+                    torch.cat([top[:2], cross_u])[None],
+                    torch.cat([top[1:2], top[3:], cross_l])[None],
+                    torch.cat([cross_u[:, None], cross_l[:, None], (psi.T * P[k]) @ psi], 1),
+                ]
+            )
             local = (second - torch.outer(mean, mean)) / e
-            idx = torch.cat([
-                torch.tensor([k, k_steps + k]),
-                2 * k_steps + k * f + torch.arange(psi.shape[1]),
-            ]).to(x.device)  # fmt: skip
+            idx = torch.cat(
+                [
+                    torch.tensor([k, k_steps + k]),
+                    2 * k_steps + k * f + torch.arange(psi.shape[1]),
+                ]
+            ).to(x.device)
             hess[idx[:, None], idx[None, :]] += local
         hess = hess[:size, :size]
         scale = torch.cat([eta, eta.new_ones(size - k_steps)])  # ∂η/∂log η = η
@@ -145,10 +151,13 @@ class _Problem:
         curvature = eta * (self.epsilon + lse - U.sum(1) / eta)  # η ∂g/∂η = ∂g/∂log η
         hess[:k_steps, :k_steps] += torch.diag(curvature if exact else curvature.clamp_min(0.0))
         hess[2 * k_steps :, 2 * k_steps :] += torch.diag(2.0 * self.ridge.reshape(-1))
-        keep = torch.cat([
-            torch.arange(k_steps), k_steps + self.free.cpu(),
-            2 * k_steps + torch.arange(k_steps * f),
-        ]).to(x.device)  # fmt: skip
+        keep = torch.cat(
+            [
+                torch.arange(k_steps),
+                k_steps + self.free.cpu(),
+                2 * k_steps + torch.arange(k_steps * f),
+            ]
+        ).to(x.device)
         return hess[keep][:, keep]
 
 
@@ -161,10 +170,16 @@ class _Scaling:
 
 
 def _standardise(
-    rewards: torch.Tensor, features: torch.Tensor, next_features: torch.Tensor,
-    final_rewards: torch.Tensor, log_q: torch.Tensor, log_resp: torch.Tensor,
-    epsilon: float, kappa: torch.Tensor, ridge: float,
-) -> tuple[_Problem, _Scaling]:  # fmt: skip
+    rewards: torch.Tensor,
+    features: torch.Tensor,
+    next_features: torch.Tensor,
+    final_rewards: torch.Tensor,
+    log_q: torch.Tensor,
+    log_resp: torch.Tensor,
+    epsilon: float,
+    kappa: torch.Tensor,
+    ridge: float,
+) -> tuple[_Problem, _Scaling]:
     """Build the standardised problem (all inputs float64 and validated)."""
     k_steps = rewards.shape[0]
     q = torch.exp(log_q)  # `K x N`
@@ -190,17 +205,22 @@ def _standardise(
     sd = torch.sqrt(((features - ref[:, None]) ** 2 * q[..., None]).sum(1))
     sd = torch.where(keep & (sd > 0), sd, torch.ones_like(sd))
     phi = torch.where(keep[:, None], (features - ref[:, None]) / sd[:, None], 0.0)
-    phi_next = torch.where(
-        keep[1:, None], (next_features - ref[1:, None]) / sd[1:, None], 0.0
-    )
+    phi_next = torch.where(keep[1:, None], (next_features - ref[1:, None]) / sd[1:, None], 0.0)
     ridge_std = ridge * scale / sd**2
     mask = torch.isfinite(log_resp) & torch.isfinite(log_q)[..., None]
     log_w = torch.where(mask, log_q[..., None] + log_resp, -math.inf)
     log_resp_safe = torch.where(mask, log_resp, 0.0)
     problem = _Problem(
-        r, phi, phi_next, log_w, log_resp_safe, kappa, ridge_std, epsilon,
+        r,
+        phi,
+        phi_next,
+        log_w,
+        log_resp_safe,
+        kappa,
+        ridge_std,
+        epsilon,
         torch.zeros(0, dtype=torch.long),
-    )  # fmt: skip
+    )
     return problem, _Scaling(scale, shifts, sd, keep)
 
 

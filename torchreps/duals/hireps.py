@@ -85,9 +85,10 @@ def hireps_dual(
     """
     n = returns.shape[0]
     log_q = (
-        torch.full_like(returns, -math.log(n)) if sample_weights is None
+        torch.full_like(returns, -math.log(n))
+        if sample_weights is None
         else torch.log(sample_weights / sample_weights.sum())
-    )  # fmt: skip
+    )
     mask = responsibilities > 0
     log_resp = torch.log(torch.where(mask, responsibilities, torch.ones_like(responsibilities)))
     adv = returns - features @ theta
@@ -105,8 +106,10 @@ def hireps_dual(
             value = value + q_o @ option_lambda
         else:
             log_q_o = torch.log(q_o)
-            value = value + zeta * float(option_epsilon) + zeta * torch.logsumexp(
-                log_q_o + option_lambda / zeta, 0
+            value = (
+                value
+                + zeta * float(option_epsilon)
+                + zeta * torch.logsumexp(log_q_o + option_lambda / zeta, 0)
             )
     return value + ridge * theta @ theta
 
@@ -187,8 +190,12 @@ def solve_hireps(
     n = r64.shape[0]
     epsilon = check_epsilon(epsilon)
     phi64 = check_features(features, n).to(r64.device)
-    if not isinstance(responsibilities, torch.Tensor) or responsibilities.ndim != 2 \
-            or responsibilities.shape[0] != n or responsibilities.shape[1] < 1:
+    if (
+        not isinstance(responsibilities, torch.Tensor)
+        or responsibilities.ndim != 2
+        or responsibilities.shape[0] != n
+        or responsibilities.shape[1] < 1
+    ):
         shape = getattr(responsibilities, "shape", type(responsibilities))
         raise ValueError(f"responsibilities must have shape ({n}, O) with O >= 1, got {shape}")
     log_resp = log_responsibilities(responsibilities).to(r64.device)
@@ -203,8 +210,11 @@ def solve_hireps(
             raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
     if option_targets is not None:
         option_targets = torch.as_tensor(option_targets).to(torch.float64)
-        if not torch.isfinite(option_targets).all() or (option_targets < 0).any() \
-                or option_targets.sum() <= 0:
+        if (
+            not torch.isfinite(option_targets).all()
+            or (option_targets < 0).any()
+            or option_targets.sum() <= 0
+        ):
             raise ValueError("option_targets must be finite and non-negative with a positive sum")
         if option_targets.shape != responsibilities.shape:
             raise ValueError(
@@ -215,9 +225,16 @@ def solve_hireps(
 
     zeros = r64.new_zeros(n)
     problem, scaling = _standardise(
-        r64[None], phi64[None], phi64[None][:0], zeros, log_q[None], log_resp[None], epsilon, kap,
+        r64[None],
+        phi64[None],
+        phi64[None][:0],
+        zeros,
+        log_q[None],
+        log_resp[None],
+        epsilon,
+        kap,
         ridge,
-    )  # fmt: skip
+    )
     if option_epsilon == 0.0 and log_resp.shape[1] > 1:
         return _solve_per_option(
             problem, scaling, phi64, max_iter, out_dtype, log_q, option_targets
@@ -230,15 +247,32 @@ def solve_hireps(
     # entropy bound is then violated, and the joint (η, ξ, θ) Newton starts from that solution.
     eta, xi, theta, iterations, done = _solve(problem, max_iter)
     res = _result(
-        problem, scaling, eta, xi, theta, phi64[None], phi64[None][:0], log_q[None],
-        iterations, done, out_dtype, label="HiREPS",
-    )  # fmt: skip
+        problem,
+        scaling,
+        eta,
+        xi,
+        theta,
+        phi64[None],
+        phi64[None][:0],
+        log_q[None],
+        iterations,
+        done,
+        out_dtype,
+        label="HiREPS",
+    )
     return DualResult(
-        weights=res.weights[0], eta=float(res.eta[0]), theta=res.theta[0], kl=float(res.kl[0]),
-        feature_error=float(res.feature_error[0]), iterations=res.iterations,
-        converged=res.converged, dual_value=res.dual_value, xi=float(res.xi[0]),
-        entropy=float(res.entropy[0]), option_kl=_option_kl(res.weights[0], problem.log_w[0]),
-    )  # fmt: skip
+        weights=res.weights[0],
+        eta=float(res.eta[0]),
+        theta=res.theta[0],
+        kl=float(res.kl[0]),
+        feature_error=float(res.feature_error[0]),
+        iterations=res.iterations,
+        converged=res.converged,
+        dual_value=res.dual_value,
+        xi=float(res.xi[0]),
+        entropy=float(res.entropy[0]),
+        option_kl=_option_kl(res.weights[0], problem.log_w[0]),
+    )
 
 
 def _option_kl(weights: torch.Tensor, log_w: torch.Tensor) -> float:
@@ -270,9 +304,15 @@ def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype, log_q, optio
     t_o = target.sum(0)
     log_w = log_w_all[:, active]
     per = per_option_problem(
-        problem.r[0], problem.phi[0], log_w, problem.log_resp[0][:, active], problem.ridge[0],
-        problem.epsilon, float(problem.kappa[0]), target[:, active],
-    )  # fmt: skip
+        problem.r[0],
+        problem.phi[0],
+        log_w,
+        problem.log_resp[0][:, active],
+        problem.ridge[0],
+        problem.epsilon,
+        float(problem.kappa[0]),
+        target[:, active],
+    )
     per, x, iterations, done = solve_per_option(per, max_iter)
     eta, xi, lam = per.unpack(x)
     # options left as they are: q(·|o) with the target's mass t(o)
@@ -282,9 +322,7 @@ def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype, log_q, optio
     # per-option KL(p(·|o) ‖ q(·|o)) = Σ_i p_io log(p_io / q_i p̃_io) / q_o (marginals equal)
     terms = torch.where(p > 0, p * (torch.log(p) - torch.where(p > 0, log_w_all, 0.0)), 0.0)
     q_o = torch.exp(log_q_o)
-    kl_o = (terms.sum(0)[active] - t_o[active] * torch.log(t_o[active] / q_o[active])) / t_o[
-        active
-    ]
+    kl_o = (terms.sum(0)[active] - t_o[active] * torch.log(t_o[active] / q_o[active])) / t_o[active]
     kl = float(terms.sum())
     entropy = float(-(p * problem.log_resp[0]).sum())
     gap = (target.T @ phi64 - p.T @ phi64)[active]  # per option, `O' x F`
@@ -306,11 +344,18 @@ def _solve_per_option(problem, scaling, phi64, max_iter, out_dtype, log_q, optio
     s = scaling.scale
     theta = torch.where(keep, s * (per.q_o @ lam / per.q_o.sum()) / scaling.sd[0], 0.0)
     return DualResult(
-        weights=p.to(out_dtype), eta=float(per.q_o @ eta / per.q_o.sum()) * s, theta=theta, kl=kl,
-        feature_error=feature_error, iterations=iterations, converged=converged,
-        dual_value=s * float(per.dual(x)) + float(scaling.shifts[0]), xi=float(xi) * s,
-        entropy=entropy, option_kl=_option_kl(p, log_w_all),
-    )  # fmt: skip
+        weights=p.to(out_dtype),
+        eta=float(per.q_o @ eta / per.q_o.sum()) * s,
+        theta=theta,
+        kl=kl,
+        feature_error=feature_error,
+        iterations=iterations,
+        converged=converged,
+        dual_value=s * float(per.dual(x)) + float(scaling.shifts[0]),
+        xi=float(xi) * s,
+        entropy=entropy,
+        option_kl=_option_kl(p, log_w_all),
+    )
 
 
 def _solve_with_option_bound(problem, scaling, phi64, option_epsilon, max_iter, out_dtype):
@@ -319,9 +364,17 @@ def _solve_with_option_bound(problem, scaling, phi64, option_epsilon, max_iter, 
     log_w = problem.log_w[0]
     log_q_o = torch.logsumexp(log_w, 0)
     marginal = _MarginalProblem(
-        problem.r[0], problem.phi[0], log_w, problem.log_resp[0], log_q_o, problem.ridge[0],
-        problem.epsilon, float(problem.kappa[0]), option_epsilon, int(log_q_o.argmax()),
-    )  # fmt: skip
+        problem.r[0],
+        problem.phi[0],
+        log_w,
+        problem.log_resp[0],
+        log_q_o,
+        problem.ridge[0],
+        problem.epsilon,
+        float(problem.kappa[0]),
+        option_epsilon,
+        int(log_q_o.argmax()),
+    )
     marginal, x, iterations, done = solve_option_marginal(marginal, max_iter)
     eta, xi, _, theta, _ = marginal.unpack(x)
     log_p = marginal.weights(x)
@@ -349,10 +402,15 @@ def _solve_with_option_bound(problem, scaling, phi64, option_epsilon, max_iter, 
             stacklevel=3,
         )
     return DualResult(
-        weights=p.to(out_dtype), eta=float(eta) * s,
-        theta=torch.where(keep, s * theta / scaling.sd[0], 0.0), kl=kl,
-        feature_error=feature_error, iterations=iterations, converged=converged,
-        dual_value=s * float(marginal.dual(x)) + float(scaling.shifts[0]), xi=float(xi) * s,
-        entropy=entropy, option_kl=option_kl,
-    )  # fmt: skip
-
+        weights=p.to(out_dtype),
+        eta=float(eta) * s,
+        theta=torch.where(keep, s * theta / scaling.sd[0], 0.0),
+        kl=kl,
+        feature_error=feature_error,
+        iterations=iterations,
+        converged=converged,
+        dual_value=s * float(marginal.dual(x)) + float(scaling.shifts[0]),
+        xi=float(xi) * s,
+        entropy=entropy,
+        option_kl=option_kl,
+    )

@@ -280,9 +280,13 @@ class _Units:
 
 
 def _standardise(
-    returns: torch.Tensor, features: torch.Tensor, log_q: torch.Tensor, epsilon: float,
-    ridge: float, stats_index: slice | None,
-) -> tuple[_Problem, _Units]:  # fmt: skip
+    returns: torch.Tensor,
+    features: torch.Tensor,
+    log_q: torch.Tensor,
+    epsilon: float,
+    ridge: float,
+    stats_index: slice | None,
+) -> tuple[_Problem, _Units]:
     """Build the standardised problem and its units.
 
     A column is constant, and dropped, when its range is at most 1e-12 of its largest magnitude.
@@ -340,9 +344,11 @@ def _standardise(
     shift, inverse_sd = -phi_hat / sd_all, 1.0 / sd_all
     for begin, end, out in _runs(keep):  # (φ − φ̂)/sd in one pass, without gathering columns
         torch.addcmul(
-            shift[begin:end], features[:, begin:end], inverse_sd[begin:end],
+            shift[begin:end],
+            features[:, begin:end],
+            inverse_sd[begin:end],
             out=data[:, 1 + out : 1 + out + end - begin],
-        )  # fmt: skip
+        )
     sd = sd_all if len(kept) == len(keep) else sd_all[kept]
     offset = math.ldexp(r_max + float(r_mean), exponent)  # R = scale·r + offset
     scale = math.ldexp(scale, exponent)
@@ -426,14 +432,20 @@ def _newton(
         return within(grad, _GOOD_KL_TOL, _GOOD_FEATURE_TOL)
 
     return minimize_newton(
-        problem.dual, problem.lazy_derivatives, x0, [0], is_done, max_iter=max_iter,
+        problem.dual,
+        problem.lazy_derivatives,
+        x0,
+        [0],
+        is_done,
+        max_iter=max_iter,
         reuse_ratio=_REUSE_RATIO,
         # a step may at most halve η: near the greedy limit (ε close to the largest feasible KL)
         # bigger cuts land where p is nearly one-hot and the dual is flat, and Newton stalls
         boundary_fraction=0.5,
         flat_tol=1e-13,  # below this predicted decrease g's rounding hides it: take full steps
-        hessian0=hessian0, good_enough=good_enough,
-    )  # fmt: skip
+        hessian0=hessian0,
+        good_enough=good_enough,
+    )
 
 
 _SUBSAMPLE = 20_000  # warm-start size for large N
@@ -580,9 +592,13 @@ def _newton_solution(problem: _Problem, units: _Units, x: torch.Tensor, outcome)
     mean_features = 2.0 * problem.ridge * theta_std - outcome.grad[1:]
     dual_value = units.scale * float(outcome.value) + units.shift  # g = s·g' + c
     return _Solution(
-        torch.exp(log_p), eta_std * units.scale, units.theta(theta_std), mean_features,
-        dual_value, log_p,
-    )  # fmt: skip
+        torch.exp(log_p),
+        eta_std * units.scale,
+        units.theta(theta_std),
+        mean_features,
+        dual_value,
+        log_p,
+    )
 
 
 def _greedy_limit(problem: _Problem, units: _Units) -> _Solution | None:
@@ -671,6 +687,10 @@ def solve_reps(
     if r.ndim != 1:
         check_returns(r)  # raises the shape error
     return solve_creps(
-        r, features.to(r.device), epsilon, sample_weights, max_iter=max_iter,
+        r,
+        features.to(r.device),
+        epsilon,
+        sample_weights,
+        max_iter=max_iter,
         derivatives=derivatives,
-    )  # fmt: skip
+    )

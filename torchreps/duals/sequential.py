@@ -196,8 +196,11 @@ def solve_sequential_hireps(
         ValueError: on non-finite inputs, ε ≤ 0, κ < 0, ρ < 0 or inconsistent shapes (the
             message names the argument).
     """
-    out_dtype = rewards.dtype if isinstance(rewards, torch.Tensor) and rewards.is_floating_point() \
+    out_dtype = (
+        rewards.dtype
+        if isinstance(rewards, torch.Tensor) and rewards.is_floating_point()
         else torch.float64
+    )
     r64 = _as_f64(rewards, "rewards")
     if r64.ndim != 2 or r64.numel() == 0:
         raise ValueError(f"rewards must have shape (K, N) with K, N >= 1, got {tuple(r64.shape)}")
@@ -228,15 +231,15 @@ def solve_sequential_hireps(
         log_resp = log_responsibilities(responsibilities)
         if log_resp.ndim != 3 or log_resp.shape[:2] != (k_steps, n):
             raise ValueError(
-                f"responsibilities must have shape ({k_steps}, {n}, O), got "
-                f"{tuple(log_resp.shape)}"
+                f"responsibilities must have shape ({k_steps}, {n}, O), got {tuple(log_resp.shape)}"
             )
     log_q = _log_sample_weights(sample_weights, k_steps, n)
 
     problem, scaling = _standardise(r64, phi, phi_next, final, log_q, log_resp, epsilon, kap, ridge)
     eta, xi, theta, iterations, done = _solve(problem, max_iter)
-    return _result(problem, scaling, eta, xi, theta, phi, phi_next, log_q, iterations, done,
-                   out_dtype)  # fmt: skip
+    return _result(
+        problem, scaling, eta, xi, theta, phi, phi_next, log_q, iterations, done, out_dtype
+    )
 
 
 def _log_sample_weights(sample_weights, k_steps: int, n: int) -> torch.Tensor:
@@ -255,9 +258,19 @@ def _log_sample_weights(sample_weights, k_steps: int, n: int) -> torch.Tensor:
 
 
 def _result(
-    problem, scaling, eta, xi, theta, phi, phi_next, log_q, iterations, done, out_dtype,
+    problem,
+    scaling,
+    eta,
+    xi,
+    theta,
+    phi,
+    phi_next,
+    log_q,
+    iterations,
+    done,
+    out_dtype,
     label: str = "sequential HiREPS",
-) -> DualResult:  # fmt: skip
+) -> DualResult:
     """Weights, achieved constraints and multipliers in original units."""
     epsilon, k_steps = problem.epsilon, problem.steps
     full = dataclasses.replace(problem, free=torch.arange(k_steps))
@@ -269,8 +282,9 @@ def _result(
     kl = torch.where(support, p * (log_p - torch.where(support, log_ref, 0.0)), 0.0).sum((1, 2))
     entropy = -(p * problem.log_resp).sum((1, 2))
     p_state = p.sum(-1)  # `K x N`
-    reached = torch.cat([(torch.exp(log_q[0]) @ phi[0])[None], torch.einsum(
-        "kn,knf->kf", p_state[:-1], phi_next)])  # fmt: skip
+    reached = torch.cat(
+        [(torch.exp(log_q[0]) @ phi[0])[None], torch.einsum("kn,knf->kf", p_state[:-1], phi_next)]
+    )
     gap = reached - torch.einsum("kn,knf->kf", p_state, phi)
     feature_error = torch.linalg.vector_norm(gap, dim=1)
     # θ-gradient of the standardised dual: the feature mismatch, plus 2ρθ with a ridge

@@ -203,10 +203,14 @@ class CMAES(Learner):
         scale = self._std * np.asarray(es.sigma_vec.scaling) * float(es.sigma)
         cov = scale[:, None] * np.asarray(es.sm.covariance_matrix) * scale[None, :]
         fresh = LinearGaussianPolicy(
-            0, self.param_dim, mean=torch.from_numpy(mean), cov=torch.from_numpy(cov),
-            min_eigenvalue=self.policy.min_eigenvalue, dtype=self.policy.a.dtype,
+            0,
+            self.param_dim,
+            mean=torch.from_numpy(mean),
+            cov=torch.from_numpy(cov),
+            min_eigenvalue=self.policy.min_eigenvalue,
+            dtype=self.policy.a.dtype,
             device=self.policy.a.device,
-        )  # fmt: skip
+        )
         self.policy.load_state_dict(fresh.state_dict())
 
     def state_dict(self) -> dict[str, Any]:

@@ -82,9 +82,16 @@ class CrKR(Learner):
             if int(info) != 0:
                 raise ValueError("init_cov must be symmetric positive definite")
         self.policy = CrKRPolicy(
-            context_dim, param_dim, prior_mean=init_mean, scale=scale, kernel=kernel,
-            bandwidth=bandwidth, lam=lam, dtype=dtype, device=device,
-        )  # fmt: skip
+            context_dim,
+            param_dim,
+            prior_mean=init_mean,
+            scale=scale,
+            kernel=kernel,
+            bandwidth=bandwidth,
+            lam=lam,
+            dtype=dtype,
+            device=device,
+        )
         self.buffer = SampleBuffer(history)
         self.iteration = 0
 

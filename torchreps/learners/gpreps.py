@@ -108,10 +108,17 @@ class GPREPS(Learner):
         self.artificial_samples = int(artificial_samples)
         self.initial_samples = int(initial_samples)
         self.policy = LinearGaussianPolicy.with_std(
-            self.context_dim, self.param_dim, init_mean, init_std, cov=init_cov,
-            ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+            self.context_dim,
+            self.param_dim,
+            init_mean,
+            init_std,
+            cov=init_cov,
+            ridge=policy_ridge,
+            min_eigenvalue=min_eigenvalue,
+            dtype=dtype,
+            device=device,
             context_features=policy_features,
-        )  # fmt: skip
+        )
         self.generator = torch.Generator().manual_seed(int(seed))
         self.buffer = SampleBuffer(history=None)  # every real episode; it only trains the model
         self.iteration = 0

@@ -102,8 +102,10 @@ def em_update(
     """
     kappa, iterations, converged, relaxed, result = None, 0, True, False, None
     for em in range(int(em_iterations)):
-        resps = [torch.exp(pol.log_responsibilities(s, w))
-                 for pol, s, w in zip(policies, contexts, params, strict=True)]  # fmt: skip
+        resps = [
+            torch.exp(pol.log_responsibilities(s, w))
+            for pol, s, w in zip(policies, contexts, params, strict=True)
+        ]
         if em == 0 and entropy_fraction is not None:
             kappa = entropy_fraction * torch.stack([responsibility_entropy(rp) for rp in resps])
         result, dropped = relaxing_entropy_bound(lambda kap, resps=resps: solve(resps, kap), kappa)
@@ -144,8 +146,9 @@ class OptionsLearner(Learner):
 
     def _random_policy(self, num_options: int, **options: Any) -> HierarchicalPolicy:
         """:meth:`HierarchicalPolicy.random` with the learner's dimensions."""
-        return HierarchicalPolicy.random(self.context_dim, self.param_dim, int(num_options),
-                                         **options)  # fmt: skip
+        return HierarchicalPolicy.random(
+            self.context_dim, self.param_dim, int(num_options), **options
+        )
 
     def _check_policy(self, policy: HierarchicalPolicy) -> HierarchicalPolicy:
         if (policy.context_dim, policy.param_dim) != (self.context_dim, self.param_dim):
@@ -205,19 +208,26 @@ class HiREPS(OptionsLearner):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
-        super().__init__(context_dim, param_dim, epsilon, entropy_fraction, history,
-                         em_iterations, dual_ridge)  # fmt: skip
+        super().__init__(
+            context_dim, param_dim, epsilon, entropy_fraction, history, em_iterations, dual_ridge
+        )
         self.features = make_features(features)
         if option_epsilon is not None and not float(option_epsilon) >= 0:
             raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
         self.option_epsilon = None if option_epsilon is None else float(option_epsilon)
         if policy is None:
             policy = self._random_policy(
-                num_options, mean=init_mean, spread=init_spread, init_std=init_std,
-                context_mean=context_mean, context_std=context_std,
+                num_options,
+                mean=init_mean,
+                spread=init_spread,
+                init_std=init_std,
+                context_mean=context_mean,
+                context_std=context_std,
                 generator=torch.Generator().manual_seed(int(seed)),
-                prune_threshold=prune_threshold, dtype=dtype, device=device,
-            )  # fmt: skip
+                prune_threshold=prune_threshold,
+                dtype=dtype,
+                device=device,
+            )
         self.policy = self._check_policy(policy)
 
     def _update(self, batch, info=None) -> dict[str, float]:
@@ -242,14 +252,25 @@ class HiREPS(OptionsLearner):
                 prior = self.policy.gating.probs(s).mean(0)
                 gate = resp * (prior / resp.mean(0).clamp_min(1e-300))
             return solve_hireps(
-                r, phi, resp, self.epsilon, kap, ridge=self.dual_ridge,
-                option_epsilon=self.option_epsilon, option_targets=gate,
-            )  # fmt: skip
+                r,
+                phi,
+                resp,
+                self.epsilon,
+                kap,
+                ridge=self.dual_ridge,
+                option_epsilon=self.option_epsilon,
+                option_targets=gate,
+            )
 
         em = em_update(
-            [self.policy], [s], [omega], solve, lambda res, resps: [res.weights],
-            self.entropy_fraction, self.em_iterations,
-        )  # fmt: skip
+            [self.policy],
+            [s],
+            [omega],
+            solve,
+            lambda res, resps: [res.weights],
+            self.entropy_fraction,
+            self.em_iterations,
+        )
         g = torch.Generator().manual_seed(self.iteration + 1)
         return {
             "kl": float(em.result.kl),

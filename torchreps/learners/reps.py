@@ -93,10 +93,17 @@ class ContextualREPS(Learner):
         self.features = make_features(features)
         self.dual_ridge = float(dual_ridge)
         self.policy = LinearGaussianPolicy.with_std(
-            self.context_dim, self.param_dim, init_mean, init_std, cov=init_cov,
-            ridge=policy_ridge, min_eigenvalue=min_eigenvalue, dtype=dtype, device=device,
+            self.context_dim,
+            self.param_dim,
+            init_mean,
+            init_std,
+            cov=init_cov,
+            ridge=policy_ridge,
+            min_eigenvalue=min_eigenvalue,
+            dtype=dtype,
+            device=device,
             context_features=policy_features,
-        )  # fmt: skip
+        )
         self.buffer = SampleBuffer(history)
         self.iteration = 0
 

@@ -115,11 +115,13 @@ class SequentialHiREPS(OptionsLearner):
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
-        super().__init__(context_dim, param_dim, epsilon, entropy_fraction, history,
-                         em_iterations, dual_ridge)  # fmt: skip
+        super().__init__(
+            context_dim, param_dim, epsilon, entropy_fraction, history, em_iterations, dual_ridge
+        )
         self.horizon = int(horizon)
-        base = RBFFeatures(n_centers=int(rbf_centers)) if features is None \
-            else make_features(features)
+        base = (
+            RBFFeatures(n_centers=int(rbf_centers)) if features is None else make_features(features)
+        )
         self.features = [copy.deepcopy(base) for _ in range(self.horizon)]
         if policies is None:
             g = torch.Generator().manual_seed(int(seed))
@@ -128,9 +130,15 @@ class SequentialHiREPS(OptionsLearner):
             c_means = self._per_step(context_mean, self.context_dim, kw)
             policies = [
                 self._random_policy(
-                    num_options, mean=means[k], spread=init_spread, init_std=init_std,
-                    context_mean=c_means[k], context_std=context_std, generator=g,
-                    prune_threshold=prune_threshold, **kw,
+                    num_options,
+                    mean=means[k],
+                    spread=init_spread,
+                    init_std=init_std,
+                    context_mean=c_means[k],
+                    context_std=context_std,
+                    generator=g,
+                    prune_threshold=prune_threshold,
+                    **kw,
                 )
                 for k in range(self.horizon)
             ]
@@ -208,10 +216,12 @@ class SequentialHiREPS(OptionsLearner):
             s = s_next
         final = torch.as_tensor(task.final_reward(), dtype=torch.float64)
         out = {
-            "contexts": torch.stack(contexts), "params": torch.stack(params),
-            "rewards": torch.stack(rewards), "next_contexts": torch.stack(nexts),
+            "contexts": torch.stack(contexts),
+            "params": torch.stack(params),
+            "rewards": torch.stack(rewards),
+            "next_contexts": torch.stack(nexts),
             "final_rewards": final,
-        }  # fmt: skip
+        }
         out["returns"] = out["rewards"].sum(0) + final
         return out
 
@@ -262,15 +272,28 @@ class SequentialHiREPS(OptionsLearner):
             n_opt = max(rp.shape[1] for rp in resps)
             resp = torch.stack([_pad(rp, n_opt) for rp in resps])
             return solve_sequential_hireps(
-                r, phi, r_final, resp, self.epsilon, kappa, next_features=phi_next,
+                r,
+                phi,
+                r_final,
+                resp,
+                self.epsilon,
+                kappa,
+                next_features=phi_next,
                 ridge=self.dual_ridge,
-            )  # fmt: skip
+            )
 
         def weights(result, resps):
             return [result.weights[k][:, : rp.shape[1]] for k, rp in enumerate(resps)]
 
-        em = em_update(list(self.policy), list(s), list(omega), solve, weights,
-                       self.entropy_fraction, self.em_iterations)  # fmt: skip
+        em = em_update(
+            list(self.policy),
+            list(s),
+            list(omega),
+            solve,
+            weights,
+            self.entropy_fraction,
+            self.em_iterations,
+        )
         return {
             "kl": float(em.result.kl.max()),
             "eta": float(em.result.eta.mean()),
@@ -284,8 +307,13 @@ class SequentialHiREPS(OptionsLearner):
 
     def _check_episodes(self, contexts, params, rewards, next_contexts, final_rewards):
         k, ref = self.horizon, self.policy[0].gating.means
-        if not isinstance(params, torch.Tensor) or params.ndim != 3 or params.shape[0] != k \
-                or params.shape[2] != self.param_dim or params.shape[1] == 0:
+        if (
+            not isinstance(params, torch.Tensor)
+            or params.ndim != 3
+            or params.shape[0] != k
+            or params.shape[2] != self.param_dim
+            or params.shape[1] == 0
+        ):
             raise ValueError(f"params must have shape ({k}, n, {self.param_dim}) with n >= 1")
         n = params.shape[1]
         for name, t, shape in (
@@ -307,8 +335,9 @@ class SequentialHiREPS(OptionsLearner):
         """One round on a :class:`~torchreps.envs.SequentialTask`: :meth:`run_episodes` of
         ``samples`` episodes, then :meth:`tell`."""
         ep = self.run_episodes(task, int(samples), generator)
-        return self.tell(ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"],
-                         ep["final_rewards"])  # fmt: skip
+        return self.tell(
+            ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"], ep["final_rewards"]
+        )
 
     def optimize(
         self,

@@ -108,8 +108,8 @@ class GaussianGating(nn.Module):
         tril = self.scale_tril.expand(*diff.shape[:-2], self.context_dim, self.context_dim)
         white = torch.linalg.solve_triangular(tril, diff, upper=False).squeeze(-1)
         half_logdet = self.scale_tril.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-        return -0.5 * (white**2).sum(-1) - half_logdet - 0.5 * self.context_dim * math.log(
-            2 * math.pi
+        return (
+            -0.5 * (white**2).sum(-1) - half_logdet - 0.5 * self.context_dim * math.log(2 * math.pi)
         )
 
     def log_probs(self, contexts: torch.Tensor) -> torch.Tensor:
@@ -170,10 +170,15 @@ class GaussianGating(nn.Module):
         if index.numel() == 0:
             raise ValueError("index must select at least one option")
         return GaussianGating(
-            self.context_dim, index.numel(), torch.exp(self.log_prior[index]), self.means[index],
-            self.covs[index], min_eigenvalue=self.min_eigenvalue, dtype=self.means.dtype,
+            self.context_dim,
+            index.numel(),
+            torch.exp(self.log_prior[index]),
+            self.means[index],
+            self.covs[index],
+            min_eigenvalue=self.min_eigenvalue,
+            dtype=self.means.dtype,
             device=self.means.device,
-        )  # fmt: skip
+        )
 
     def _resize(self, num_options: int) -> None:
         o, d = int(num_options), self.context_dim

@@ -62,8 +62,14 @@ class HierarchicalPolicy(nn.Module):
             if num < 1:
                 raise ValueError(f"num_options must be >= 1, got {num_options}")
             options = [
-                LinearGaussianPolicy(context_dim, param_dim, init_std=init_std, dtype=dtype,
-                                     device=device, **self._option_kw)
+                LinearGaussianPolicy(
+                    context_dim,
+                    param_dim,
+                    init_std=init_std,
+                    dtype=dtype,
+                    device=device,
+                    **self._option_kw,
+                )
                 for _ in range(num)
             ]
         options = list(options)
@@ -106,16 +112,30 @@ class HierarchicalPolicy(nn.Module):
         spread = torch.as_tensor(spread).to(**kw)
         z = torch.randn(int(num_options), int(param_dim), generator=generator, dtype=dtype)
         a = mean + z.to(mean.device) * spread
-        options = [LinearGaussianPolicy(context_dim, param_dim, mean=a_o, init_std=init_std, **kw)
-                   for a_o in a]  # fmt: skip
-        c_mean = (torch.zeros(context_dim, **kw) if context_mean is None
-                  else torch.as_tensor(context_mean).to(**kw))  # fmt: skip
+        options = [
+            LinearGaussianPolicy(context_dim, param_dim, mean=a_o, init_std=init_std, **kw)
+            for a_o in a
+        ]
+        c_mean = (
+            torch.zeros(context_dim, **kw)
+            if context_mean is None
+            else torch.as_tensor(context_mean).to(**kw)
+        )
         gating = GaussianGating(
-            context_dim, int(num_options), means=c_mean.expand(int(num_options), context_dim),
-            init_std=context_std, **kw,
-        )  # fmt: skip
-        return cls(context_dim, param_dim, gating=gating, options=options,
-                   prune_threshold=prune_threshold, **kw)  # fmt: skip
+            context_dim,
+            int(num_options),
+            means=c_mean.expand(int(num_options), context_dim),
+            init_std=context_std,
+            **kw,
+        )
+        return cls(
+            context_dim,
+            param_dim,
+            gating=gating,
+            options=options,
+            prune_threshold=prune_threshold,
+            **kw,
+        )
 
     @property
     def num_options(self) -> int:
@@ -273,9 +293,16 @@ class HierarchicalPolicy(nn.Module):
         if num != self.num_options:
             ref = self.gating.means
             self.gating._resize(num)
-            self.options = nn.ModuleList([
-                LinearGaussianPolicy(self.context_dim, self.param_dim, dtype=ref.dtype,
-                                     device=ref.device, **self._option_kw)
-                for _ in range(num)
-            ])  # fmt: skip
+            self.options = nn.ModuleList(
+                [
+                    LinearGaussianPolicy(
+                        self.context_dim,
+                        self.param_dim,
+                        dtype=ref.dtype,
+                        device=ref.device,
+                        **self._option_kw,
+                    )
+                    for _ in range(num)
+                ]
+            )
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
