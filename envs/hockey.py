@@ -456,7 +456,15 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
             parts["goal"], parts["goal_vel"], self._safe_tau(parts["tau"][:, 0])
         )
         pos, vel = self.shooter.executor.check(q, qd)
-        return pos + vel
+        return pos + vel + self._tau_excess(parts["tau"][:, 0])
+
+    def _tau_excess(self, tau: torch.Tensor) -> torch.Tensor:
+        """How far τ lies outside ``tau_range``, relative to the range's width (0 inside; 10,
+        the penalty's cap, for NaN/±inf): τ ≤ 0 or NaN is no movement at all, and a τ far
+        outside the range a movement the demonstration's DMP was not made for."""
+        lo, hi = self.tau_range
+        outside = (lo - tau).clamp(min=0) + (tau - hi).clamp(min=0)
+        return torch.where(torch.isfinite(tau), outside / (hi - lo), torch.full_like(tau, 10.0))
 
     def episode_qpos(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
         """qpos of every physics step of the episodes, `n x T x nq` (for rendering)."""
@@ -469,9 +477,14 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         """Run the episodes; returns the per-episode information of :meth:`HockeyShooter.shoot`
         plus ``return`` `n`, ``min_distance`` (min_t ‖x_ctrl − b‖, m) and ``travel`` (d_T, m)."""
         contexts, params = check_inputs(self, contexts, params)
+        if contexts.shape[0] == 0:
+            return {"return": params.new_zeros(0), "valid": torch.zeros(0, dtype=torch.bool)}
         parts = self.layout.split(params)
         tau = self._safe_tau(parts["tau"][:, 0])
         info = self.shooter.shoot(contexts[:, :2], parts["goal"], parts["goal_vel"], tau)
+        tau_excess = self._tau_excess(parts["tau"][:, 0])  # no movement for τ ≤ 0, NaN, ±inf
+        info["limit_excess"] = info["limit_excess"] + tau_excess
+        info["valid"] = info["valid"] & (tau_excess == 0)
         b, d_star = contexts[:, :2], contexts[:, 2]
         sim_min = (info["ctrl_path"] - b[:, None]).norm(dim=-1).amin(dim=-1)
         tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], b)

@@ -265,3 +265,15 @@ def test_exploration_cov_spreads_the_mallet_as_specified(task):
     torch.testing.assert_close(flat, torch.diag(task.exploration_std() ** 2))
     with pytest.raises(ValueError, match="exploration_cov"):
         task.exploration_cov(stroke_std=(0.0, 0.01))
+
+
+def test_time_constants_outside_their_range_are_invalid_and_penalised(task):
+    """τ = NaN, −inf, 0, −1 or 1e-9 is no movement: invalid, with the task's penalty."""
+    s = task.sample_contexts(6, generator=torch.Generator().manual_seed(0))
+    w = task.initial_params().expand(6, -1).clone()
+    w[:, -1] = torch.tensor([float("nan"), -float("inf"), 0.0, -1.0, 1e-9, 1.0])
+    info = task.rollout(s, w)
+    assert info["valid"].tolist() == [False] * 5 + [True]
+    assert (info["return"][:5] <= -task.invalid_penalty).all()
+    assert (task.limit_excess(w)[:5] > 0).all() and float(task.limit_excess(w)[5]) == 0.0
+    assert task.evaluate(s[:0], w[:0]).shape == (0,)  # an empty batch is no error
