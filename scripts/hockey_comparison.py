@@ -108,6 +108,9 @@ def learners(task, args: Args, seed: int) -> dict:
                 initial_samples=args.initial_samples,
                 seed=seed,
                 density="uniform",
+                # 500 artificial samples per update shrink the covariance fast; the guard keeps
+                # the exploration the models need (README: 5 seeds with, 3 without)
+                covariance_estimate="guarded",
                 **common,
                 **quadratic,
             ),

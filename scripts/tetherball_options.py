@@ -45,6 +45,9 @@ class Args:
     option_epsilon: float | None = 0.0
     """bound on the change of the option marginal per update (0: fixed, one trust region per
     option; None: the seed paper's M-step, whose prior follows the return difference)"""
+    covariance_estimate: str = "guarded"
+    """covariance of the options' weighted ML fits: guarded (no entropy lost to sampling
+    noise; the setting of the README's result), leverage or reliability (the seed paper's)"""
     first_seed: int = 0
     seeds: int = 3
     compare_reps: bool = True
@@ -52,14 +55,25 @@ class Args:
     out: str = "results/tetherball_options"
 
 
-def initial_policy(task, num_options: int, seed: int) -> HierarchicalPolicy:
+def initial_policy(
+    task, num_options: int, seed: int, covariance_estimate: str = "guarded"
+) -> HierarchicalPolicy:
     g = torch.Generator().manual_seed(seed)
     z = torch.randn(num_options, 1, generator=g, dtype=torch.float64)
     means = task.neutral_params() + z * task.winding_direction()
     cov = torch.diag((0.5 * task.exploration_std()) ** 2)
-    options = [LinearGaussianPolicy(0, task.param_dim, mean=m, cov=cov) for m in means]
+    options = [
+        LinearGaussianPolicy(
+            0, task.param_dim, mean=m, cov=cov, covariance_estimate=covariance_estimate
+        )
+        for m in means
+    ]
     return HierarchicalPolicy(
-        0, task.param_dim, gating=GaussianGating(0, num_options), options=options
+        0,
+        task.param_dim,
+        gating=GaussianGating(0, num_options),
+        options=options,
+        covariance_estimate=covariance_estimate,
     )
 
 
@@ -90,7 +104,7 @@ def main(args: Args) -> dict:
             features="constant",
             history=args.history,
             option_epsilon=args.option_epsilon,
-            policy=initial_policy(task, args.options, seed),
+            policy=initial_policy(task, args.options, seed, args.covariance_estimate),
         )
         g = torch.Generator().manual_seed(seed)
         for _ in tqdm(range(args.iterations), desc=f"HiREPS seed {seed}", unit="it"):

@@ -29,13 +29,15 @@ def test_contextual_reps_reaches_optimum_on_linear_quadratic(seed):
     assert _regret(task, learner) <= 0.01 * initial
 
 
-def _lq6_relative_regrets(seeds, iterations=120, samples=60, history=1):
-    """Contextual REPS with default settings on a 6-D ω, 2-D context linear-quadratic task:
-    regret of the mean policy after ``iterations`` updates, relative to the initial regret."""
+def _lq6_relative_regrets(seeds, iterations=120, samples=60, history=1, estimate="guarded"):
+    """Contextual REPS on a 6-D ω, 2-D context linear-quadratic task: regret of the mean policy
+    after ``iterations`` updates, relative to the initial regret."""
     out = []
     for seed in seeds:
         task = make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
-        learner = torchreps.ContextualREPS(2, 6, epsilon=0.5, history=history)
+        learner = torchreps.ContextualREPS(
+            2, 6, epsilon=0.5, history=history, covariance_estimate=estimate
+        )
         initial = _regret(task, learner)
         learner.optimize(task, iterations, samples, generator=torch.Generator().manual_seed(seed))
         out.append(_regret(task, learner) / initial)
@@ -43,8 +45,8 @@ def _lq6_relative_regrets(seeds, iterations=120, samples=60, history=1):
 
 
 def test_contextual_reps_does_not_collapse_early_on_a_6d_linear_quadratic():
-    """Issue 12: 120 updates of 60 samples, ε = 0.5, defaults, 10 of 10 seeds within 1 % of the
-    initial regret (before the leverage-corrected, entropy-guarded covariance: 7 of 10)."""
+    """120 updates of 60 samples, ε = 0.5, the entropy-guarded covariance: 10 of 10 seeds within
+    1 % of the initial regret (the default, the seed paper's normalisation: 7 of 10)."""
     rel = _lq6_relative_regrets(range(10))
     assert all(r <= 0.01 for r in rel), rel
 

@@ -64,6 +64,10 @@ class GPREPS(Learner):
             :class:`~torchreps.features.CenteredQuadratic`; default s itself).
         policy_ridge, dual_ridge, min_eigenvalue: as for :class:`ContextualREPS`.
         seed: seed of the generator of the artificial samples (kept in the checkpoints).
+        covariance_estimate: how the weighted ML fit estimates the covariance:
+            ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
+            entropy lost to sampling noise; see
+            :class:`~torchreps.policies.LinearGaussianPolicy`).
         dtype, device: of the policy.
     """
 
@@ -85,6 +89,7 @@ class GPREPS(Learner):
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
         seed: int = 0,
+        covariance_estimate: str = "reliability",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -118,6 +123,7 @@ class GPREPS(Learner):
             dtype=dtype,
             device=device,
             context_features=policy_features,
+            covariance_estimate=covariance_estimate,
         )
         self.generator = torch.Generator().manual_seed(int(seed))
         self.buffer = SampleBuffer(history=None)  # every real episode; it only trains the model

@@ -182,6 +182,10 @@ class HiREPS(OptionsLearner):
             that score lower while they explore (a narrower optimum) from being pruned before
             they converge. ``None``: no bound, the seed paper's M-step.
         seed: seed of the random initialisation.
+        covariance_estimate: how the weighted ML fit estimates the covariance:
+            ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
+            entropy lost to sampling noise; see
+            :class:`~torchreps.policies.LinearGaussianPolicy`).
         dtype, device: of the policy and of all computations.
     """
 
@@ -205,6 +209,7 @@ class HiREPS(OptionsLearner):
         dual_ridge: float = 0.0,
         option_epsilon: float | None = None,
         seed: int = 0,
+        covariance_estimate: str = "reliability",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -225,6 +230,7 @@ class HiREPS(OptionsLearner):
                 context_std=context_std,
                 generator=torch.Generator().manual_seed(int(seed)),
                 prune_threshold=prune_threshold,
+                covariance_estimate=covariance_estimate,
                 dtype=dtype,
                 device=device,
             )

@@ -66,6 +66,10 @@ class ContextualREPS(Learner):
         policy_ridge: ridge λ on A in the weighted ML fit.
         dual_ridge: ridge ρ on θ in the dual.
         min_eigenvalue: covariance eigenvalue floor of the policy.
+        covariance_estimate: how the weighted ML fit estimates the covariance:
+            ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
+            entropy lost to sampling noise; see
+            :class:`~torchreps.policies.LinearGaussianPolicy`).
         dtype, device: of the policy and of all computations.
     """
 
@@ -83,6 +87,7 @@ class ContextualREPS(Learner):
         policy_ridge: float = 1e-6,
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
+        covariance_estimate: str = "reliability",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -103,6 +108,7 @@ class ContextualREPS(Learner):
             dtype=dtype,
             device=device,
             context_features=policy_features,
+            covariance_estimate=covariance_estimate,
         )
         self.buffer = SampleBuffer(history)
         self.iteration = 0
@@ -136,6 +142,7 @@ class REPS(ContextualREPS):
         init_std: float | torch.Tensor = 1.0,
         init_cov: torch.Tensor | None = None,
         min_eigenvalue: float = 1e-10,
+        covariance_estimate: str = "reliability",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -149,6 +156,7 @@ class REPS(ContextualREPS):
             init_std=init_std,
             init_cov=init_cov,
             min_eigenvalue=min_eigenvalue,
+            covariance_estimate=covariance_estimate,
             dtype=dtype,
             device=device,
         )

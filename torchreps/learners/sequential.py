@@ -86,6 +86,10 @@ class SequentialHiREPS(OptionsLearner):
         dual_ridge: ridge ρ on all θ_k (in reward units; RBF features at sample points are
             nearly collinear, and the small default keeps the joint Newton solve well posed).
         seed: seed of the random initialisation.
+        covariance_estimate: how the weighted ML fit estimates the covariance:
+            ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
+            entropy lost to sampling noise; see
+            :class:`~torchreps.policies.LinearGaussianPolicy`).
         dtype, device: of the policies and computations.
     """
 
@@ -110,6 +114,7 @@ class SequentialHiREPS(OptionsLearner):
         policies: list[HierarchicalPolicy] | None = None,
         dual_ridge: float = 1e-6,
         seed: int = 0,
+        covariance_estimate: str = "reliability",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -138,6 +143,7 @@ class SequentialHiREPS(OptionsLearner):
                     context_std=context_std,
                     generator=g,
                     prune_threshold=prune_threshold,
+                    covariance_estimate=covariance_estimate,
                     **kw,
                 )
                 for k in range(self.horizon)

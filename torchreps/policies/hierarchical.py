@@ -50,13 +50,18 @@ class HierarchicalPolicy(nn.Module):
         min_eigenvalue: float = 1e-10,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
+        covariance_estimate: str = "reliability",
     ) -> None:
         super().__init__()
         if not 0.0 <= float(prune_threshold) < 1.0:
             raise ValueError(f"prune_threshold must be in [0, 1), got {prune_threshold}")
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)
         self.prune_threshold = float(prune_threshold)
-        self._option_kw = {"ridge": float(ridge), "min_eigenvalue": float(min_eigenvalue)}
+        self._option_kw = {
+            "ridge": float(ridge),
+            "min_eigenvalue": float(min_eigenvalue),
+            "covariance_estimate": covariance_estimate,
+        }
         if options is None:
             num = gating.num_options if gating is not None else int(num_options)
             if num < 1:
@@ -102,6 +107,7 @@ class HierarchicalPolicy(nn.Module):
         prune_threshold: float = 1e-4,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
+        covariance_estimate: str = "reliability",
     ) -> HierarchicalPolicy:
         """Many options with random means a_o ~ N(mean, diag(spread²)) and covariance init_std² I,
         a uniform prior and gating Gaussians N(context_mean, context_std² I) (e.g. 15–30 options
@@ -113,7 +119,14 @@ class HierarchicalPolicy(nn.Module):
         z = torch.randn(int(num_options), int(param_dim), generator=generator, dtype=dtype)
         a = mean + z.to(mean.device) * spread
         options = [
-            LinearGaussianPolicy(context_dim, param_dim, mean=a_o, init_std=init_std, **kw)
+            LinearGaussianPolicy(
+                context_dim,
+                param_dim,
+                mean=a_o,
+                init_std=init_std,
+                covariance_estimate=covariance_estimate,
+                **kw,
+            )
             for a_o in a
         ]
         c_mean = (
@@ -134,6 +147,7 @@ class HierarchicalPolicy(nn.Module):
             gating=gating,
             options=options,
             prune_threshold=prune_threshold,
+            covariance_estimate=covariance_estimate,
             **kw,
         )
 

@@ -143,11 +143,16 @@ class LinearGaussianPolicy(nn.Module):
             :class:`~torchreps.features.CenteredQuadratic`); the mean is then a + A ψ(s), still
             fitted by weighted least squares (default: ψ(s) = s, Eq. 6).
         covariance_estimate: how :meth:`fit` estimates Σ (see
-            :func:`weighted_residual_covariance`): ``"guarded"`` (default: leverage-corrected,
-            with the previous Σ as a (d + 1)-sample prior and an unbiased log-determinant, so
-            that an update loses no entropy to sampling noise in expectation), ``"leverage"``
-            (Σ w̃ r rᵀ / (1 − Σ w̃_i h_ii)) or ``"reliability"`` (Σ w̃ r rᵀ / (1 − Σ w̃²), the
-            normalisation of the seed paper's implementation).
+            :func:`weighted_residual_covariance`): ``"reliability"`` (default: Σ w̃ r rᵀ /
+            (1 − Σ w̃²), the normalisation of the seed paper), ``"leverage"`` (Σ w̃ r rᵀ /
+            (1 − Σ w̃_i h_ii), unbiased for the regression's degrees of freedom) or
+            ``"guarded"`` (leverage-corrected, with the previous Σ as a (d + 1)-sample prior and
+            an unbiased log-determinant, so that an update loses no entropy to sampling noise
+            in expectation). The guard prevents premature collapse (the 6-D linear-quadratic
+            test) but slows learning where few samples per update must shrink a wide
+            exploration: hockey with contextual REPS, 25 × 50 episodes, seed 0, greedy return
+            −0.27 guarded against −0.06 with the default; episodic REPS on sequential hockey
+            0.07 against 0.77 (README). Hence opt-in.
         dtype, device: of the buffers.
 
     Buffers (follow ``.to()`` and ``state_dict()``):
@@ -167,7 +172,7 @@ class LinearGaussianPolicy(nn.Module):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
         context_features: Callable[[torch.Tensor], torch.Tensor] | None = None,
-        covariance_estimate: str = "guarded",
+        covariance_estimate: str = "reliability",
     ) -> None:
         super().__init__()
         if covariance_estimate not in COVARIANCE_ESTIMATES:
