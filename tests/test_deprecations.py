@@ -29,6 +29,7 @@ def test_moved_modules_warn_and_alias(old, new, name):
     [
         ("torchreps.learners", "GPDirect", "torchreps.models"),
         ("torchreps.learners", "ReturnModel", "torchreps.models"),
+        ("torchreps.learners.gpreps", "GPDirect", "torchreps.models"),
         ("torchreps.envs.sequential_toy", "OpenLoopTask", "torchreps.envs.wrappers"),
     ],
 )

@@ -178,3 +178,19 @@ class GPREPS(Learner):
         self.model.load_state_dict(state["model"])
         self.density.load_state_dict(state["density"])
         self.generator.set_state(state["generator"])
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("GPDirect", "ReturnModel"):
+        import warnings
+
+        from .. import models
+
+        warnings.warn(
+            f"torchreps.learners.gpreps.{name} moved to torchreps.models.{name}; the old path "
+            "goes away in the next release",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(models, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
