@@ -62,29 +62,30 @@ def main(args: Args) -> dict:
         f"{'batch':>6s} {'in-process ep/s':>16s} "
         + " ".join(f"{f'ray x{w} ep/s':>14s}" for w in args.workers)
     )
-    evaluators = {w: RayEvaluator("hockey", {"n_threads": 1}, num_workers=w) for w in args.workers}
-    for w, ev in evaluators.items():  # fixed cost: one episode per worker
-        s = local.sample_contexts(w, generator=g)
-        omega = local.initial_params().expand(w, -1).clone()
-        per_episode = _timed(lambda s=s, o=omega: local.rollout(s[:1], o[:1]), args.repeats)
-        batch = _timed(lambda ev=ev, s=s, o=omega: ev.rollout(s, o), args.repeats)
-        figures[f"overhead_ms_w{w}"] = round(1e3 * max(batch - per_episode, 0.0), 2)
+    batches = {}
     for n in args.batches:
         s = local.sample_contexts(n, generator=g)
         omega = local.initial_params() + local.exploration_std() * torch.randn(
             n, local.param_dim, dtype=torch.float64, generator=g
         )
+        batches[n] = (s, omega)
         t_local = _timed(lambda s=s, o=omega: local.rollout(s, o), args.repeats)
         figures[f"local_eps_{n}"] = round(n / t_local, 1)
-        row = [f"{n:6d} {n / t_local:16.1f}"]
-        for w, ev in evaluators.items():
-            t = _timed(lambda ev=ev, s=s, o=omega: ev.rollout(s, o), args.repeats)
-            figures[f"ray_w{w}_eps_{n}"] = round(n / t, 1)
-            figures[f"ray_w{w}_over_local_{n}"] = round(t_local / t, 3)
-            row.append(f"{n / t:14.1f}")
+    for w in args.workers:  # one evaluator at a time: each worker holds a CPU
+        with RayEvaluator("hockey", {"n_threads": 1}, num_workers=w) as ev:
+            s = local.sample_contexts(w, generator=g)  # fixed cost: one episode per worker
+            omega = local.initial_params().expand(w, -1).clone()
+            one = _timed(lambda s=s, o=omega: local.rollout(s[:1], o[:1]), args.repeats)
+            batch = _timed(lambda ev=ev, s=s, o=omega: ev.rollout(s, o), args.repeats)
+            figures[f"overhead_ms_w{w}"] = round(1e3 * max(batch - one, 0.0), 2)
+            for n, (s, omega) in batches.items():
+                t = _timed(lambda ev=ev, s=s, o=omega: ev.rollout(s, o), args.repeats)
+                figures[f"ray_w{w}_eps_{n}"] = round(n / t, 1)
+                figures[f"ray_w{w}_over_local_{n}"] = round(n / t / figures[f"local_eps_{n}"], 3)
+    for n in args.batches:
+        row = [f"{n:6d} {figures[f'local_eps_{n}']:16.1f}"]
+        row += [f"{figures[f'ray_w{w}_eps_{n}']:14.1f}" for w in args.workers]
         print(" ".join(row))
-    for ev in evaluators.values():
-        ev.close()
     w1 = min(args.workers)
     n = max(args.batches)
     rate1 = figures[f"ray_w{w1}_eps_{n}"] / w1
