@@ -11,22 +11,33 @@ the neutral movement) for comparison: it can only keep one.
 
     python scripts/tetherball_options.py --seeds 3     # about 2 minutes per seed on 2 cores
 
-Prints one line per seed and a JSON summary; the winding of every option goes to ``--out``.
+Prints one line per seed and a JSON summary; the winding of every option goes to ``--out``,
+and with ``--gifs`` an animation of each winding's best option (``seed{N}_winding{+1,-1}.gif``;
+MuJoCo's offscreen renderer, EGL by default when there is no display).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import torch
 import tyro
 from tqdm import tqdm
 
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # headless offscreen rendering (read when mujoco loads)
+
 import torchreps
 from torchreps import envs
-from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
+from torchreps.envs.sim.render import render
+from torchreps.policies import (
+    GaussianGating,
+    HierarchicalPolicy,
+    LinearGaussianPolicy,
+)
 
 
 @dataclasses.dataclass
@@ -53,6 +64,8 @@ class Args:
     compare_reps: bool = True
     """also run one Gaussian (episodic REPS) per seed"""
     out: str = "results/tetherball_options"
+    gifs: bool = False
+    """render each winding's best option of every run into --out (GIF)"""
 
 
 def initial_policy(
@@ -90,6 +103,26 @@ def windings(task, policy) -> list[dict]:
         }
         for o in range(means.shape[0])
     ]
+
+
+def winding_gifs(task, policy, options: list[dict], out: Path, seed: int) -> list[str]:
+    """One animation per winding direction: the option with the best return that winds so."""
+    out.mkdir(parents=True, exist_ok=True)
+    means = policy.option_means(1)[0]
+    paths = []
+    for side in (1, -1):
+        candidates = [o for o, opt in enumerate(options) if opt["winding"] == side]
+        if not candidates:
+            continue
+        best = max(candidates, key=lambda o: options[o]["return"])
+        path = out / f"seed{seed}_winding{side:+d}.gif"
+        try:
+            render(task, task.sample_contexts(1), means[best : best + 1], path, fps=15)
+        except Exception as err:  # no offscreen OpenGL context here
+            print(f"no GIF: offscreen rendering unavailable ({type(err).__name__}: {err})")
+            return paths
+        paths.append(str(path))
+    return paths
 
 
 def main(args: Args) -> dict:
@@ -132,6 +165,8 @@ def main(args: Args) -> dict:
             reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
             row["reps_winding"] = int(reps_info["winding"][0])
             row["reps_return"] = round(float(reps_info["return"][0]), 3)
+        if args.gifs:
+            row["gifs"] = winding_gifs(task, learner.policy, options, Path(args.out), seed)
         results.append(row)
         print(
             f"seed {seed}: {len(options)} options left, windings "
