@@ -328,12 +328,12 @@ class HockeyForwardModels(ReturnModel):
         ctrl = self.gps["stick"].sample(features, generator=generator)
         min_dist, target_rest = self.simulate(ctrl, b, generator)
         travel = (target_rest - b).norm(dim=-1)
-        excess = self.task.limit_excess(params)
+        excess = self.task.limit_excess(params)[:, None]  # per pair, broadcast over the L draws
         valid = excess <= self.task.shooter.executor.limit_tol
         returns = self.task.reward(
-            min_dist, travel, d_star, valid.repeat_interleave(L, 0), excess.repeat_interleave(L, 0)
+            min_dist.view(m, L), travel.view(m, L), d_star.view(m, L), valid, excess
         )
-        return returns.view(m, L).mean(1)
+        return returns.mean(1)
 
     def simulate(
         self, ctrl: torch.Tensor, b: torch.Tensor, generator: torch.Generator

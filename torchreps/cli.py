@@ -37,6 +37,7 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
 from . import envs, learners
 from .envs.wrappers import OpenLoopTask
 from .features import make_features
+from .learners.base import policy_reference
 from .training import load_checkpoint, save_policy, train
 
 __all__ = ["Args", "main", "run"]
@@ -271,16 +272,8 @@ def evaluate(task: Any, policy: Any, n: int, seed: int) -> dict[str, float]:
         final = torch.as_tensor(task.final_reward(), dtype=torch.float64)
         return {"return": float((total + final).mean()), "final_reward": float(final.mean())}
     s = task.sample_contexts(n, generator=g)
-    omega = greedy(policy, s.to(_reference(policy))).to("cpu")
+    omega = greedy(policy, s.to(policy_reference(policy))).to("cpu")
     return task.metrics(s, omega)
-
-
-def _reference(policy: Any) -> torch.Tensor:
-    """A tensor with the policy's device and dtype."""
-    for t in policy.state_dict().values():
-        if isinstance(t, torch.Tensor) and t.is_floating_point():
-            return t
-    raise TypeError(f"{type(policy).__name__} holds no floating-point tensor")
 
 
 # -- the run folder ------------------------------------------------------------------------------
@@ -429,7 +422,7 @@ def _video(path: Path, task: Any, policy: Any, seed: int) -> tuple[Any, str | No
         contexts, omega = s0, torch.stack(steps, dim=1)
     else:
         contexts = task.sample_contexts(2, generator=g)
-        omega = greedy(policy, contexts.to(_reference(policy))).to("cpu")
+        omega = greedy(policy, contexts.to(policy_reference(policy))).to("cpu")
         if is_sequential(base):  # open loop: one vector holds every step's parameters
             omega = omega.reshape(2, base.horizon, base.param_dim)
     try:

@@ -325,7 +325,7 @@ def _standardise(
     # squares neither underflow (features ~1e-200) nor overflow (~1e200)
     exponents = [math.frexp(max(abs(a), abs(b)))[1] for a, b in zip(lo, hi, strict=True)]
     unit = sub.new_tensor([math.ldexp(1.0, e) for e in exponents])
-    deviation = (sub - (sub.mean(0) if uniform else q_sub @ sub)) / unit
+    deviation = (sub - (sub.mean(0) if uniform else q_sub @ sub)).div_(unit)
     var = (deviation.pow_(2).mean(0) if uniform else q_sub @ deviation.pow_(2)).tolist()
     spreads = [math.ldexp(math.sqrt(v), e) for v, e in zip(var, exponents, strict=True)]
     r_deviation = r - r_mean

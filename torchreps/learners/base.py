@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["Learner", "SampleBuffer", "check_contexts", "check_episodes"]
+__all__ = ["ContextBlind", "Learner", "SampleBuffer", "check_contexts", "check_episodes"]
 
 #: ``task.rollout``'s per-episode information, passed to learners that learn models from it.
 EpisodeInfo = Mapping[str, torch.Tensor]
@@ -71,6 +71,14 @@ def check_contexts(contexts: Any, context_dim: int, ref: torch.Tensor) -> torch.
     return contexts.to(ref)
 
 
+def policy_reference(policy: Any) -> torch.Tensor:
+    """A floating-point tensor of ``policy`` (its device and dtype are the policy's)."""
+    for t in policy.state_dict().values():
+        if isinstance(t, torch.Tensor) and t.is_floating_point():
+            return t
+    raise TypeError(f"{type(policy).__name__} holds no floating-point tensor")
+
+
 class SampleBuffer:
     """The sample set q(s, ω) of Eq. 3 of the seed paper: the data of the last ``history``
     iterations, reused without importance weights.
@@ -93,6 +101,14 @@ class SampleBuffer:
         self._batches.append(tuple(t.detach() for t in tensors))
         if self.history is not None:
             del self._batches[: -self.history]
+
+    def snapshot(self) -> list[tuple[torch.Tensor, ...]]:
+        """The kept batches as they are now, for :meth:`restore` (the tensors are not copied:
+        batches are never modified in place)."""
+        return list(self._batches)
+
+    def restore(self, snapshot: list[tuple[torch.Tensor, ...]]) -> None:
+        self._batches = list(snapshot)
 
     def data(self) -> tuple[torch.Tensor, ...]:
         return tuple(torch.cat(parts) for parts in zip(*self._batches, strict=True))
@@ -181,10 +197,7 @@ class Learner(ABC):
 
     def _reference(self) -> torch.Tensor:
         """A tensor with the policy's device and dtype."""
-        for t in self.policy.state_dict().values():
-            if isinstance(t, torch.Tensor) and t.is_floating_point():
-                return t
-        raise TypeError(f"{type(self.policy).__name__} holds no floating-point tensor")
+        return policy_reference(self.policy)
 
     def tell(
         self,
@@ -214,13 +227,13 @@ class Learner(ABC):
         """The template shared by every ``tell``: buffer, update, count, merge diagnostics."""
         saved = None
         if self.buffer is not None:
-            saved = list(self.buffer._batches)
+            saved = self.buffer.snapshot()
             self.buffer.add(*batch)
         try:
             out = self._update(batch, info)
         except BaseException:
             if saved is not None:
-                self.buffer._batches = saved
+                self.buffer.restore(saved)
             raise
         self.iteration += 1
         samples = len(self.buffer) if self.buffer is not None else returns.shape[0]
@@ -284,3 +297,25 @@ class Learner(ABC):
             if callback is not None:
                 callback(it, info)
         return history
+
+
+class ContextBlind:
+    """Mixin of the learners that ignore the context (episodic REPS, CMA-ES), listed before
+    :class:`Learner` among the bases: ``ask`` takes a batch size or contexts of any width (only
+    their number counts) and ``tell`` any contexts, or ``None``."""
+
+    def _check_contexts(self, contexts: torch.Tensor | int) -> int:
+        if isinstance(contexts, int) and not isinstance(contexts, bool):
+            n = contexts
+        else:
+            shape = torch.as_tensor(contexts).shape
+            n = int(shape[0]) if len(shape) >= 1 else 0
+        if n < 1:
+            raise ValueError(
+                f"contexts must be a batch size >= 1 or a tensor of n >= 1 rows, got {n}"
+            )
+        return n
+
+    def _check(self, contexts: Any, params: Any, returns: Any):
+        n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
+        return super()._check(self._reference().new_zeros(n, 0), params, returns)

@@ -28,8 +28,7 @@ import numpy as np
 import torch
 
 from ..policies import LinearGaussianPolicy
-from .base import Learner, check_episodes
-from .reps import _batch_size
+from .base import ContextBlind, Learner
 
 __all__ = ["CMAES"]
 
@@ -50,7 +49,7 @@ class _TorchRandn:
         self.generator = None
 
 
-class CMAES(Learner):
+class CMAES(ContextBlind, Learner):
     """CMA-ES over ω in ask/tell form (minimises −R; only the ranking of returns matters).
 
     Args:
@@ -137,10 +136,6 @@ class CMAES(Learner):
         """pycma's current step size σ (in the scaled coordinates; 1 at the start)."""
         return 1.0 if self.es is None else float(self.es.sigma)
 
-    def _check_contexts(self, contexts: torch.Tensor | int) -> int:
-        """A batch size, or contexts of any width (only their number counts)."""
-        return _batch_size(contexts)
-
     def _ask(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """λ candidates, `λ x d_ω`; ``ask`` takes a batch size or a context tensor (only its
         length is used)."""
@@ -165,16 +160,13 @@ class CMAES(Learner):
         """The λ asked parameters and their returns (contexts ignored)."""
         if self.es is None:
             raise RuntimeError("tell() before ask(): CMA-ES updates the population it asked for")
-        n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
-        _, params, returns = check_episodes(
-            self.policy.a.new_zeros(n, 0), params, returns, 0, self.param_dim, self.policy.a
-        )
-        if params.shape[0] != self.popsize:
+        batch = super()._check(contexts, params, returns)
+        if batch[1].shape[0] != self.popsize:
             raise ValueError(
                 f"params must have shape {(self.popsize, self.param_dim)} (the asked population), "
-                f"got {tuple(params.shape)}"
+                f"got {tuple(batch[1].shape)}"
             )
-        return params.new_zeros(params.shape[0], 0), params, returns
+        return batch
 
     def _update(self, batch, info=None) -> dict[str, float]:
         """One CMA-ES update from the asked population.

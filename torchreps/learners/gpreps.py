@@ -28,24 +28,25 @@ from typing import Any
 
 import torch
 
-from ..features import FeatureMap, make_features
+from ..features import FeatureMap
 from ..models import (
     ContextDensity,
     GaussianContextDensity,
     ReturnModel,
     UniformBoxContextDensity,
 )
-from ..policies import LinearGaussianPolicy
-from .base import Learner, SampleBuffer
-from .reps import reps_update
+from .base import SampleBuffer
+from .reps import ContextualREPS, reps_update
 
 __all__ = ["GPREPS"]
 
 DENSITIES = {"gaussian": GaussianContextDensity, "uniform": UniformBoxContextDensity}
 
 
-class GPREPS(Learner):
-    """Model-based contextual REPS with a linear-Gaussian policy (steps in the module docstring).
+class GPREPS(ContextualREPS):
+    """Model-based contextual REPS with a linear-Gaussian policy (steps in the module docstring):
+    a :class:`ContextualREPS` whose update runs on artificial samples of a learned model, and
+    whose sample set keeps every real episode (they train the model).
 
     Args:
         context_dim, param_dim: d_s, d_ω.
@@ -95,8 +96,6 @@ class GPREPS(Learner):
     ) -> None:
         if not isinstance(model, ReturnModel):
             raise TypeError(f"model must be a ReturnModel, got {type(model).__name__}")
-        if not float(epsilon) > 0:
-            raise ValueError(f"epsilon must be > 0, got {epsilon}")
         if int(artificial_samples) < 2 or int(initial_samples) < 1:
             raise ValueError("artificial_samples must be >= 2 and initial_samples >= 1")
         if isinstance(density, str):
@@ -105,29 +104,28 @@ class GPREPS(Learner):
             density = DENSITIES[density]()
         elif not isinstance(density, ContextDensity):
             raise TypeError(f"density must be a name or a ContextDensity, got {density!r}")
-        self.context_dim, self.param_dim = int(context_dim), int(param_dim)
-        self.model, self.density = model, density
-        self.needs_info = model.needs_info
-        self.epsilon, self.dual_ridge = float(epsilon), float(dual_ridge)
-        self.features = make_features(features)
-        self.artificial_samples = int(artificial_samples)
-        self.initial_samples = int(initial_samples)
-        self.policy = LinearGaussianPolicy.with_std(
-            self.context_dim,
-            self.param_dim,
-            init_mean,
-            init_std,
-            cov=init_cov,
-            ridge=policy_ridge,
+        super().__init__(
+            context_dim,
+            param_dim,
+            epsilon=epsilon,
+            features=features,
+            init_mean=init_mean,
+            init_std=init_std,
+            init_cov=init_cov,
+            policy_features=policy_features,
+            policy_ridge=policy_ridge,
+            dual_ridge=dual_ridge,
             min_eigenvalue=min_eigenvalue,
+            covariance_estimate=covariance_estimate,
             dtype=dtype,
             device=device,
-            context_features=policy_features,
-            covariance_estimate=covariance_estimate,
         )
+        self.model, self.density = model, density
+        self.needs_info = model.needs_info
+        self.artificial_samples = int(artificial_samples)
+        self.initial_samples = int(initial_samples)
         self.generator = torch.Generator().manual_seed(int(seed))
         self.buffer = SampleBuffer(history=None)  # every real episode; it only trains the model
-        self.iteration = 0
 
     def batch_size(self, requested: int) -> int:
         """``initial_samples`` real episodes before the first update, ``requested`` after."""

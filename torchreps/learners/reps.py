@@ -15,7 +15,7 @@ import torch
 from ..duals import solve_creps
 from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
-from .base import Learner, SampleBuffer
+from .base import ContextBlind, Learner, SampleBuffer
 
 __all__ = ["REPS", "ContextualREPS", "reps_update"]
 
@@ -125,7 +125,7 @@ class ContextualREPS(Learner):
         return reps_update(self.policy, self.features, s, omega, r, self.epsilon, self.dual_ridge)
 
 
-class REPS(ContextualREPS):
+class REPS(ContextBlind, ContextualREPS):
     """Episodic REPS: one Gaussian search distribution N(a, Σ) over ω, blind to any context.
 
     ``ask`` takes a batch size or a context tensor of any width (only its length is used) and
@@ -160,25 +160,3 @@ class REPS(ContextualREPS):
             dtype=dtype,
             device=device,
         )
-
-    def _check_contexts(self, contexts: torch.Tensor | int) -> int:
-        """A batch size, or contexts of any width (only their number counts)."""
-        return _batch_size(contexts)
-
-    def _check(self, contexts, params, returns):
-        """Contexts are ignored (``None`` or any width)."""
-        n = params.shape[0] if isinstance(params, torch.Tensor) and params.ndim == 2 else 0
-        return super()._check(self.policy.a.new_zeros(n, 0), params, returns)
-
-
-def _batch_size(contexts: torch.Tensor | int) -> int:
-    """The number of episodes asked for by a context-blind learner: ``contexts`` itself (an int
-    ≥ 1) or the length of a context tensor of any width."""
-    if isinstance(contexts, int) and not isinstance(contexts, bool):
-        n = contexts
-    else:
-        shape = torch.as_tensor(contexts).shape
-        n = int(shape[0]) if len(shape) >= 1 else 0
-    if n < 1:
-        raise ValueError(f"contexts must be a batch size >= 1 or a tensor of n >= 1 rows, got {n}")
-    return n
