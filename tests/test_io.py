@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import os
+import json
 import re
-import signal
 import subprocess
 import sys
 import textwrap
@@ -91,37 +90,67 @@ def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(tmp_path):
     assert load_checkpoint(ckpt)["iteration"] == 5
 
 
-_KILLED_RUN = textwrap.dedent(
+_KILLED_RUNS = textwrap.dedent(
     """
-    import sys, torch, torchreps, torchreps.envs
-    from torchreps.training import train
-    task = torchreps.envs.make("linear-quadratic")
-    learner = torchreps.ContextualREPS(2, 3, history=2)
-    train(learner, task, 12, 30, seed=5, checkpoint_path=sys.argv[1])
-    torch.save(learner.policy.state_dict(), sys.argv[2])
+    import json, os, signal, sys, time
+    import torch
+
+    torch.set_num_threads(1)  # no thread pool: safe to fork
+    import torchreps, torchreps.envs
+    from torchreps.training import load_checkpoint, train
+
+    def run(ckpt):
+        learner = torchreps.ContextualREPS(2, 3, history=2)
+        task = torchreps.envs.make("linear-quadratic")
+        train(learner, task, 12, 30, seed=5, checkpoint_path=ckpt)
+        return learner.policy.state_dict()
+
+    def in_child(fn):
+        pid = os.fork()
+        if pid == 0:
+            try:
+                fn()
+            finally:
+                os._exit(0)
+        return pid
+
+    folder = sys.argv[1]
+    start = time.perf_counter()
+    reference = run(os.path.join(folder, "reference.ckpt"))
+    duration = time.perf_counter() - start
+    rng = torch.Generator().manual_seed(7)
+    killed_at = []
+    for k in range(20):
+        ckpt, out = (os.path.join(folder, f"{k}.{ext}") for ext in ("ckpt", "pt"))
+        pid = in_child(lambda: run(ckpt))
+        time.sleep(1.2 * duration * float(torch.rand((), generator=rng)))
+        os.kill(pid, signal.SIGKILL)  # no cleanup, no handler
+        os.waitpid(pid, 0)
+        done = load_checkpoint(ckpt, fallback=True)["iteration"] if os.path.exists(ckpt) else 0
+        killed_at.append(done)
+        pid = in_child(lambda: torch.save(run(ckpt), out))
+        assert os.waitpid(pid, 0)[1] == 0, f"resumed run {k} failed"
+        resumed = torch.load(out)
+        for key in reference:
+            torch.testing.assert_close(resumed[key], reference[key], rtol=0, atol=0)
+    print(json.dumps(killed_at))
     """
 )
 
 
 def test_runs_killed_at_random_points_resume_to_the_uninterrupted_result(tmp_path):
-    """SIGKILL (no cleanup, no handler) at random moments of a run, then resume, five times."""
-    script = tmp_path / "run.py"
-    script.write_text(_KILLED_RUN)
-    ref, out = tmp_path / "ref.pt", tmp_path / "out.pt"
-    subprocess.run(
-        [sys.executable, str(script), str(tmp_path / "ref.ckpt"), str(ref)], check=True, timeout=300
+    """20 runs, each SIGKILLed at a random moment (between updates, inside one, or while its
+    checkpoint is written) and then resumed, end exactly where the uninterrupted run ends.
+
+    The runs are forked from one single-threaded process, so the 20 kills cost no interpreter
+    start-ups; the kill points are reported so that the test cannot pass on runs that were
+    never interrupted."""
+    script = tmp_path / "runs.py"
+    script.write_text(_KILLED_RUNS)
+    done = subprocess.run(
+        [sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, timeout=300
     )
-    ckpt = tmp_path / "killed.ckpt"
-    rng = torch.Generator().manual_seed(7)
-    for _ in range(5):
-        proc = subprocess.Popen([sys.executable, str(script), str(ckpt), str(out)])
-        delay = 2.0 + 3.0 * float(torch.rand((), generator=rng))
-        try:
-            proc.wait(timeout=delay)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait()
-    subprocess.run([sys.executable, str(script), str(ckpt), str(out)], check=True, timeout=300)
-    a, b = torch.load(ref), torch.load(out)
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert done.returncode == 0, done.stderr[-3000:]
+    killed_at = json.loads(done.stdout.strip().splitlines()[-1])
+    assert len(killed_at) == 20
+    assert sum(0 < k < 12 for k in killed_at) >= 10, killed_at  # most kills mid-run

@@ -369,3 +369,28 @@ def test_fixed_option_marginal_keeps_given_targets():
         solve_hireps(
             returns, phi, resp, 0.5, None, option_epsilon=0.0, option_targets=targets[:, :2]
         )
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e200, 1e300])
+def test_any_finite_return_scale_gives_the_same_answer(scale):
+    """The dual is scale-invariant; returns of 1e-300 … 1e300 (whose squares under- or
+    overflow) give the weights of the unit-scale problem, η and ξ scaled with them."""
+    returns, phi, resp = _problem(400, 3, seed=2)
+    kappa = 0.8 * float(responsibility_entropy(resp))
+    base = solve_hireps(returns, phi, resp, 0.5, kappa)
+    res = solve_hireps(returns * scale, phi, resp, 0.5, kappa)
+    assert res.converged and res.kl == pytest.approx(0.5, rel=1e-3)
+    assert_close(res.weights, base.weights, atol=1e-12, rtol=1e-8)
+    assert res.eta == pytest.approx(base.eta * scale, rel=1e-6)
+    assert res.xi == pytest.approx(base.xi * scale, rel=1e-6)
+
+
+@pytest.mark.parametrize("scale", [1e-200, 1e200])
+def test_any_finite_feature_scale_gives_the_same_weights(scale):
+    returns, phi, resp = _problem(400, 3, seed=3)
+    kappa = 0.8 * float(responsibility_entropy(resp))
+    base = solve_hireps(returns, phi, resp, 0.5, kappa)
+    scaled = torch.cat([phi[:, :1], phi[:, 1:] * scale], 1)
+    res = solve_hireps(returns, scaled, resp, 0.5, kappa)
+    assert res.converged
+    assert_close(res.weights, base.weights, atol=1e-12, rtol=1e-8)

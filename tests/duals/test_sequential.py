@@ -261,3 +261,25 @@ def test_bad_input_names_the_argument(change, match):
     args.update(change)
     with pytest.raises(ValueError, match=match):
         solve_sequential_hireps(**args)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e200, 1e300])
+def test_any_finite_reward_scale_gives_the_same_weights(scale):
+    """Rewards and final rewards of 1e-300 … 1e300 (squares under- or overflow) give the
+    weights of the unit-scale problem; features of 1e∓200 likewise."""
+    rewards, features, final, resp, successors = _episodes(3, 300, 2, seed=4)
+    next_features = successors[:-1]
+    kappa = 0.8 * _entropies(resp)
+    base = solve_sequential_hireps(rewards, features, final, resp, 0.5, kappa, next_features)
+    res = solve_sequential_hireps(
+        rewards * scale, features, final * scale, resp, 0.5, kappa, next_features
+    )
+    assert res.converged
+    assert_close(res.weights, base.weights, atol=1e-12, rtol=1e-8)
+    f_scale = 1e-200 if scale > 1 else 1e200
+    rescaled = [
+        torch.cat([f[..., :1], f[..., 1:] * f_scale], -1) for f in (features, next_features)
+    ]
+    res = solve_sequential_hireps(rewards, rescaled[0], final, resp, 0.5, kappa, rescaled[1])
+    assert res.converged
+    assert_close(res.weights, base.weights, atol=1e-12, rtol=1e-8)

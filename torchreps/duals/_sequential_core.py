@@ -183,30 +183,46 @@ def _standardise(
     """Build the standardised problem (all inputs float64 and validated)."""
     k_steps = rewards.shape[0]
     q = torch.exp(log_q)  # `K x N`
-    total = rewards.clone()
-    total[-1] = total[-1] + final_rewards  # V_{K+1} = r_F enters A_K
+    # An exact power-of-two prescale (only exponents change) brings every reward into (−1, 1), so
+    # that the sum below and the squares of deviations neither overflow nor underflow, whatever
+    # the rewards' magnitude (1e-300 … 1e308); the scale and shifts are multiplied back by it.
+    magnitude = torch.cat([rewards.reshape(-1), final_rewards.reshape(-1)]).abs().max()
+    exponent = int(torch.frexp(magnitude)[1])
+    half = -exponent // 2  # two factors, each within float64's range
+    unit = 2.0**half * 2.0 ** (-exponent - half)
+    total = rewards * unit
+    total[-1] = total[-1] + final_rewards * unit  # V_{K+1} = r_F enters A_K
     top = total.amax(1, keepdim=True)
     r = total - top
     mean = (q * r).sum(1, keepdim=True)
     r = r - mean
-    shifts = (top + mean)[:, 0]  # c_k: A_k = s A'_k + c_k + (constants that cancel over k)
+    shifts = torch.ldexp(top + mean, r.new_tensor(exponent))[:, 0]
+    # c_k: A_k = s A'_k + c_k + (constants that cancel over k)
     var = (q * r**2).sum(1)
     scale = float(torch.sqrt(var.mean()))
     if scale == 0.0 or not math.isfinite(scale):
         scale = 1.0
     r = r / scale
+    scale = math.ldexp(scale, exponent)
 
     ref = torch.einsum("kn,knf->kf", q, features)  # φ̂_k, the centring points
     pooled = features
     if k_steps > 1:  # spreads and constant columns over the step-k samples and successors
         pooled = torch.cat([features, torch.cat([features[:1], next_features])], 1)
     col_range = pooled.amax(1) - pooled.amin(1)
-    keep = col_range > 1e-12 * pooled.abs().amax(1)
-    sd = torch.sqrt(((features - ref[:, None]) ** 2 * q[..., None]).sum(1))
-    sd = torch.where(keep & (sd > 0), sd, torch.ones_like(sd))
-    phi = torch.where(keep[:, None], (features - ref[:, None]) / sd[:, None], 0.0)
-    phi_next = torch.where(keep[1:, None], (next_features - ref[1:, None]) / sd[1:, None], 0.0)
-    ridge_std = ridge * scale / sd**2
+    magnitude = pooled.abs().amax(1)
+    keep = col_range > 1e-12 * magnitude
+    # deviations in units of a power of two near each column's magnitude (exact), so that their
+    # squares neither underflow (features ~1e-200) nor overflow (~1e200)
+    f_unit = torch.ldexp(torch.ones_like(magnitude), torch.frexp(magnitude)[1])
+    deviation = (features - ref[:, None]) / f_unit[:, None]
+    sd_unit = torch.sqrt((deviation**2 * q[..., None]).sum(1))
+    sd_unit = torch.where(keep & (sd_unit > 0), sd_unit, torch.ones_like(sd_unit))
+    sd = torch.where(keep, sd_unit * f_unit, torch.ones_like(sd_unit))
+    phi = torch.where(keep[:, None], deviation / sd_unit[:, None], 0.0)
+    next_deviation = (next_features - ref[1:, None]) / f_unit[1:, None]
+    phi_next = torch.where(keep[1:, None], next_deviation / sd_unit[1:, None], 0.0)
+    ridge_std = ridge * scale / sd / sd  # sd² may underflow
     mask = torch.isfinite(log_resp) & torch.isfinite(log_q)[..., None]
     log_w = torch.where(mask, log_q[..., None] + log_resp, -math.inf)
     log_resp_safe = torch.where(mask, log_resp, 0.0)
