@@ -4,6 +4,7 @@ invariant) or a ``ValueError``/``TypeError`` raised by torchreps itself."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -12,7 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import torchreps
-from torchreps.duals import KL_TOL, solve_creps, solve_reps
+from torchreps.duals import KL_TOL, responsibility_entropy, solve_creps, solve_hireps, solve_reps
+from torchreps.duals.sequential import solve_sequential_hireps
 from torchreps.envs import make
 
 PROFILE = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -74,6 +76,112 @@ def test_contextual_dual_answers_or_says_why(n, f, scale, feature_scale, eps, se
     if result.converged:  # the feature averages match
         mismatch = (result.weights @ features - features.mean(0)).abs()
         assert (mismatch <= 1e-6 * features.abs().amax(0) + 1e-300).all()
+
+
+def _responsibilities(seed: int, *shape: int) -> torch.Tensor:
+    """Random rows on the simplex, with hard zeros where the logits are low."""
+    logits = 3.0 * _draw(seed, *shape)
+    zero = (logits < -3.0) & (logits < logits.amax(-1, keepdim=True))
+    resp = torch.where(zero, 0.0, torch.softmax(logits, -1))
+    return resp / resp.sum(-1, keepdim=True)
+
+
+def _scale_free(result, unit) -> None:
+    """The same problem in other units has the same weights (both answers converged)."""
+    if result.converged and unit.converged:
+        torch.testing.assert_close(result.weights, unit.weights, rtol=1e-5, atol=1e-9)
+
+
+@PROFILE
+@given(
+    n=st.integers(2, 60),
+    options=st.integers(1, 4),
+    scale=exponents,
+    feature_scale=exponents,
+    eps=st.floats(1e-2, 2.0),
+    kappa_fraction=st.floats(0.3, 1.2),
+    seed=seeds,
+)
+def test_hireps_dual_answers_or_says_why(
+    n, options, scale, feature_scale, eps, kappa_fraction, seed
+):
+    base = _draw(seed, n)
+    s = _draw(seed + 1, n, 1)
+    resp = _responsibilities(seed + 2, n, options)
+    kappa = kappa_fraction * float(responsibility_entropy(resp))
+    phi = torch.cat([torch.ones(n, 1, dtype=torch.float64), s * 10.0**feature_scale], 1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = solve_hireps(base * 10.0**scale, phi, resp, eps, kappa)
+    _check_dual(result, eps, caught)
+    if result.converged:
+        log_resp = torch.where(resp > 0, resp.log(), 0.0)
+        entropy = float(-(result.weights * log_resp).sum())
+        assert entropy <= kappa * (1 + 1e-3) + 1e-9
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        unit = solve_hireps(base, torch.cat([phi[:, :1], s], 1), resp, eps, kappa)
+    _scale_free(result, unit)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    steps=st.integers(1, 3),
+    n=st.integers(3, 30),
+    options=st.integers(1, 3),
+    scale=exponents,
+    eps=st.floats(1e-2, 2.0),
+    seed=seeds,
+)
+def test_sequential_dual_answers_or_says_why(steps, n, options, scale, eps, seed):
+    rewards, final = _draw(seed, steps, n), _draw(seed + 1, n)
+    s = _draw(seed + 2, steps, n, 1)
+    phi = torch.cat([torch.ones(steps, n, 1, dtype=torch.float64), s], -1)
+    resp = _responsibilities(seed + 3, steps, n, options)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = solve_sequential_hireps(
+            rewards * 10.0**scale, phi, final * 10.0**scale, resp, eps, 0.9
+        )
+    for k in range(steps):  # every step's joint over samples and options is a distribution
+        step = dataclasses.replace(result, weights=result.weights[k], kl=float(result.kl[k]))
+        _check_dual(step, eps, caught)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        unit = solve_sequential_hireps(rewards, phi, final, resp, eps, 0.9)
+    _scale_free(result, unit)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(0, 25),
+    x_scale=st.integers(-15, 15),
+    y_scale=st.integers(-15, 15),
+    seed=seeds,
+)
+def test_gp_fit_predict_is_scale_equivariant_or_raises(n, x_scale, y_scale, seed):
+    """Predictions are finite, and the same data in other units give the same predictions in
+    those units (the standardisation is relative, the priors act on standardised data)."""
+    from torchreps.models import GPForwardModel
+
+    X = torch.rand(n, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+    Y = torch.cat([X.sum(1, keepdim=True).sin(), X[:, :1] ** 2], 1)
+    Y = Y + 0.05 * _draw(seed, n, 2)
+    models = [GPForwardModel(max_iter=15), GPForwardModel(max_iter=15)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            models[0].fit(X * 10.0**x_scale, Y * 10.0**y_scale)
+        except ValueError:
+            assert n < 3  # fewer than min_points rows
+            return
+        models[1].fit(X, Y)
+    assert n >= 3
+    mean, var = models[0].predict(X * 10.0**x_scale)
+    unit_mean, unit_var = models[1].predict(X)
+    assert torch.isfinite(mean).all() and torch.isfinite(var).all() and (var > 0).all()
+    torch.testing.assert_close(mean / 10.0**y_scale, unit_mean, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(var / 100.0**y_scale, unit_var, rtol=1e-3, atol=1e-6)
 
 
 @PROFILE

@@ -24,6 +24,9 @@ _NEWTON_FEATURE_TOL = 1e-10
 _ETA_MIN = 1e-5
 _FLAT_TOL = 1e-12  # predicted decrease below this (relative): full Newton step, no line search
 _XI_FLOOR = 1e-10  # ξ_k/s below this with H_k < κ_k: ξ_k = 0, the entropy bound is inactive
+# ξ_k/s above this: the entropy bound cannot be met (the dual falls without bound as ξ_k grows:
+# no p with the step's feature averages has H_k ≤ κ_k), so Newton stops and reports it
+_XI_DIVERGED = 1e8
 # Step limits: the quadratic model of the perspective η LSE(u/η) undershoots the optimal η badly
 # from a far start, and recovering from a tiny η is slow.
 _BOUNDARY_FRACTION = 0.5  # for ξ
@@ -332,6 +335,8 @@ def _minimize(problem: _Problem, x0: torch.Tensor, is_done, max_iter: int) -> Ne
         if not accepted:
             break  # no decrease representable in float64
         x, value, grad = cand, cand_value, cand_grad
+        if m and float(x[k : k + m].max()) > _XI_DIVERGED:
+            break  # an infeasible entropy bound: not done, said by the caller's warning
     else:
         it = max_iter
     return NewtonOutcome(x, value, grad, it, is_done(x, grad))
