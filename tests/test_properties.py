@@ -229,3 +229,38 @@ def test_task_evaluate_is_finite_or_raises(n, scale, seed):
     params = _draw(seed, n, 3) * 10.0**scale
     returns = task.evaluate(contexts, params)
     assert returns.shape == (n,) and torch.isfinite(returns).all()
+
+
+_HOCKEY = []
+
+
+def _hockey():
+    if not _HOCKEY:
+        _HOCKEY.append(make("hockey"))
+    return _HOCKEY[0]
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(0, 3),
+    scale=st.integers(-3, 30),
+    bad=st.sampled_from(["none", "nan", "inf", "zero", "negative"]),
+    column=st.integers(0, 14),
+    seed=seeds,
+)
+def test_hockey_returns_are_finite_and_bad_parameters_invalid(n, scale, bad, column, seed):
+    """Any parameter vector, non-finite or absurd included, simulates to a finite return; the
+    broken ones are marked invalid and penalised below every valid episode."""
+    task = _hockey()
+    g = torch.Generator().manual_seed(seed)
+    contexts = task.sample_contexts(max(n, 1), generator=g)[:n]
+    params = task.initial_params().expand(n, -1) + 10.0**scale * _draw(seed, n, 15)
+    if n and bad != "none":
+        params[0, column] = {"nan": math.nan, "inf": math.inf, "zero": 0.0, "negative": -1.0}[bad]
+    info = task.rollout(contexts, params)
+    assert info["return"].shape == (n,) and torch.isfinite(info["return"]).all()
+    if n and bad in ("nan", "inf"):
+        assert not bool(info["valid"][0])
+    valid = info["valid"].bool()
+    if valid.any() and (~valid).any():
+        assert float(info["return"][~valid].max()) < float(info["return"][valid].min())
