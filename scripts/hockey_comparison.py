@@ -11,6 +11,10 @@ learner needed to match GPREPS's final median miss.
 
     python scripts/hockey_comparison.py                       # quick: 80 GPREPS episodes
     python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 --model-free-updates 200
+    python scripts/hockey_comparison.py --seeds 3 --ray   # every (seed, learner) a Ray task
+
+``--ray`` runs each (seed, learner) pair as a Ray task (a local Ray started on demand, or
+``--ray-address``); the per-run numbers are those of the run in this process.
 
 Model-based learners use ``--initial-samples`` real episodes, then one per update; the
 model-free ones ``--samples`` per update. GPREPS's context density μ̂(s) is the uniform box of
@@ -33,6 +37,7 @@ from torchreps import envs
 from torchreps.envs.hockey_models import HockeyForwardModels
 from torchreps.features import CenteredQuadratic
 from torchreps.models import GPDirect
+from torchreps.sweep import sweep
 
 
 @dataclasses.dataclass
@@ -53,6 +58,10 @@ class Args:
     """independent runs of every learner (seeds 0 .. seeds − 1); the table shows their mean"""
     out: str = "results/hockey_comparison"
     """output folder"""
+    ray: bool = False
+    """run every (seed, learner) pair as a Ray task (one CPU each)"""
+    ray_address: str | None = None
+    """Ray cluster to join (e.g. "auto"); default: a local Ray started on demand"""
 
 
 METRICS = ("return", "median_miss", "contact")
@@ -68,14 +77,16 @@ def evaluate(task, policy_mean, contexts) -> dict[str, float]:
     }
 
 
-def run(name: str, learner, task, updates: int, samples: int, test, seed: int) -> dict:
+def run(
+    name: str, learner, task, updates: int, samples: int, test, seed: int, quiet: bool = False
+) -> dict:
     g = torch.Generator().manual_seed(seed)
     curve = {"episodes": [0]} | {
         k: [v] for k, v in evaluate(task, learner.policy.mean, test).items()
     }
     start = time.perf_counter()
     episodes = 0
-    for _ in tqdm(range(updates), desc=name, unit="update"):
+    for _ in tqdm(range(updates), desc=name, unit="update", disable=quiet):
         episodes += learner.batch_size(samples)
         learner.step(task, samples, g)
         curve["episodes"].append(episodes)
@@ -141,14 +152,21 @@ def learners(task, args: Args, seed: int) -> dict:
     }
 
 
-def main(args: Args) -> dict:
+def run_one(args: Args, seed: int, name: str) -> dict:
+    """The learning curve of one learner from one seed (a job of the sweep)."""
     task = envs.make("hockey")
     test = task.sample_contexts(args.test_contexts, generator=torch.Generator().manual_seed(999))
+    learner, updates, samples = learners(task, args, seed)[name]
+    return run(f"{name} (seed {seed})", learner, task, updates, samples, test, seed, args.ray)
+
+
+def main(args: Args) -> dict:
+    names = list(learners(envs.make("hockey"), args, 0))
+    jobs = [(args, seed, name) for seed in range(args.seeds) for name in names]
+    curves_per_job = sweep(run_one, jobs, use_ray=args.ray, address=args.ray_address)
     runs: dict[str, list[dict]] = {}
-    for seed in range(args.seeds):
-        for name, (learner, updates, samples) in learners(task, args, seed).items():
-            curve = run(f"{name} (seed {seed})", learner, task, updates, samples, test, seed)
-            runs.setdefault(name, []).append(curve)
+    for (_, _, name), curve in zip(jobs, curves_per_job, strict=True):
+        runs.setdefault(name, []).append(curve)
     curves = {name: _mean_curve(c) for name, c in runs.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -8,8 +8,11 @@ greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: z
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
 generator (seeded by the run's seed), so one learner's samples never depend on the other's.
 
-    python scripts/sequential_hockey_comparison.py --seeds 5 --jobs 5            # seeds 0–4
-    python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2 --jobs 5  # 2–6
+    python scripts/sequential_hockey_comparison.py --seeds 5                  # seeds 0–4
+    python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2 --ray  # 2–6, on Ray
+
+``--ray`` runs the seeds as Ray tasks (a local Ray started on demand, or ``--ray-address``),
+with the same per-seed numbers as the run in this process.
 
 Writes ``curves.json`` (per-seed learning curves) and ``learning_curves.png`` (mean and ± one
 standard deviation over seeds per learner, episodes on the x axis) to ``--out``, prints one line
@@ -46,8 +49,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import statistics
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import torch
@@ -58,6 +59,7 @@ import torchreps
 from torchreps import envs
 from torchreps.envs.wrappers import OpenLoopTask
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
+from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
 
@@ -86,8 +88,10 @@ class Args:
     """number of seeds to run"""
     first_seed: int = 0
     """seeds are first_seed, first_seed + 1, ..."""
-    jobs: int = 1
-    """seeds run in parallel processes (one rollout thread each)"""
+    ray: bool = False
+    """run the seeds as Ray tasks (one CPU and one rollout thread each)"""
+    ray_address: str | None = None
+    """Ray cluster to join (e.g. "auto"); default: a local Ray started on demand"""
     out: str = "results/sequential_hockey"
 
 
@@ -147,9 +151,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
     g_seq = torch.Generator().manual_seed(seed)
     g_epi = torch.Generator().manual_seed(10_000 + seed)
     curves = {"episodes": [0], HIREPS: [seq_score()], REPS: [epi_score()]}
-    for it in tqdm(
-        range(args.iterations), desc=f"seed {seed}", unit="update", disable=args.jobs > 1
-    ):
+    for it in tqdm(range(args.iterations), desc=f"seed {seed}", unit="update", disable=args.ray):
         ep = seq.run_episodes(task, args.episodes, g_seq)
         seq.tell(
             ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"], ep["final_rewards"]
@@ -169,16 +171,18 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
 
 
 def main(args: Args) -> dict:
-    for name in ("seeds", "jobs", "eval_every"):
+    for name in ("seeds", "eval_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(args, name)}")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    if args.jobs > 1:
-        spawn = get_context("spawn")
-        with ProcessPoolExecutor(min(args.jobs, len(seeds)), mp_context=spawn) as pool:
-            results = list(pool.map(run_seed, [args] * len(seeds), seeds, [1] * len(seeds)))
-    else:
-        results = [run_seed(args, seed) for seed in seeds]
+    threads = 1 if args.ray else None
+    results = sweep(
+        run_seed,
+        [(args, seed, threads) for seed in seeds],
+        use_ray=args.ray,
+        address=args.ray_address,
+        desc="seeds",
+    )
     runs = dict(zip(seeds, results, strict=True))
     for seed, c in runs.items():
         print(

@@ -9,7 +9,11 @@ mean movement is executed and classified by its winding; the run "finds both sol
 least one option winds each way. The same is run with one Gaussian (contextual REPS started at
 the neutral movement) for comparison: it can only keep one.
 
-    python scripts/tetherball_options.py --seeds 3     # about 2 minutes per seed on 2 cores
+    python scripts/tetherball_options.py --seeds 3         # about 2 minutes per seed on 2 cores
+    python scripts/tetherball_options.py --seeds 5 --ray   # the seeds as Ray tasks, in parallel
+
+``--ray`` runs every seed as a Ray task (a local Ray started on demand, or ``--ray-address``);
+the per-seed numbers are those of the run in this process.
 
 Prints one line per seed and a JSON summary; the winding of every option goes to ``--out``,
 and with ``--gifs`` an animation of each winding's best option (``seed{N}_winding{+1,-1}.gif``;
@@ -38,6 +42,7 @@ from torchreps.policies import (
     HierarchicalPolicy,
     LinearGaussianPolicy,
 )
+from torchreps.sweep import sweep
 
 
 @dataclasses.dataclass
@@ -66,6 +71,10 @@ class Args:
     out: str = "results/tetherball_options"
     gifs: bool = False
     """render each winding's best option of every run into --out (GIF)"""
+    ray: bool = False
+    """run the seeds as Ray tasks (one CPU each)"""
+    ray_address: str | None = None
+    """Ray cluster to join (e.g. "auto"); default: a local Ray started on demand"""
 
 
 def initial_policy(
@@ -125,51 +134,59 @@ def winding_gifs(task, policy, options: list[dict], out: Path, seed: int) -> lis
     return paths
 
 
-def main(args: Args) -> dict:
+def run_seed(args: Args, seed: int) -> dict:
+    """One run of HiREPS (and of one Gaussian) from the seed: the options' windings and returns."""
     task = envs.make("tetherball")
-    results = []
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
-        learner = torchreps.HiREPS(
-            0,
+    learner = torchreps.HiREPS(
+        0,
+        task.param_dim,
+        epsilon=args.epsilon,
+        entropy_fraction=args.entropy_fraction,
+        features="constant",
+        history=args.history,
+        option_epsilon=args.option_epsilon,
+        policy=initial_policy(task, args.options, seed, args.covariance_estimate),
+    )
+    g = torch.Generator().manual_seed(seed)
+    quiet = args.ray
+    for _ in tqdm(range(args.iterations), desc=f"HiREPS seed {seed}", unit="it", disable=quiet):
+        info = learner.step(task, args.rollouts, g)
+    options = windings(task, learner.policy)
+    sides = {o["winding"] for o in options if o["return"] > 0}
+    row = {
+        "seed": seed,
+        "both_found": sides >= {-1, 1},
+        "options": options,
+        "last_mean_return": info["mean_return"],
+        "reps_winding": None,
+        "reps_return": None,
+    }
+    if args.compare_reps:
+        reps = torchreps.REPS(
             task.param_dim,
             epsilon=args.epsilon,
-            entropy_fraction=args.entropy_fraction,
-            features="constant",
             history=args.history,
-            option_epsilon=args.option_epsilon,
-            policy=initial_policy(task, args.options, seed, args.covariance_estimate),
+            init_mean=task.neutral_params(),
+            init_std=task.exploration_std(),
         )
-        g = torch.Generator().manual_seed(seed)
-        for _ in tqdm(range(args.iterations), desc=f"HiREPS seed {seed}", unit="it"):
-            info = learner.step(task, args.rollouts, g)
-        options = windings(task, learner.policy)
-        sides = {o["winding"] for o in options if o["return"] > 0}
-        row = {
-            "seed": seed,
-            "both_found": sides >= {-1, 1},
-            "options": options,
-            "last_mean_return": info["mean_return"],
-            "reps_winding": None,
-            "reps_return": None,
-        }
-        if args.compare_reps:
-            reps = torchreps.REPS(
-                task.param_dim,
-                epsilon=args.epsilon,
-                history=args.history,
-                init_mean=task.neutral_params(),
-                init_std=task.exploration_std(),
-            )
-            for _ in tqdm(range(args.iterations), desc=f"REPS seed {seed}", unit="it"):
-                reps.step(task, args.rollouts, g)
-            reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
-            row["reps_winding"] = int(reps_info["winding"][0])
-            row["reps_return"] = round(float(reps_info["return"][0]), 3)
-        if args.gifs:
-            row["gifs"] = winding_gifs(task, learner.policy, options, Path(args.out), seed)
-        results.append(row)
+        for _ in tqdm(range(args.iterations), desc=f"REPS seed {seed}", unit="it", disable=quiet):
+            reps.step(task, args.rollouts, g)
+        reps_info = task.rollout(task.sample_contexts(1), reps.policy.mean(1))
+        row["reps_winding"] = int(reps_info["winding"][0])
+        row["reps_return"] = round(float(reps_info["return"][0]), 3)
+    if args.gifs:
+        row["gifs"] = winding_gifs(task, learner.policy, options, Path(args.out), seed)
+    return row
+
+
+def main(args: Args) -> dict:
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    jobs = [(args, seed) for seed in seeds]
+    results = sweep(run_seed, jobs, use_ray=args.ray, address=args.ray_address, desc="seeds")
+    for row in results:
+        options = row["options"]
         print(
-            f"seed {seed}: {len(options)} options left, windings "
+            f"seed {row['seed']}: {len(options)} options left, windings "
             f"{[o['winding'] for o in options]}, returns {[o['return'] for o in options]}; "
             f"both solutions: {row['both_found']}; one Gaussian (REPS): winding "
             f"{row['reps_winding']}, return {row['reps_return']}"

@@ -94,3 +94,20 @@ def test_a_learner_trains_the_same_on_workers():
     with RayEvaluator("linear-quadratic", num_workers=2) as remote:
         remote_learner.optimize(remote, 3, 20, generator=torch.Generator().manual_seed(0))
     torch.testing.assert_close(remote_learner.policy.a, local.policy.a, rtol=0, atol=0)
+
+
+def _square_or_fail(x: int) -> int:
+    if x < 0:
+        raise ValueError(f"negative: {x}")
+    return x * x
+
+
+def test_sweep_runs_jobs_as_ray_tasks_in_order_and_reraises_their_errors():
+    from torchreps.sweep import sweep
+
+    assert sweep(_square_or_fail, [(k,) for k in range(6)], use_ray=True) == [
+        k * k for k in range(6)
+    ]
+    assert sweep(_square_or_fail, [(3,)]) == [9]  # in-process, the same
+    with pytest.raises(ValueError, match="negative: -2"):
+        sweep(_square_or_fail, [(1,), (-2,)], use_ray=True)

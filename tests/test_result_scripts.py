@@ -43,3 +43,16 @@ def test_result_script_runs(tmp_path, script):
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert keys <= set(summary)
     assert any(tmp_path.iterdir())  # results written
+
+
+def test_a_two_seed_sweep_on_ray_gives_the_numbers_of_the_run_in_process(tmp_path):
+    pytest.importorskip("ray", reason="Ray missing: pip install 'torchreps[distributed]'")
+    script = ROOT / "scripts" / "tetherball_options.py"
+    runs = {}
+    for how, extra in (("local", []), ("ray", ["--ray"])):
+        out = tmp_path / how
+        cmd = [sys.executable, str(script), "--seeds", "2", "--iterations", "1", *extra]
+        subprocess.run([*cmd, "--out", str(out)], check=True, capture_output=True, timeout=600)
+        runs[how] = json.loads((out / "options.json").read_text())["runs"]
+    assert [r["seed"] for r in runs["ray"]] == [0, 1]
+    assert runs["ray"] == runs["local"]  # every option's winding and return, every seed
