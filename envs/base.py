@@ -135,6 +135,12 @@ class SequentialTask(ABC):
     def final_reward(self) -> torch.Tensor:
         """Final reward r_F(s_{K+1}) of the current episodes, `n`."""
 
+    def final_metrics(self, final_rewards: torch.Tensor) -> dict[str, float]:
+        """Summary figures of episodes' final rewards (for evaluation logs): their mean
+        ``final_reward`` and whatever the task measures besides (sequential hockey: the
+        fraction of episodes ending in each zone)."""
+        return {"final_reward": float(final_rewards.double().mean())}
+
     @property
     def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         return None

@@ -239,6 +239,14 @@ class SequentialHockey(SequentialTask, MujocoTask):
             raise RuntimeError("call reset() before final_reward()")
         return zone_reward(self._target)
 
+    def final_metrics(self, final_rewards: torch.Tensor) -> dict[str, float]:
+        """Mean ``final_reward`` and ``zone{1,2,3}_rate``, the fraction of episodes whose target
+        ends in each zone of :data:`ZONES` (the rest end in none)."""
+        out = {"final_reward": float(final_rewards.double().mean())}
+        for _, _, value in ZONES:
+            out[f"zone{value:g}_rate"] = float((final_rewards == value).double().mean())
+        return out
+
     # ------------------------------------------------------------------ helpers
 
     def aimed_params(self, target_xy: tuple[float, float], speed: float) -> torch.Tensor:

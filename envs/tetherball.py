@@ -251,6 +251,24 @@ class Tetherball(ContextualTask, MujocoTask):
         """Returns `n` of one batched rollout (module docstring)."""
         return self.rollout(contexts, params)["return"]
 
+    def metrics(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, float]:
+        """Mean ``return``; ``winding`` (mean of +1 counter-clockwise / −1 clockwise / 0 for
+        episodes that do not pass the pole), the fractions ``counterclockwise_rate`` /
+        ``clockwise_rate`` that wind each way, ``pass_speed`` (mean ball speed on the opposite
+        side over the episodes that pass, m/s; NaN if none does) and ``valid_rate``."""
+        info = self.rollout(contexts, params)
+        winding = info["winding"].to(torch.float64)
+        passed = info["passed"].bool()
+        speed = info["pass_speed"][passed]
+        return {
+            "return": float(info["return"].mean()),
+            "winding": float(winding.mean()),
+            "counterclockwise_rate": float((winding > 0).double().mean()),
+            "clockwise_rate": float((winding < 0).double().mean()),
+            "pass_speed": float(speed.mean()) if speed.numel() else math.nan,
+            "valid_rate": float(info["valid"].double().mean()),
+        }
+
     # ------------------------------------------------------------------ episodes
 
     @staticmethod

@@ -69,6 +69,19 @@ class OpenLoopTask(ContextualTask):
         return self._contexts.clone()
 
     def evaluate(self, contexts: torch.Tensor, params: torch.Tensor) -> torch.Tensor:
+        total, final = self._episodes(contexts, params)
+        return total + final
+
+    def metrics(self, contexts: torch.Tensor, params: torch.Tensor) -> dict[str, float]:
+        """Mean ``return`` and the wrapped task's :meth:`~SequentialTask.final_metrics` (e.g.
+        the zones reached)."""
+        total, final = self._episodes(contexts, params)
+        return {"return": float((total + final).mean())} | self.task.final_metrics(final)
+
+    def _episodes(
+        self, contexts: torch.Tensor, params: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The sum of the step rewards and the final reward of each episode."""
         check_batch(self, contexts, params)
         same = (
             self._contexts is not None
@@ -89,7 +102,7 @@ class OpenLoopTask(ContextualTask):
             rewards, _ = self.task.step(per_step[:, k])
             total = total + rewards
         self._contexts = None
-        return total + self.task.final_reward()
+        return total, self.task.final_reward()
 
 
 @dataclass(frozen=True)

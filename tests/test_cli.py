@@ -182,3 +182,45 @@ def test_mujoco_run_writes_a_video_of_the_greedy_policy(tmp_path, capsys):
         pytest.skip("no offscreen OpenGL context on this machine (e.g. Debian's libegl1)")
     assert (run / "episode.gif").stat().st_size > 1000
     assert "median_miss" in out.out and f"video: {run / 'episode.gif'}" in out.out
+
+
+def test_mixture_policies_are_evaluated_option_by_option(tmp_path, capsys):
+    run = tmp_path / "run"
+    argv = ["--task", "tetherball", "--algo", "hireps", "--hireps.num-options", "3"]
+    argv += ["--iterations", "2", "--samples", "15", "--eval-contexts", "2", "--no-video"]
+    code, out = _run([*argv, "--run-dir", run], capsys)
+    assert code == 0, out.err
+    assert "options (greedy, each on its own): 0: π" in out.out and "winding" in out.out
+    task, policy = torchreps.envs.make("tetherball"), torchreps.load_policy(run / "policy.pt")
+    options = cli.evaluate_options(task, policy, 2, 0)
+    assert len(options) == policy.num_options
+    assert sum(o["prior"] for o in options) == pytest.approx(1.0)
+    for o, values in enumerate(options):  # each option's own mean movement, executed
+        alone = task.rollout(task.sample_contexts(1), policy.option_means(1)[:, o])
+        assert values["winding"] == float(alone["winding"][0])
+        assert values["return"] == pytest.approx(float(alone["return"][0]))
+    assert cli.evaluate_options(task, torchreps.REPS(task.param_dim).policy, 2, 0) == []
+
+
+def test_open_loop_sequential_hockey_reports_the_zones_reached():
+    task = cli.OpenLoopTask(torchreps.envs.make("sequential-hockey", shot_duration=1.5))
+    s = task.sample_contexts(6, generator=torch.Generator().manual_seed(0))
+    omega = task.initial_params().expand(6, -1)
+    metrics = task.metrics(s, omega)
+    rates = [metrics[f"zone{z}_rate"] for z in (1, 2, 3)]
+    assert 0 <= sum(rates) <= 1
+    expected = sum(z * r for z, r in zip((1, 2, 3), rates, strict=True))
+    assert metrics["final_reward"] == pytest.approx(expected)
+    assert metrics["return"] == pytest.approx(float(task.evaluate(s, omega).mean()))
+
+
+def test_videos_every_k_updates(tmp_path, capsys):
+    run = tmp_path / "run"
+    argv = ["--task", "hockey", "--iterations", "2", "--samples", "10", "--eval-contexts", "4"]
+    code, out = _run([*argv, "--video-every", "1", "--run-dir", run], capsys)
+    assert code == 0, out.err
+    if "no video: offscreen rendering unavailable" in out.out:
+        pytest.skip("no offscreen OpenGL context on this machine (e.g. Debian's libegl1)")
+    assert (run / "videos" / "episode_0001.gif").stat().st_size > 1000
+    assert not (run / "videos" / "episode_0002.gif").exists()  # the last one is episode.gif
+    assert (run / "episode.gif").is_file()

@@ -116,6 +116,9 @@ class Args:
     """held-out contexts (or episodes) of each evaluation"""
     video: bool = True
     """render the greedy policy into episode.gif at the end (MuJoCo tasks)"""
+    video_every: int = 0
+    """also render it every this many updates, into videos/episode_NNNN.gif (0: only at the
+    end)"""
     run_dir: str | None = None
     """folder of a new run (default: runs/{task}__{algo}__{seed}__{time})"""
     resume: str | None = None
@@ -139,6 +142,7 @@ RUN_CONTROL = (
     "eval_every",
     "eval_contexts",
     "video",
+    "video_every",
     "run_dir",
     "resume",
     "device",
@@ -261,7 +265,9 @@ def greedy(policy: Any, contexts: torch.Tensor, step: int | None = None) -> torc
 
 def evaluate(task: Any, policy: Any, n: int, seed: int) -> dict[str, float]:
     """The greedy policy on ``n`` held-out contexts (episodes for sequential tasks), the same
-    ones at every evaluation (drawn from their own generator)."""
+    ones at every evaluation (drawn from their own generator): the task's metrics (for
+    sequential tasks the mean return and the task's ``final_metrics``, e.g. the zones
+    reached)."""
     g = torch.Generator().manual_seed(seed)
     if is_sequential(task):
         s = task.reset(n, g)
@@ -270,10 +276,28 @@ def evaluate(task: Any, policy: Any, n: int, seed: int) -> dict[str, float]:
             rewards, s = task.step(greedy(policy, s, k).to("cpu"))
             total = total + torch.as_tensor(rewards, dtype=torch.float64)
         final = torch.as_tensor(task.final_reward(), dtype=torch.float64)
-        return {"return": float((total + final).mean()), "final_reward": float(final.mean())}
+        return {"return": float((total + final).mean())} | task.final_metrics(final)
     s = task.sample_contexts(n, generator=g)
     omega = greedy(policy, s.to(policy_reference(policy))).to("cpu")
     return task.metrics(s, omega)
+
+
+def evaluate_options(task: Any, policy: Any, n: int, seed: int) -> list[dict[str, float]]:
+    """Each option of a mixture policy (HiREPS) on its own: its mean executed on the first
+    ``min(n, 20)`` held-out contexts of :func:`evaluate` (one episode for a context-free task,
+    whose episodes are deterministic), the task's metrics and the option's prior π(o).
+    Empty for other policies and for sequential tasks."""
+    if is_sequential(task) or not hasattr(policy, "option_means"):
+        return []
+    g = torch.Generator().manual_seed(seed)
+    k = 1 if task.context_dim == 0 else min(n, 20)
+    s = task.sample_contexts(n, generator=g)[:k]
+    means = policy.option_means(s.to(policy_reference(policy)) if task.context_dim else k)
+    prior = policy.gating.prior.tolist()
+    return [
+        {"prior": prior[o]} | task.metrics(s, means[:, o].to("cpu"))
+        for o in range(policy.num_options)
+    ]
 
 
 # -- the run folder ------------------------------------------------------------------------------
@@ -442,6 +466,8 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
     args, run_dir, resuming = resolve_run(args, argv)
     if args.iterations < 1 or args.samples < 1:
         raise UserError("--iterations and --samples must be >= 1")
+    if args.eval_every < 0 or args.video_every < 0:
+        raise UserError("--eval-every and --video-every must be >= 0")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {args.device}: CUDA is not available on this machine")
     task = make_task(args)
@@ -495,6 +521,7 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
         total=args.iterations, initial=done, desc=f"{args.algo} on {args.task}", unit="update"
     )
     started, last_eval = time.perf_counter(), {}
+    last_options: list[dict[str, float]] = []
     episodes_at_start: list[float] = []
 
     def progress(it: int, info: dict[str, float]) -> None:
@@ -516,8 +543,19 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
             last_eval = evaluate(task, learner.policy, args.eval_contexts, args.seed + 10_000)
             for key, value in last_eval.items():
                 writer.add_scalar(f"eval/{key}", value, int(episodes))
+            options = evaluate_options(task, learner.policy, args.eval_contexts, args.seed + 10_000)
+            for o, values in enumerate(options):  # indices are those after this update's pruning
+                for key, value in values.items():
+                    writer.add_scalar(f"options/{o}/{key}", value, int(episodes))
+            last_options[:] = options
             curve["eval_episodes"].append(episodes)
             curve["eval_return"].append(last_eval["return"])
+        if args.video and args.video_every > 0 and (it + 1) % args.video_every == 0 and not last:
+            path = run_dir / "videos" / f"episode_{it + 1:04d}.gif"
+            path.parent.mkdir(exist_ok=True)
+            frames, _ = _video(path, task, learner.policy, args.seed + 10_000)
+            if frames is not None:
+                writer.add_images("video/greedy_episode", frames[0], it + 1, dataformats="NHWC")
         curve_path.write_text(json.dumps(curve) + "\n")
         kl = info.get("kl", info.get("policy_kl", math.nan))
         bar.n = it + 1
@@ -557,6 +595,8 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
         print(f"stopped at iteration {reached}; resume with: torchreps-train --resume {run_dir}")
         return summary
     summary["eval"] = last_eval
+    if last_options:
+        summary["options"] = last_options
     _plot(run_dir / "curve.png", curve, f"{args.algo} on {args.task}")
     summary["plot"] = str(run_dir / "curve.png")
     summary["policy"] = str(run_dir / "policy.pt")
@@ -574,6 +614,13 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
         f"{summary['wall_s']:.1f} s; greedy policy on {args.eval_contexts} held-out contexts: "
         f"{metrics}"
     )
+    if last_options:
+        shown = "; ".join(
+            f"{o}: π {v['prior']:.2f}, "
+            + ", ".join(f"{k} {x:.3g}" for k, x in v.items() if k in ("return", "winding"))
+            for o, v in enumerate(last_options)
+        )
+        print(f"options (greedy, each on its own): {shown}")
     print(
         f"run: {run_dir}  policy: {summary['policy']}  plot: {summary['plot']}"
         + (f"  video: {summary['video']}" if summary.get("video") else "")
