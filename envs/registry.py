@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -27,7 +28,19 @@ def make(name: str, **config: Any) -> Any:
 
     Raises:
         ValueError: if ``name`` is unknown; the message lists the valid names.
+        TypeError: if ``config`` has a key the task does not take; the message lists the
+            valid ones.
     """
     if not isinstance(name, str) or name not in _REGISTRY:
         raise ValueError(f"unknown task name {name!r}; valid names: {', '.join(registered())}")
-    return _REGISTRY[name](**config)
+    factory = _REGISTRY[name]
+    params = inspect.signature(factory).parameters.values()
+    if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        keys = [p.name for p in params if p.kind is not inspect.Parameter.VAR_POSITIONAL]
+        unknown = sorted(set(config) - set(keys))
+        if unknown:
+            raise TypeError(
+                f"task {name!r} has no setting {', '.join(map(repr, unknown))}; "
+                f"valid settings: {', '.join(keys)}"
+            )
+    return factory(**config)

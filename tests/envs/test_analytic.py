@@ -34,6 +34,11 @@ def test_unknown_name_lists_the_valid_ones():
         envs.make("no-such-task")
 
 
+def test_unknown_setting_lists_the_valid_ones():
+    with pytest.raises(TypeError, match=r"no setting 'contxt_dim'; valid settings: .*context_dim"):
+        envs.make("linear-quadratic", contxt_dim=2)
+
+
 def test_shape_errors():
     task = envs.make("linear-quadratic")
     with pytest.raises(ValueError, match="params"):
