@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from ..policies import LinearGaussianPolicy
+from ..timing import phase
 from .base import ContextBlind, Learner
 
 __all__ = ["CMAES"]
@@ -179,15 +180,17 @@ class CMAES(ContextBlind, Learner):
         r = returns.to("cpu", torch.float64)
         z = (params.to("cpu", torch.float64).numpy() - self._x0) / self._std
         old = copy.deepcopy(self.policy)
-        self.es.tell(list(z), (-r).tolist())
-        self._sync_policy()
-        return {
-            "policy_kl": float(self.policy.kl(old, 1)),
-            "entropy": float(self.policy.entropy()),
-            "sigma": self.sigma,
-            "best_return": -float(self.es.best.f),
-            "stopped": float(bool(self.es.stop())),
-        }
+        with phase("fit"):
+            self.es.tell(list(z), (-r).tolist())
+            self._sync_policy()
+        with phase("diagnostics"):
+            return {
+                "policy_kl": float(self.policy.kl(old, 1)),
+                "entropy": float(self.policy.entropy()),
+                "sigma": self.sigma,
+                "best_return": -float(self.es.best.f),
+                "stopped": float(bool(self.es.stop())),
+            }
 
     def _sync_policy(self) -> None:
         es = self.es

@@ -19,6 +19,7 @@ import copy
 import torch
 
 from ..policies.kernel import CrKRPolicy
+from ..timing import phase
 from .base import Learner, SampleBuffer
 
 __all__ = ["CrKR", "returns_to_costs"]
@@ -101,9 +102,11 @@ class CrKR(Learner):
         contexts = batch[0]
         s, omega, r = self.buffer.data()
         old = copy.deepcopy(self.policy)
-        self.policy.fit(s, omega, returns_to_costs(r, self.beta))
-        return {
-            "policy_kl": float(self.policy.kl(old, contexts)),
-            "entropy": float(self.policy.entropy(contexts)),
-            "bandwidth": float(self.policy.bandwidth),
-        }
+        with phase("fit"):
+            self.policy.fit(s, omega, returns_to_costs(r, self.beta))
+        with phase("diagnostics"):
+            return {
+                "policy_kl": float(self.policy.kl(old, contexts)),
+                "entropy": float(self.policy.entropy(contexts)),
+                "bandwidth": float(self.policy.bandwidth),
+            }

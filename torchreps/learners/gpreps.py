@@ -35,6 +35,7 @@ from ..models import (
     ReturnModel,
     UniformBoxContextDensity,
 )
+from ..timing import phase
 from .base import SampleBuffer
 from .reps import ContextualREPS, reps_update
 
@@ -145,15 +146,17 @@ class GPREPS(ContextualREPS):
 
     def _update(self, batch, info=None) -> dict[str, float]:
         contexts, params, returns = batch
-        self.model.add(contexts, params, returns, info)
-        self.model.fit()
-        real_contexts = self.buffer.data()[0].to("cpu", torch.float64)
-        self.density.fit(real_contexts)
+        with phase("model refit"):
+            self.model.add(contexts, params, returns, info)
+            self.model.fit()
+            real_contexts = self.buffer.data()[0].to("cpu", torch.float64)
+            self.density.fit(real_contexts)
 
         g = self.generator
-        s = self.density.sample(self.artificial_samples, generator=g).to(self.policy.a)
-        omega = self.policy.sample(s, generator=g)
-        r_hat = self.model.expected_returns(s, omega, g).to(self.policy.a)
+        with phase("sampling"):
+            s = self.density.sample(self.artificial_samples, generator=g).to(self.policy.a)
+            omega = self.policy.sample(s, generator=g)
+            r_hat = self.model.expected_returns(s, omega, g).to(self.policy.a)
         if r_hat.shape != (self.artificial_samples,) or not torch.isfinite(r_hat).all():
             raise RuntimeError(
                 f"model.expected_returns gave shape {tuple(r_hat.shape)} or non-finite values"

@@ -24,6 +24,7 @@ import torch
 from ..duals import responsibility_entropy, solve_hireps
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
+from ..timing import phase
 from ..warnings import ConvergenceWarning
 from .base import Learner, SampleBuffer
 
@@ -102,17 +103,22 @@ def em_update(
     """
     kappa, iterations, converged, relaxed, result = None, 0, True, False, None
     for em in range(int(em_iterations)):
-        resps = [
-            torch.exp(pol.log_responsibilities(s, w))
-            for pol, s, w in zip(policies, contexts, params, strict=True)
-        ]
-        if em == 0 and entropy_fraction is not None:
-            kappa = entropy_fraction * torch.stack([responsibility_entropy(rp) for rp in resps])
-        result, dropped = relaxing_entropy_bound(lambda kap, resps=resps: solve(resps, kap), kappa)
+        with phase("responsibilities"):
+            resps = [
+                torch.exp(pol.log_responsibilities(s, w))
+                for pol, s, w in zip(policies, contexts, params, strict=True)
+            ]
+            if em == 0 and entropy_fraction is not None:
+                kappa = entropy_fraction * torch.stack([responsibility_entropy(rp) for rp in resps])
+        with phase("dual"):
+            result, dropped = relaxing_entropy_bound(
+                lambda kap, resps=resps: solve(resps, kap), kappa
+            )
         relaxed |= dropped
-        p_all = weights(result, resps)
-        for pol, s, w, p in zip(policies, contexts, params, p_all, strict=True):
-            pol.fit(s, w, p)
+        with phase("fit"):
+            p_all = weights(result, resps)
+            for pol, s, w, p in zip(policies, contexts, params, p_all, strict=True):
+                pol.fit(s, w, p)
         iterations += result.iterations
         converged &= bool(result.converged)
     return EMOutcome(result, kappa, iterations, converged, relaxed)
@@ -247,7 +253,8 @@ class HiREPS(OptionsLearner):
             :func:`relaxing_entropy_bound`), ``converged`` and ``iterations``.
         """
         s, omega, r = self.buffer.data()
-        phi = self.features.fit(s)(s)
+        with phase("features"):
+            phi = self.features.fit(s)(s)
 
         def solve(resps, kappa):
             kap = None if kappa is None else float(kappa[0])

@@ -15,6 +15,7 @@ import torch
 from ..duals import solve_creps
 from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
+from ..timing import phase
 from .base import ContextBlind, Learner, SampleBuffer
 
 __all__ = ["REPS", "ContextualREPS", "reps_update"]
@@ -33,18 +34,22 @@ def reps_update(
     then refit ``policy`` in place by weighted ML. Returns ``kl``, ``eta``, ``converged``,
     ``iterations`` (of the dual), ``entropy`` (new policy) and ``policy_kl`` (KL(new ‖ old),
     mean over the contexts)."""
-    phi = features.fit(contexts)(contexts)
-    result = solve_creps(returns, phi, epsilon, ridge=ridge)
+    with phase("features"):
+        phi = features.fit(contexts)(contexts)
+    with phase("dual"):
+        result = solve_creps(returns, phi, epsilon, ridge=ridge)
     old = copy.deepcopy(policy)
-    policy.fit(contexts, params, result.weights)
-    return {
-        "kl": float(result.kl),
-        "eta": float(result.eta),
-        "converged": float(result.converged),
-        "iterations": float(result.iterations),
-        "entropy": float(policy.entropy()),
-        "policy_kl": float(policy.kl(old, contexts)),
-    }
+    with phase("fit"):
+        policy.fit(contexts, params, result.weights)
+    with phase("diagnostics"):
+        return {
+            "kl": float(result.kl),
+            "eta": float(result.eta),
+            "converged": float(result.converged),
+            "iterations": float(result.iterations),
+            "entropy": float(policy.entropy()),
+            "policy_kl": float(policy.kl(old, contexts)),
+        }
 
 
 class ContextualREPS(Learner):

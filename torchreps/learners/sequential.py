@@ -20,6 +20,7 @@ import torch
 from ..duals import solve_sequential_hireps
 from ..features import FeatureMap, RBFFeatures, make_features
 from ..policies import HierarchicalPolicy
+from ..timing import phase
 from .hireps import OptionsLearner, em_update
 
 __all__ = ["PolicySequence", "SequentialHiREPS"]
@@ -268,8 +269,9 @@ class SequentialHiREPS(OptionsLearner):
         s, omega, r, s_next, r_final = self.buffer.data()  # episodes first
         s, omega, r, s_next = (t.transpose(0, 1) for t in (s, omega, r, s_next))
         k_steps = self.horizon
-        phis = [self.features[k].fit(s[k])(s[k]) for k in range(k_steps)]
-        nxt = [self.features[k + 1](s_next[k]) for k in range(k_steps - 1)]
+        with phase("features"):
+            phis = [self.features[k].fit(s[k])(s[k]) for k in range(k_steps)]
+            nxt = [self.features[k + 1](s_next[k]) for k in range(k_steps - 1)]
         width = max(p.shape[1] for p in phis)
         phi = torch.stack([_pad(p, width) for p in phis])
         phi_next = torch.stack([_pad(p, width) for p in nxt]) if nxt else phi[:0]

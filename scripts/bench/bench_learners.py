@@ -1,0 +1,457 @@
+"""Benchmark: the wall time of one ``tell`` of every learner, split into its phases.
+
+Each learner gets a batch of the size its task uses (the README's runs) and one 10 times
+larger: episodic REPS (15-D ω, the issue's N = 1e3 and, with ``--large``, 1e6), contextual REPS
+(hockey: 3-D context, 15-D ω, 50 episodes), HiREPS with 15 options (tetherball: 29-D ω, 15
+rollouts × history 3), time-indexed HiREPS (sequential hockey: 3 shots, 2-D context, 14-D ω,
+25 episodes × history 4), CrKR and CMA-ES (hockey's dimensions, 50 / 40 episodes), GP direct
+and GPREPS (hockey, 20 real episodes, then one update on 1 more with M = 500 artificial
+samples, L = 20 trajectories each for GPREPS). The model-free learners get synthetic
+returns (a quadratic of ω and s with noise): the cost of an update does not depend on where the
+data came from. GPREPS needs ``task.rollout``'s information and runs the MuJoCo task.
+
+Every timed ``tell`` starts from the same learner (a deep copy of one that has made one update
+already, so that options, buffers and models are in their working state); the best and the
+median of ``--repeats`` calls are reported. The phases are the learners' own
+:func:`torchreps.timing.phase` marks (features, dual, fit, responsibilities, model refit,
+sampling, diagnostics); "other" is the rest of ``tell`` (checking, buffering).
+
+Same-run baselines, where one applies:
+
+* CMA-ES: pycma's own ``ask``/``tell`` on the same dimension and population, without the
+  learner around it;
+* episodic REPS: MushroomRL's REPS if it can be imported, else the "textbook" update — the
+  dual g(η) by ``scipy.optimize.minimize`` (L-BFGS-B, analytic gradient, returns scaled by
+  their spread, what MushroomRL does) and the weighted mean and covariance in numpy.
+
+``--against REV`` times every row a second time with the library of git revision ``REV``
+(exported to a temporary folder, run in a subprocess, interleaved with the current tree's
+rows) and prints the ratio: before/after figures of one run.
+
+    python scripts/bench/bench_learners.py --quick            # task sizes only, ~1 min
+    python scripts/bench/bench_learners.py --large            # + 10x and REPS at N = 1e6
+    python scripts/bench/bench_learners.py --quick --against main
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import tyro
+
+import torchreps
+
+try:  # the phases are marked from this project's version on; older trees give totals only
+    from torchreps.timing import PhaseTimer
+except ImportError:  # pragma: no cover - the --against subprocess of an older tree
+    PhaseTimer = None
+
+
+@dataclass
+class Args:
+    quick: bool = False
+    """only the tasks' own sizes (no 10x rows), fewer repeats"""
+    large: bool = False
+    """also episodic REPS at N = 1e6 (the issue's large-N row)"""
+    repeats: int = 0
+    """timed calls per row (0: 20, 5 with --quick; 3 for rows over a second)"""
+    threads: int = 1
+    """torch threads (the issue's REPS figures are 1 thread, GPREPS's 2)"""
+    gpreps_threads: int = 2
+    """torch threads of the GPREPS and GP direct rows"""
+    only: list[str] = field(default_factory=list)
+    """run only these rows (names as printed)"""
+    skip_mujoco: bool = False
+    """skip the rows that need MuJoCo rollouts (GPREPS, GP direct)"""
+    against: str = ""
+    """a git revision to time every row against (same run, interleaved)"""
+    seed: int = 0
+    json_rows: bool = False
+    """internal: print one JSON line per row (the --against subprocess)"""
+
+
+# ----------------------------------------------------------------------------- synthetic data
+
+
+def quadratic_batch(n: int, d_s: int, d_w: int, seed: int):
+    """Contexts in [0, 1]^d_s, parameters N(0, I), returns −‖ω − M s‖² + noise."""
+    g = torch.Generator().manual_seed(seed)
+    s = torch.rand(n, d_s, generator=g, dtype=torch.float64)
+    w = torch.randn(n, d_w, generator=g, dtype=torch.float64)
+    target = s @ torch.ones(d_s, d_w, dtype=torch.float64) * 0.3 if d_s else 0.0
+    r = -((w - target) ** 2).sum(1) + 0.1 * torch.randn(n, generator=g, dtype=torch.float64)
+    return s, w, r
+
+
+@dataclass
+class Row:
+    name: str
+    build: Callable[[], tuple[object, Callable[[object], object]]]
+    """() -> (a learner after one update, tell(learner) doing the timed update)"""
+    threads: int = 1
+    slow: bool = False  # over a second per call: 3 repeats
+
+
+def _contextual_row(name: str, make, n: int, d_s: int, d_w: int, seed: int, threads=1) -> Row:
+    def build():
+        learner = make()
+        learner.tell(*quadratic_batch(n, d_s, d_w, seed))
+        batch = quadratic_batch(n, d_s, d_w, seed + 1)
+        return learner, lambda lr: lr.tell(*batch)
+
+    return Row(name, build, threads)
+
+
+def _sequential_row(n: int, seed: int) -> Row:
+    horizon, d_s, d_w = 3, 2, 14
+
+    def batch(k):
+        g = torch.Generator().manual_seed(k)
+        s = torch.rand(horizon, n, d_s, generator=g, dtype=torch.float64)
+        w = torch.randn(horizon, n, d_w, generator=g, dtype=torch.float64)
+        r = -(w**2).sum(-1) * 0.1 + torch.randn(horizon, n, generator=g, dtype=torch.float64)
+        nxt = torch.rand(horizon, n, d_s, generator=g, dtype=torch.float64)
+        return s, w, r, nxt, torch.randn(n, generator=g, dtype=torch.float64)
+
+    def build():
+        learner = torchreps.SequentialHiREPS(
+            d_s, d_w, horizon=horizon, num_options=1, history=4, epsilon=0.5
+        )
+        for k in range(4):  # a full sample set (history 4)
+            learner.tell(*batch(seed + k))
+        new = batch(seed + 4)
+        return learner, lambda lr: lr.tell(*new)
+
+    return Row(f"sequential-hireps n={n}x4", build)
+
+
+def _hockey_row(name: str, algo: str, m: int, threads: int, seed: int) -> Row:
+    def build():
+        from torchreps import envs, learners
+
+        task = envs.make("hockey")
+        g = torch.Generator().manual_seed(seed)
+        config = {"artificial_samples": m, "density": "uniform"}
+        learner = learners.make(algo, task, **config)
+        contexts = task.sample_contexts(21, generator=g)
+        params = learner.ask(contexts[:20], generator=g)
+        info = task.rollout(contexts[:20], params)
+        if not learner.needs_info:
+            info = None
+        learner.tell(contexts[:20], params, task.evaluate(contexts[:20], params), info=info)
+        new_s = contexts[20:]
+        new_w = learner.ask(new_s, generator=g)
+        new_info = task.rollout(new_s, new_w)
+        kw = {"info": new_info} if learner.needs_info else {}
+        return learner, lambda lr: lr.tell(new_s, new_w, new_info["return"], **kw)
+
+    return Row(name, build, threads, slow=True)
+
+
+def rows(args: Args) -> list[Row]:
+    seed = args.seed
+    scale = [1] if args.quick else [1, 10]
+    out = []
+    reps_sizes = [1000] if args.quick else [1000, 10_000]
+    for n in reps_sizes + ([1_000_000] if args.large else []):
+        row = _contextual_row(
+            f"reps n={n} d=15", lambda: torchreps.REPS(15, epsilon=0.5), n, 0, 15, seed
+        )
+        row.slow = n >= 1_000_000
+        out.append(row)
+    for k in scale:
+        n = 50 * k
+        out.append(
+            _contextual_row(
+                f"creps n={n} 3->15",
+                lambda: torchreps.ContextualREPS(3, 15, epsilon=0.5, features="quadratic"),
+                n,
+                3,
+                15,
+                seed,
+            )
+        )
+    for k in scale:
+        n = 45 * k
+        out.append(
+            _contextual_row(
+                f"hireps O=15 n={n} d=29",
+                lambda: torchreps.HiREPS(
+                    0, 29, num_options=15, epsilon=0.5, history=1, option_epsilon=0.0
+                ),
+                n,
+                0,
+                29,
+                seed,
+            )
+        )
+    for k in scale:
+        out.append(_sequential_row(25 * k, seed))
+    for k in scale:
+        n = 50 * k
+        out.append(
+            _contextual_row(f"crkr n={n} 3->15", lambda: torchreps.CrKR(3, 15), n, 3, 15, seed)
+        )
+    for k in scale:
+        pop = 40 * k
+
+        def make_cmaes(pop=pop):
+            return torchreps.CMAES(15, init_mean=torch.zeros(15), init_std=1.0, popsize=pop)
+
+        out.append(_cmaes_row(f"cmaes pop={pop} d=15", make_cmaes, pop, seed))
+    if not args.skip_mujoco:
+        for k in scale:
+            m = 500 * k
+            out.append(_hockey_row(f"gpdirect M={m}", "gpdirect", m, args.gpreps_threads, seed))
+            out.append(_hockey_row(f"gpreps M={m} L=20", "gpreps", m, args.gpreps_threads, seed))
+    if args.only:
+        out = [r for r in out if r.name in args.only]
+    return out
+
+
+def _cmaes_row(name: str, make, pop: int, seed: int) -> Row:
+    def build():
+        learner = make()
+        g = torch.Generator().manual_seed(seed)
+        w = learner.ask(pop, generator=g)
+        learner.tell(None, w, -(w**2).sum(1))
+        w = learner.ask(pop, generator=g)
+        r = -(w**2).sum(1)
+        return learner, lambda lr: lr.tell(None, w, r)
+
+    return Row(name, build)
+
+
+# ----------------------------------------------------------------------------- timing
+
+
+def time_row(row: Row, repeats: int) -> dict:
+    """Best and median seconds of one ``tell`` from copies of the same learner, and the
+    phases of the best call."""
+    torch.set_num_threads(row.threads)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        learner, tell = row.build()
+        tell(copy.deepcopy(learner))  # warm-up
+        times, phases = [], []
+        for _ in range(3 if row.slow else repeats):
+            fresh = copy.deepcopy(learner)
+            timer = PhaseTimer() if PhaseTimer is not None else contextlib.nullcontext()
+            t0 = time.perf_counter()
+            with timer:
+                tell(fresh)
+            times.append(time.perf_counter() - t0)
+            phases.append(dict(timer.seconds) if PhaseTimer is not None else {})
+    best = min(range(len(times)), key=times.__getitem__)
+    return {
+        "row": row.name,
+        "best": times[best],
+        "median": statistics.median(times),
+        "phases": phases[best],
+    }
+
+
+# ----------------------------------------------------------------------------- baselines
+
+
+def textbook_reps(returns: np.ndarray, params: np.ndarray, epsilon: float):
+    """Episodic REPS as written by hand: scipy L-BFGS-B on g(η) = ηε + η log mean exp(r/η)
+    (r the returns minus their maximum over their spread, analytic gradient), then the weighted
+    mean and the weighted covariance of ω in numpy. No input checks, no diagnostics."""
+    from scipy.optimize import minimize
+
+    r = (returns - returns.max()) / (returns.std() or 1.0)
+    n = len(r)
+
+    def dual(x):
+        eta = x[0]
+        z = r / eta
+        z_max = z.max()
+        e = np.exp(z - z_max)
+        total = e.sum()
+        lse = z_max + math.log(total / n)
+        p = e / total
+        return eta * epsilon + eta * lse, np.array([epsilon + lse - p @ z])
+
+    res = minimize(  # tolerances that meet |KL − ε| ≤ 1e-3·ε, as the learners do
+        dual,
+        np.array([1.0]),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(1e-8, None)],
+        options={"ftol": 1e-13, "gtol": 1e-10},
+    )
+    z = r / res.x[0]
+    w = np.exp(z - z.max())
+    w /= w.sum()
+    mean = w @ params
+    centred = params - mean
+    cov = (centred.T * w) @ centred / (1.0 - w @ w)
+    return mean, cov
+
+
+def mushroom_reps_or_reason():
+    """MushroomRL's REPS update callable, or the reason it is unavailable."""
+    try:
+        import mushroom_rl  # noqa: F401
+        from mushroom_rl.algorithms.policy_search.black_box_optimization import REPS  # noqa: F401
+    except Exception as err:  # any import problem (missing, incompatible numpy, ...)
+        return None, f"mushroom_rl not importable ({type(err).__name__}: {err})"
+    return None, "mushroom_rl importable, but its REPS needs an MDP object; not wired up here"
+
+
+def time_baseline(fn, args: tuple, repeats: int) -> tuple[float, float]:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - t0)
+    return min(times), statistics.median(times)
+
+
+def baselines(args: Args, repeats: int) -> dict[str, dict]:
+    """Same-run baselines: textbook REPS at the REPS rows' sizes, pycma's raw ask/tell."""
+    import cma
+
+    out = {}
+    torch.set_num_threads(args.threads)
+    sizes = [1000] if args.quick else [1000, 10_000]
+    for n in sizes + ([1_000_000] if args.large else []):
+        _, w, r = quadratic_batch(n, 0, 15, args.seed + 1)
+        reps = 3 if n >= 1_000_000 else repeats
+        best, median = time_baseline(textbook_reps, (r.numpy(), w.numpy(), 0.5), reps)
+        out[f"reps n={n} d=15"] = {
+            "name": "textbook REPS (scipy + numpy)",
+            "best": best,
+            "median": median,
+        }
+    for k in [1] if args.quick else [1, 10]:
+        pop = 40 * k
+        es = cma.CMAEvolutionStrategy(np.zeros(15), 1.0, {"popsize": pop, "verbose": -9})
+        es.tell(es.ask(), [0.0] * pop)
+
+        def raw(es=es, pop=pop):
+            e = copy.deepcopy(es)
+            x = e.ask()
+            f = [float(np.sum(np.square(xi))) for xi in x]
+            t0 = time.perf_counter()
+            e.tell(x, f)
+            return time.perf_counter() - t0
+
+        times = [raw() for _ in range(repeats)]
+        out[f"cmaes pop={pop} d=15"] = {
+            "name": "pycma tell",
+            "best": min(times),
+            "median": statistics.median(times),
+        }
+    return out
+
+
+# ----------------------------------------------------------------------------- against a revision
+
+
+def export_tree(rev: str) -> str:
+    """The library of ``rev`` in a temporary folder, importable as ``torchreps`` (the mapped
+    folders linked where the package expects them)."""
+    root = subprocess.run(
+        ["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    folder = tempfile.mkdtemp(prefix="bench_learners_")
+    archive = subprocess.run(["git", "-C", root, "archive", rev], capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", folder], input=archive.stdout, check=True)
+    for name in ("models", "envs"):
+        os.symlink(os.path.join(folder, name), os.path.join(folder, "torchreps", name))
+    return folder
+
+
+def run_against(folder: str, row: str, args: Args) -> dict | None:
+    cmd = [
+        sys.executable,
+        __file__,
+        "--json-rows",
+        "--only",
+        row,
+        "--threads",
+        str(args.threads),
+        "--gpreps-threads",
+        str(args.gpreps_threads),
+        "--seed",
+        str(args.seed),
+    ]
+    if args.quick:
+        cmd.append("--quick")
+    if args.large:
+        cmd.append("--large")
+    if args.repeats:
+        cmd += ["--repeats", str(args.repeats)]
+    env = dict(os.environ, PYTHONPATH=folder)
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    for line in done.stdout.splitlines():
+        if line.startswith("{") and '"row"' in line:
+            return json.loads(line)
+    print(f"  (baseline tree failed on {row}: {done.stderr.strip().splitlines()[-1:]})")
+    return None
+
+
+# ----------------------------------------------------------------------------- main
+
+
+def _phase_text(phases: dict) -> str:
+    return " ".join(f"{k} {1e3 * v:.2f}" for k, v in phases.items())
+
+
+def main(args: Args) -> None:
+    repeats = args.repeats or (5 if args.quick else 20)
+    todo = rows(args)
+    if args.json_rows:
+        for row in todo:
+            print(json.dumps(time_row(row, repeats)))
+        return
+    print(
+        f"torch {torch.__version__}, threads {args.threads} (GP rows {args.gpreps_threads}); "
+        f"times in ms, best / median of {repeats} (3 for slow rows)"
+    )
+    _, reason = mushroom_reps_or_reason()
+    print(f"REPS peer: {reason}; the textbook scipy + numpy update stands in")
+    base = baselines(args, repeats)
+    folder = export_tree(args.against) if args.against else None
+    figures: dict[str, float | str] = {"bench": "learners", "threads": args.threads}
+    for row in todo:
+        before = run_against(folder, row.name, args) if folder else None
+        res = time_row(row, repeats)
+        line = f"{row.name:<26} {1e3 * res['best']:>9.2f} / {1e3 * res['median']:>9.2f}"
+        other = res["best"] - sum(res["phases"].values())  # the phases do not nest
+        line += f" | {_phase_text(res['phases'])} other {1e3 * max(other, 0.0):.2f}"
+        key = row.name.replace(" ", "_")
+        figures[f"{key}_ms"] = round(1e3 * res["best"], 4)
+        if row.name in base:
+            b = base[row.name]
+            ratio = b["best"] / res["best"]
+            line += f" | {b['name']} {1e3 * b['best']:.2f} ms: {ratio:.2f}x"
+            figures[f"{key}_baseline_ms"] = round(1e3 * b["best"], 4)
+            figures[f"{key}_vs_baseline"] = round(ratio, 3)
+        if before is not None:
+            speedup = before["best"] / res["best"]
+            line += f" | {args.against}: {1e3 * before['best']:.2f} ms, {speedup:.2f}x faster"
+            figures[f"{key}_before_ms"] = round(1e3 * before["best"], 4)
+            figures[f"{key}_speedup"] = round(speedup, 3)
+        print(line, flush=True)
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
