@@ -239,21 +239,39 @@ def _cmaes_row(name: str, make, pop: int, seed: int) -> Row:
 # ----------------------------------------------------------------------------- timing
 
 
+def _copier(learner):
+    """A function that returns the learner as it is now, at every call: a deep copy, or, for
+    learners holding what cannot be copied (a task's MuJoCo rollout), the learner itself
+    restored from a copy of its state."""
+    try:
+        copy.deepcopy(learner)
+    except TypeError:
+        state = copy.deepcopy(learner.state_dict())
+
+        def restore():
+            learner.load_state_dict(copy.deepcopy(state))
+            return learner
+
+        return restore
+    return lambda: copy.deepcopy(learner)
+
+
 def time_row(row: Row, repeats: int) -> dict:
-    """Best and median seconds of one ``tell`` from copies of the same learner, and the
-    phases of the best call."""
+    """Best and median seconds of one ``tell`` from the same learner state, and the phases of
+    the best call."""
     torch.set_num_threads(row.threads)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         learner, tell = row.build()
-        tell(copy.deepcopy(learner))  # warm-up
+        fresh = _copier(learner)
+        tell(fresh())  # warm-up
         times, phases = [], []
         for _ in range(3 if row.slow else repeats):
-            fresh = copy.deepcopy(learner)
+            current = fresh()
             timer = PhaseTimer() if PhaseTimer is not None else contextlib.nullcontext()
             t0 = time.perf_counter()
             with timer:
-                tell(fresh)
+                tell(current)
             times.append(time.perf_counter() - t0)
             phases.append(dict(timer.seconds) if PhaseTimer is not None else {})
     best = min(range(len(times)), key=times.__getitem__)

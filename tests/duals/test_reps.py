@@ -544,3 +544,27 @@ def test_feature_columns_of_any_scale_give_the_same_weights(scale):
     assert res.converged
     torch.testing.assert_close(res.weights, ref.weights, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(res.theta[1:] * scale, ref.theta[1:], rtol=1e-7, atol=0)
+
+
+@pytest.mark.parametrize("n", [2, 7, 1000, 100_000])
+@pytest.mark.parametrize("epsilon", [0.01, 0.5, 3.0, 20.0])
+@pytest.mark.parametrize("log_scale", [-200.0, 0.0, 150.0])
+def test_episodic_fast_path_equals_the_general_solver(n, epsilon, log_scale):
+    """Episodic REPS (no feature, or one constant column, uniform q) takes a scalar Newton path;
+    unit sample weights send the same problem down the general path: same answer."""
+    g = torch.Generator().manual_seed(n)
+    returns = 10.0**log_scale * (3.0 + torch.randn(n, generator=g, dtype=torch.float64) ** 3)
+    fast = solve_reps(returns, epsilon)
+    constant = solve_creps(returns, torch.full((n, 1), 2.0, dtype=torch.float64), epsilon)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the general path may warn where the fast one does too
+        general = solve_reps(returns, epsilon, sample_weights=torch.ones(n, dtype=torch.float64))
+    assert fast.converged == general.converged
+    for res in (fast, constant):
+        torch.testing.assert_close(res.weights, general.weights, rtol=1e-6, atol=1e-12 / n)
+        assert abs(res.kl - general.kl) <= 1e-6 * epsilon
+        assert math.isclose(res.eta, general.eta, rel_tol=1e-5, abs_tol=1e-300)
+        assert math.isclose(res.dual_value, general.dual_value, rel_tol=1e-9)
+    assert constant.theta.shape == (1,)
+    kl = float((fast.weights * torch.log(fast.weights * n)).nan_to_num().sum())
+    assert abs(kl - fast.kl) <= 1e-9 + 1e-9 * epsilon

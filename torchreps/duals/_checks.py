@@ -7,11 +7,19 @@ import math
 import torch
 
 __all__ = [
+    "all_finite",
     "check_epsilon",
     "check_features",
     "check_returns",
     "log_sample_weights",
 ]
+
+
+def all_finite(x: torch.Tensor) -> bool:
+    """Whether every entry of ``x`` is finite, in one reduction without a boolean temporary: a
+    finite sum means finite entries (NaN and ±inf propagate, inf − inf is NaN); a sum that is
+    not finite is bad input or an overflow, which the elementwise test tells apart."""
+    return bool(torch.isfinite(x.sum())) or bool(torch.isfinite(x).all())
 
 
 def check_returns(returns: torch.Tensor, name: str = "returns") -> torch.Tensor:
@@ -25,7 +33,7 @@ def check_returns(returns: torch.Tensor, name: str = "returns") -> torch.Tensor:
     if returns.numel() == 0:
         raise ValueError(f"{name} is empty (N = 0); at least one sample is needed")
     returns = returns.to(torch.float64)
-    if not torch.isfinite(returns).all():
+    if not all_finite(returns):
         bad = int((~torch.isfinite(returns)).sum())
         raise ValueError(f"{name} contains {bad} NaN/inf value(s); all returns must be finite")
     return returns
@@ -53,9 +61,7 @@ def check_features(features: torch.Tensor, n: int, name: str = "features") -> to
             f"{name} has {features.shape[0]} rows but returns has {n} entries; they must match"
         )
     features = features.to(torch.float64)
-    # A finite sum means finite entries (NaN and ±inf propagate); a sum that is not finite is
-    # either bad input or an overflow, which the elementwise test tells apart.
-    if not torch.isfinite(features.sum()) and not torch.isfinite(features).all():
+    if not all_finite(features):
         raise ValueError(f"{name} contains NaN/inf values")
     return features
 

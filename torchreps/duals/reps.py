@@ -522,6 +522,8 @@ def solve_creps(
     if not math.isfinite(ridge) or ridge < 0:
         raise ValueError(f"ridge must be finite and >= 0, got {ridge}")
     n = r64.shape[0]
+    if sample_weights is None and derivatives == "fused" and _no_feature_varies(phi64):
+        return _solve_episodic(r64, phi64.shape[1], epsilon, max_iter, out_dtype)
     log_q = log_sample_weights(sample_weights, n, r64.device)
     # every (n // 20,000)-th sample: deterministic, free (a view), and it covers the whole buffer
     # evenly when samples are ordered by iteration
@@ -568,6 +570,119 @@ def solve_creps(
     if solution is None:
         solution = _newton_solution(problem, units, x, outcome)
     return _result(problem, units, solution, outcome, iterations, out_dtype)
+
+
+def _no_feature_varies(features: torch.Tensor) -> bool:
+    """No features, or one constant column (episodic REPS as contextual REPS sees it); wider
+    matrices go the general way without a pass spent on this test."""
+    if features.shape[1] == 0:
+        return True
+    if features.shape[1] > 1:
+        return False
+    lo, hi = torch.aminmax(features[:, 0])
+    return not _varies(float(lo), float(hi))
+
+
+def _solve_episodic(
+    r64: torch.Tensor, n_columns: int, epsilon: float, max_iter: int, out_dtype: torch.dtype
+) -> DualResult:
+    """The episodic dual (uniform q, no feature that varies) by scalar Newton in Python floats.
+
+    With u = (R − max R)/s ≤ 0 (s the spread of R) and η = s η', g(η) = s·h(η') + max R with
+    h(η') = η' ε + η' LSE, LSE = log mean_i exp(u_i/η'); h' = ε + LSE − E_p[u]/η' = ε − KL and
+    h" = Var_p(u)/η'³ come from the three moments Σ_i e_i [1, u_i, u_i²] of e = exp(u/η'), so
+    an iterate costs one exponential and one `3 x N` product, and no other tensor operation.
+    The steps are those of :func:`_newton` (at most halving η', Armijo backtracking, full steps
+    below the resolution of h), stopped at |ε − KL| ≤ 1e-7·ε or at η' < 1e-9 with KL < ε (the
+    bound inactive). For N > 80,000 Newton first solves the dual of an evenly strided subset of
+    about 20,000 samples. The answer is that of the general path (``tests/duals`` checks both).
+    """
+    lo, hi = (float(v) for v in torch.aminmax(r64))
+    exponent = math.frexp(max(-lo, hi))[1]
+    if -1000 < exponent < 1000:  # one exact multiplication by a power of two brings |R| < 1
+        returns = r64 * math.ldexp(1.0, -exponent) if exponent else r64
+    else:  # (subnormal or huge returns: two factors, each within float64's range)
+        returns, exponent = _prescaled(r64)
+    n = returns.shape[0]
+    r_max = math.ldexp(hi, -exponent)  # exact
+    theta = r64.new_zeros(n_columns)
+    scale = math.sqrt(float(torch.var_mean(returns, correction=0)[0]))  # R's spread, in one pass
+    if not scale > 0.0 or not math.isfinite(scale):  # all returns equal: the bound is inactive
+        weights = r64.new_full((n,), 1.0 / n).to(out_dtype)
+        dual = math.ldexp(r_max, exponent)
+        return DualResult(weights, 0.0, theta, 0.0, 0.0, 0, True, dual_value=dual)
+    moments = returns.new_empty(3, n)  # [1, u, u²] with u = (R − max R)/s ≤ 0
+    moments[0] = 1.0
+    torch.sub(returns, r_max, out=moments[1]).div_(scale)
+    torch.mul(moments[1], moments[1], out=moments[2])
+    buffers = [returns.new_empty(n), returns.new_empty(n)]  # e at the iterate, e at a trial
+
+    def at(m: torch.Tensor, shift: float, eta: float):
+        """h, h', h", e and Σe at η' from the moments ``m`` of u − ``shift``."""
+        out = buffers[1][: m.shape[1]]
+        e = torch.mul(m[1], 1.0 / eta, out=out).exp_()
+        total, first, second = torch.mv(m, e).tolist()
+        lse = shift / eta + math.log(total / m.shape[1])
+        mean = first / total  # E_p[u] − shift
+        variance = max(second / total - mean * mean, 0.0)
+        grad = epsilon + lse - (shift + mean) / eta
+        return eta * (epsilon + lse), grad, variance / eta**3, e, total
+
+    stages = []
+    if n > 4 * _SUBSAMPLE:  # the warm start: every (n // 20,000)-th sample
+        sub = moments[1, :: n // _SUBSAMPLE]
+        top = float(sub.max())
+        sub = sub - top
+        stages.append((torch.stack([torch.ones_like(sub), sub, sub.square()]), top))
+    stages.append((moments, 0.0))
+    eta, iterations, done = max(1.0 / math.sqrt(2.0 * epsilon), 1e-6), 0, False
+    for m, shift in stages:
+        eta = max(eta, 1e-6)
+        value, grad, hess, e, total = at(m, shift, eta)
+        buffers.reverse()
+        done = False
+        for _ in range(max_iter):
+            if abs(grad) <= _NEWTON_KL_TOL * epsilon or (eta < _ETA_FLOOR and grad > 0):
+                done = True
+                break
+            d = -grad / max(hess, 1e-150)
+            slope = grad * d
+            if not slope < 0:
+                break
+            alpha = min(1.0, 0.5 * eta / -d) if d < 0 else 1.0  # a step at most halves η'
+            flat = -slope <= 1e-13 * (1.0 + abs(value))  # below the resolution of h
+            for _ in range(61):
+                trial = at(m, shift, eta + alpha * d)
+                finite = math.isfinite(trial[0]) and math.isfinite(trial[1])
+                if finite and (flat or trial[0] <= value + 1e-4 * alpha * slope):
+                    break
+                alpha *= 0.5
+            else:  # no decrease representable in float64: the optimum to machine precision
+                break
+            eta += alpha * d
+            value, grad, hess, e, total = trial
+            buffers.reverse()  # the trial's e is the iterate's now
+            iterations += 1
+    kl = epsilon - grad
+    inactive = kl <= epsilon * (1 + KL_TOL) and eta < _ETA_FLOOR * 10
+    converged = abs(kl - epsilon) <= KL_TOL * epsilon or inactive
+    if not converged:
+        warnings.warn(
+            f"REPS dual did not converge: KL = {kl:.6g} for epsilon = {epsilon:.6g}, feature "
+            f"error = 0 after {iterations} iterations (done={done})",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    return DualResult(
+        weights=e.div_(total).to(out_dtype),
+        eta=math.ldexp(eta * scale, exponent),
+        theta=theta,
+        kl=kl,
+        feature_error=0.0,
+        iterations=iterations,
+        converged=converged,
+        dual_value=math.ldexp(scale * value + r_max, exponent),
+    )
 
 
 @dataclass(frozen=True)

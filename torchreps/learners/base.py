@@ -28,6 +28,12 @@ def _as_batch_tensor(name: str, value: Any) -> torch.Tensor:
         raise TypeError(f"{name} must be a tensor (or a nested list of numbers): {err}") from None
 
 
+def _all_finite(x: torch.Tensor) -> bool:
+    """Every entry finite, in one reduction (a finite sum has finite terms; NaN and ±inf
+    propagate); the elementwise test only where the sum is not finite (bad input or overflow)."""
+    return bool(torch.isfinite(x.sum())) or bool(torch.isfinite(x).all())
+
+
 def check_episodes(
     contexts: torch.Tensor,
     params: torch.Tensor,
@@ -54,7 +60,7 @@ def check_episodes(
     if returns.shape != (n,):
         raise ValueError(f"returns must have shape ({n},), got {tuple(returns.shape)}")
     for name, t in (("params", params), ("contexts", contexts), ("returns", returns)):
-        if not torch.isfinite(t).all():
+        if not _all_finite(t):
             raise ValueError(f"{name} contains NaN/inf; every episode needs finite values")
     return contexts.to(ref), params.to(ref), returns.to(ref)
 
@@ -66,7 +72,7 @@ def check_contexts(contexts: Any, context_dim: int, ref: torch.Tensor) -> torch.
         raise ValueError(
             f"contexts must have shape (n, {context_dim}) with n >= 1, got {tuple(contexts.shape)}"
         )
-    if not torch.isfinite(contexts).all():
+    if not _all_finite(contexts):
         raise ValueError("contexts contains NaN/inf values")
     return contexts.to(ref)
 
@@ -111,6 +117,10 @@ class SampleBuffer:
         self._batches = list(snapshot)
 
     def data(self) -> tuple[torch.Tensor, ...]:
+        """All kept batches concatenated (the batch itself, uncopied, when only one is kept;
+        like the batches, the result is never modified in place)."""
+        if len(self._batches) == 1:
+            return self._batches[0]
         return tuple(torch.cat(parts) for parts in zip(*self._batches, strict=True))
 
     def __len__(self) -> int:

@@ -38,6 +38,53 @@ def _floored_cholesky(
 
 COVARIANCE_ESTIMATES = ("reliability", "leverage", "guarded")
 
+_CHUNK = 8192  # rows per chunk of the residual scatter (in cache between its three steps)
+
+
+def _all_finite(x: torch.Tensor) -> bool:
+    """Every entry finite, in one reduction (a finite sum has finite terms; NaN and ±inf
+    propagate); the elementwise test only where the sum is not finite (bad input or overflow)."""
+    return bool(torch.isfinite(x.sum())) or bool(torch.isfinite(x).all())
+
+
+def _scatter_about(
+    omega: torch.Tensor, w: torch.Tensor, X: torch.Tensor | None, beta: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Σ_i w_i r_i r_iᵀ (`d_ω x d_ω`) and Σ_i w_i r_i (`d_ω`) of r_i = ω_i − βᵀx_i (x_i = 1
+    where ``X`` is ``None``, β then `1 x d_ω`), in chunks of rows through two reused buffers:
+    one pass over Ω and no `n x d_ω` temporaries (whose first touch, page faults included,
+    costs more than the arithmetic at large n). NaN or ±inf in Ω reach the sum."""
+    n, d = omega.shape
+    scatter, total = omega.new_zeros(d, d), omega.new_zeros(d)
+    rows = min(_CHUNK, n)
+    resid, weighted = omega.new_empty(rows, d), omega.new_empty(rows, d)
+    for start in range(0, n, rows):
+        end = min(start + rows, n)
+        r, rw = resid[: end - start], weighted[: end - start]
+        if X is None:
+            torch.sub(omega[start:end], beta[0], out=r)
+        else:
+            torch.addmm(omega[start:end], X[start:end], beta, alpha=-1, out=r)
+        torch.mul(r, w[start:end, None], out=rw)
+        scatter.addmm_(r.mT, rw)
+        total += rw.sum(0)
+    return scatter, total
+
+
+def _weighted_mean_and_scatter(
+    omega: torch.Tensor, w: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """μ = Σ w̃_i ω_i and Σ w̃_i (ω_i − μ)(ω_i − μ)ᵀ for normalised weights, in one pass: both
+    moments are taken about c, the weighted mean of at most 4,096 evenly strided samples, and
+    shifted, Σ w̃ (ω − μ)(ω − μ)ᵀ = Σ w̃ (ω − c)(ω − c)ᵀ − (μ − c)(μ − c)ᵀ. Since μ − c is of the
+    order of the spread over √4096, the shift loses no accuracy whatever the offset of Ω."""
+    sub = slice(None, None, max(1, omega.shape[0] // 4096))
+    w_sub = w[sub]
+    mass = float(w_sub.sum())
+    c = (w_sub @ omega[sub]) / mass if mass > 0 else omega[0]
+    scatter, offset = _scatter_about(omega, w, None, c[None])  # offset = μ − c
+    return c + offset, scatter.sub_(torch.outer(offset, offset))
+
 
 def weighted_residual_covariance(
     X: torch.Tensor,
@@ -46,6 +93,7 @@ def weighted_residual_covariance(
     gram: torch.Tensor,
     prior_cov: torch.Tensor,
     estimate: str = "guarded",
+    scatter: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, float, float]:
     """Covariance of the weighted linear regression ω_i = βᵀx_i + e_i, e_i ~ N(0, Σ) (Eq. 6).
 
@@ -87,14 +135,18 @@ def weighted_residual_covariance(
         gram: G, `(1 + d_s) x (1 + d_s)`.
         prior_cov: Σ_old, `d_ω x d_ω` (used by ``"guarded"`` only).
         estimate: ``"reliability"``, ``"leverage"`` or ``"guarded"``.
+        scatter: Σ_i w̃_i r_i r_iᵀ where the caller has it already (``resid`` is then unused
+            and may be ``None``).
 
     Returns:
         (covariance before the eigenvalue floor, normaliser c, degrees of freedom ν).
     """
-    scatter = (resid.T * w) @ resid
+    if scatter is None:
+        scatter = (resid.T * w) @ resid
     if estimate == "reliability":
-        c = 1.0 - float((w**2).sum())
-        return scatter / c if c > 1e-12 else scatter, c, 1.0 / max(float((w**2).sum()), 1e-300)
+        w2 = float(w @ w)
+        c = 1.0 - w2
+        return scatter / c if c > 1e-12 else scatter, c, 1.0 / max(w2, 1e-300)
     g_inv = torch.linalg.pinv(gram, hermitian=True)
     C = (X.T * w) @ X
     D = (X.T * w**2) @ X
@@ -107,12 +159,20 @@ def weighted_residual_covariance(
     nu = c**2 / trace_m2
     cov = scatter / c
     if estimate == "guarded":
-        d = resid.shape[1]
+        d = scatter.shape[0]
         nu0 = d + 1.0
         cov = (nu * cov + nu0 * prior_cov) / (nu + nu0)
         # E log det(Σ̄) − log det Σ ≈ −½ E tr(Δ²) = −d(d + 1) ν / (2 (ν + ν₀)²)
         cov = cov * math.exp((d + 1) * nu / (2.0 * (nu + nu0) ** 2))
     return cov, c, nu
+
+
+def _mahalanobis(scale_tril: torch.Tensor, diff: torch.Tensor) -> torch.Tensor:
+    """‖L⁻¹ d‖² for every row d of ``diff`` (`* x d_ω` → `*`), by one triangular solve with all
+    rows as right-hand sides (a batch of `d_ω x 1` solves costs microseconds per row)."""
+    flat = diff.reshape(-1, diff.shape[-1])
+    white = torch.linalg.solve_triangular(scale_tril, flat.mT, upper=False)
+    return white.square().sum(0).reshape(diff.shape[:-1])
 
 
 def as_contexts(contexts: torch.Tensor | int, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
@@ -268,11 +328,11 @@ class LinearGaussianPolicy(nn.Module):
         params = params.to(mu)
         if params.shape[-1] != self.param_dim:
             raise ValueError(f"params must have shape (..., {self.param_dim}), got {params.shape}")
-        diff = (params - mu).unsqueeze(-1)
-        white = torch.linalg.solve_triangular(self.scale_tril, diff, upper=False).squeeze(-1)
-        half_logdet = self.scale_tril.diagonal().log().sum()
-        log_norm = half_logdet + 0.5 * self.param_dim * math.log(2 * math.pi)
-        return -0.5 * (white**2).sum(-1) - log_norm
+        diff = params - mu
+        log_norm = self.scale_tril.diagonal().log().sum() + 0.5 * self.param_dim * math.log(
+            2 * math.pi
+        )
+        return -0.5 * _mahalanobis(self.scale_tril, diff) - log_norm
 
     def entropy(self) -> torch.Tensor:
         """Differential entropy ½ log det(2πe Σ) (the same for every context)."""
@@ -283,12 +343,13 @@ class LinearGaussianPolicy(nn.Module):
         """Mean over contexts of KL(π_self(·|s) ‖ π_other(·|s)) (closed form for Gaussians)."""
         if other.param_dim != self.param_dim or other.context_dim != self.context_dim:
             raise ValueError("other policy must have the same context_dim and param_dim")
-        diff = (other.mean(contexts) - self.mean(contexts)).unsqueeze(-1)
-        white = torch.linalg.solve_triangular(other.scale_tril, diff, upper=False).squeeze(-1)
+        if self.feature_dim == 0 and other.feature_dim == 0:  # the same for every context
+            contexts = 1 if isinstance(contexts, int) else contexts[..., :1, :]
+        diff = other.mean(contexts) - self.mean(contexts)
         trace = torch.cholesky_solve(self.cov, other.scale_tril).diagonal().sum()
         logdet_other = other.scale_tril.diagonal().log().sum()
         logdet = 2.0 * (logdet_other - self.scale_tril.diagonal().log().sum())
-        kl = 0.5 * (trace + (white**2).sum(-1) - self.param_dim + logdet)
+        kl = 0.5 * (trace + _mahalanobis(other.scale_tril, diff) - self.param_dim + logdet)
         return kl.mean()
 
     # -- weighted maximum likelihood ----------------------------------------------------------
@@ -322,20 +383,32 @@ class LinearGaussianPolicy(nn.Module):
             raise ValueError(f"weights must have shape ({n},)")
         w = weights.to(self.a)
         omega = params.to(self.a)
-        if not all(torch.isfinite(t).all() for t in (w, omega, s)):
-            raise ValueError("contexts, params and weights must be finite")
-        if (w < 0).any() or w.sum() <= 0:
+        message = "contexts, params and weights must be finite"
+        if not (_all_finite(w) and _all_finite(s)):
+            raise ValueError(message)
+        total = float(w.sum())
+        if not total > 0 or float(w.min()) < 0:
             raise ValueError("weights must be non-negative with a positive sum")
-        w = w / w.sum()
-        X = torch.cat([s.new_ones(n, 1), s], 1)  # `n x (1 + d_s)`
-        reg = torch.full((1 + self.feature_dim,), self.ridge, dtype=w.dtype, device=w.device)
-        reg[0] = 0.0
-        gram = (X.T * w) @ X + torch.diag(reg)
-        beta = torch.linalg.pinv(gram, hermitian=True) @ ((X.T * w) @ omega)  # `(1+d_s) x d_ω`
+        w = w / total
+        if self.feature_dim == 0:  # the weighted mean and scatter in one pass; X = 1, G = 1
+            mean, scatter = _weighted_mean_and_scatter(omega, w)
+            if not _all_finite(mean) and not _all_finite(omega):  # NaN/inf reach the mean
+                raise ValueError(message)
+            beta, gram = mean[None], w.new_ones(1, 1)
+            X = w.new_ones(n, 1) if self.covariance_estimate != "reliability" else None
+        else:
+            if not _all_finite(omega):
+                raise ValueError(message)
+            X = torch.cat([s.new_ones(n, 1), s], 1)  # `n x (1 + d_s)`
+            reg = torch.full((1 + self.feature_dim,), self.ridge, dtype=w.dtype, device=w.device)
+            reg[0] = 0.0
+            weighted = X.T * w
+            gram = weighted @ X + torch.diag(reg)
+            beta = torch.linalg.pinv(gram, hermitian=True) @ (weighted @ omega)  # `(1+F) x d_ω`
+            scatter = _scatter_about(omega, w, X, beta)[0]
         a, A = beta[0], beta[1:].T
-        resid = omega - X @ beta
         cov, denom, _ = weighted_residual_covariance(
-            X, w, resid, gram, self.cov, self.covariance_estimate
+            X, w, None, gram, self.cov, self.covariance_estimate, scatter=scatter
         )
         if denom <= 1e-12:
             warnings.warn(
