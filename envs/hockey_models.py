@@ -127,6 +127,7 @@ class HockeyForwardModels(ReturnModel):
         self.friction = (task.shooter.ctrl_puck.friction, task.shooter.target_puck.friction)
         self.data: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {k: [] for k in _NAMES}
         self.gps: dict[str, Any] = {}
+        self._fitted_on: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}  # each GP's data
         self._slide_table: tuple[torch.Tensor, ...] | None = None
 
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
@@ -230,12 +231,17 @@ class HockeyForwardModels(ReturnModel):
 
     def fit(self) -> None:
         """Refit each GP that has at least 3 training pairs (warm-started from its last fit);
-        the contact GP on the residuals from :meth:`contact_prior`."""
+        the contact GP on the residuals from :meth:`contact_prior`. A GP whose training set is
+        the one it was last fitted on (no new contact, say) is left as it is."""
 
         for name in _NAMES:
             data = self._training_set(name)
             if data is None:
                 continue
+            last = self._fitted_on.get(name)
+            if name in self.gps and last is not None and _same(last, data):
+                continue
+            self._fitted_on[name] = data
             prior = {"contact": self.contact_prior, "slide": self.slide_prior}.get(name)
             if prior is not None:  # the GP learns the residual from the prior mean
                 data = (data[0], data[1] - prior(data[0]))
@@ -244,7 +250,8 @@ class HockeyForwardModels(ReturnModel):
             if name not in self.gps:
                 self.gps[name] = GPForwardModel(**self.gp_options)
             self.gps[name].fit(*data)
-        self._tabulate_slide()
+            if name == "slide":
+                self._tabulate_slide()
 
     def _tabulate_slide(self) -> None:
         """Tabulate the sliding GP's predictive mean and variance on a grid of speeds.
@@ -324,8 +331,9 @@ class HockeyForwardModels(ReturnModel):
         m, L = params.shape[0], self.trajectories
         b = contexts[:, :2].repeat_interleave(L, 0)
         d_star = contexts[:, 2].repeat_interleave(L, 0)
-        features = self.stick_features(params).repeat_interleave(L, 0)
-        ctrl = self.gps["stick"].sample(features, generator=generator)
+        # one posterior per pair, L draws from it (`L x m x 4` → pair-major `m·L x 4`)
+        draws = self.gps["stick"].sample(self.stick_features(params), generator, (L,))
+        ctrl = draws.transpose(0, 1).reshape(m * L, -1)
         min_dist, target_rest = self.simulate(ctrl, b, generator)
         travel = (target_rest - b).norm(dim=-1)
         excess = self.task.limit_excess(params)[:, None]  # per pair, broadcast over the L draws
@@ -429,7 +437,12 @@ class HockeyForwardModels(ReturnModel):
 
         self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
+        self._fitted_on = {}  # the next fit refits every GP
         self._tabulate_slide()
+
+
+def _same(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> bool:
+    return all(x.shape == y.shape and torch.equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:

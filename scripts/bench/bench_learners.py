@@ -116,6 +116,21 @@ def _contextual_row(name: str, make, n: int, d_s: int, d_w: int, seed: int, thre
     return Row(name, build, threads)
 
 
+def _update_row(n: int, seed: int) -> Row:
+    """The issue's "episodic REPS update": the dual and the 15-D Gaussian fit alone, without
+    the ``tell`` around them (checks, sample set, diagnostics)."""
+    from torchreps.duals import solve_creps
+    from torchreps.policies import LinearGaussianPolicy
+
+    _, omega, returns = quadratic_batch(n, 0, 15, seed + 1)
+    constant = torch.ones(n, 1, dtype=torch.float64)  # REPS's value features
+
+    def update(policy):
+        policy.fit(n, omega, solve_creps(returns, constant, 0.5).weights)
+
+    return Row(f"reps update n={n} d=15", lambda: (LinearGaussianPolicy(0, 15), update))
+
+
 def _sequential_row(n: int, seed: int) -> Row:
     horizon, d_s, d_w = 3, 2, 14
 
@@ -173,6 +188,9 @@ def rows(args: Args) -> list[Row]:
         )
         row.slow = n >= 1_000_000
         out.append(row)
+        update = _update_row(n, seed)
+        update.slow = row.slow
+        out.append(update)
     for k in scale:
         n = 50 * k
         out.append(
@@ -352,11 +370,8 @@ def baselines(args: Args, repeats: int) -> dict[str, dict]:
         _, w, r = quadratic_batch(n, 0, 15, args.seed + 1)
         reps = 3 if n >= 1_000_000 else repeats
         best, median = time_baseline(textbook_reps, (r.numpy(), w.numpy(), 0.5), reps)
-        out[f"reps n={n} d=15"] = {
-            "name": "textbook REPS (scipy + numpy)",
-            "best": best,
-            "median": median,
-        }
+        for key in (f"reps n={n} d=15", f"reps update n={n} d=15"):
+            out[key] = {"name": "textbook REPS (scipy + numpy)", "best": best, "median": median}
     for k in [1] if args.quick else [1, 10]:
         pop = 40 * k
         es = cma.CMAEvolutionStrategy(np.zeros(15), 1.0, {"popsize": pop, "verbose": -9})
@@ -377,6 +392,28 @@ def baselines(args: Args, repeats: int) -> dict[str, dict]:
             "median": statistics.median(times),
         }
     return out
+
+
+def machine_rates(threads: int) -> dict[str, float]:
+    """This machine's memory bandwidth (best copy of 128 MB into an existing tensor: bytes read
+    plus written per second) and float64 matrix-product rate (1024², FLOP/s), for the rooflines
+    of the rows."""
+    torch.set_num_threads(threads)
+    src = torch.rand(16_000_000, dtype=torch.float64)
+    dst = torch.empty_like(src)
+    a = torch.rand(1024, 1024, dtype=torch.float64)
+    copy_s, mm_s = math.inf, math.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        dst.copy_(src)
+        copy_s = min(copy_s, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        a @ a
+        mm_s = min(mm_s, time.perf_counter() - t0)
+    return {
+        "copy_GB_s": 2 * src.numel() * 8 / copy_s / 1e9,
+        "dgemm_GFLOP_s": 2 * 1024**3 / mm_s / 1e9,
+    }
 
 
 # ----------------------------------------------------------------------------- against a revision
@@ -445,9 +482,16 @@ def main(args: Args) -> None:
     )
     _, reason = mushroom_reps_or_reason()
     print(f"REPS peer: {reason}; the textbook scipy + numpy update stands in")
+    rates = machine_rates(args.threads)
+    print(
+        f"machine ({args.threads} thread(s)): copy {rates['copy_GB_s']:.1f} GB/s (read + write), "
+        f"dgemm {rates['dgemm_GFLOP_s']:.1f} GFLOP/s; load average {os.getloadavg()[0]:.1f}"
+    )
     base = baselines(args, repeats)
     folder = export_tree(args.against) if args.against else None
     figures: dict[str, float | str] = {"bench": "learners", "threads": args.threads}
+    figures.update({k: round(v, 2) for k, v in rates.items()})
+    figures["load_average"] = round(os.getloadavg()[0], 2)
     for row in todo:
         before = run_against(folder, row.name, args) if folder else None
         res = time_row(row, repeats)
