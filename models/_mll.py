@@ -76,15 +76,50 @@ def negative_mll(gp: gpytorch.models.ExactGP) -> Tensor:
     """
     (x,) = gp.train_inputs
     y = gp.train_targets  # shape [D, N]
-    K = gp.covar_module(x).to_dense()  # a fresh tensor, so the in-place σ²_n I is safe
+    K = _train_covariance(gp, x)  # a fresh tensor, so the in-place σ²_n I is safe
     K.diagonal(dim1=-2, dim2=-1).add_(gp.likelihood.noise)
     r = y - gp.mean_module(x)
     num_data = y.shape[-1]
     value = _GaussianNLL.apply(K, r) + 0.5 * num_data * math.log(2 * math.pi)
     for _, module, prior, closure, _ in gp.named_priors():
-        log_p = prior.log_prob(closure(module))
+        log_p = _log_prior(prior, closure(module))
         value = value - log_p.reshape(*log_p.shape[: value.dim()], -1).sum(-1)
     return value.sum() / num_data
+
+
+def _train_covariance(gp: gpytorch.models.ExactGP, x: Tensor) -> Tensor:
+    """k(X, X) of the training inputs, `D x N x N`.
+
+    For the batch GP's kernel, σ²_f exp(−½ ‖(x − x')/ℓ‖²) (ARD SE), directly: the inputs
+    scaled by ℓ and centred (as GPyTorch does, for accuracy), squared distances from one
+    batched product, a dozen tensor operations where the kernel modules' call builds and
+    evaluates a lazy tensor (about half of a small fit's time). Any other kernel: its own call.
+    """
+    kernel = gp.covar_module
+    base = getattr(kernel, "base_kernel", None)
+    if not (
+        type(kernel) is gpytorch.kernels.ScaleKernel
+        and type(base) is gpytorch.kernels.RBFKernel
+        and base.ard_num_dims is not None
+    ):
+        return kernel(x).to_dense()
+    z = x / base.lengthscale  # D x N x d
+    z = z - z.mean(-2, keepdim=True)
+    sq = z.square().sum(-1)
+    d2 = torch.baddbmm(sq[..., :, None] + sq[..., None, :], z, z.mT, alpha=-2.0).clamp_min(0.0)
+    return kernel.outputscale[..., None, None] * torch.exp(-0.5 * d2)
+
+
+def _log_prior(prior: gpytorch.priors.Prior, value: Tensor) -> Tensor:
+    """log p(θ), in closed form for the log-normal priors of the batch GP:
+    −log θ − log σ − ½ log 2π − (log θ − μ)² / (2σ²) (torch.distributions' transformed
+    distribution takes several times longer for the same numbers)."""
+    if type(prior) is not gpytorch.priors.LogNormalPrior:
+        return prior.log_prob(value)
+    loc, scale = prior.base_dist.loc, prior.base_dist.scale  # (as torch's Normal rounds them)
+    log_value = value.log()
+    normal = -((log_value - loc) ** 2) / (2 * scale**2) - scale.log() - 0.5 * math.log(2 * math.pi)
+    return normal - log_value
 
 
 def fit_hyperparameters(

@@ -79,6 +79,8 @@ class Args:
     """skip the rows that need MuJoCo rollouts (GPREPS, GP direct)"""
     against: str = ""
     """a git revision to time every row against (same run, interleaved)"""
+    rounds: int = 3
+    """with --against: rounds of (revision, this tree) per row, the best of each kept"""
     seed: int = 0
     json_rows: bool = False
     """internal: print one JSON line per row (the --against subprocess)"""
@@ -274,7 +276,7 @@ def _copier(learner):
     return lambda: copy.deepcopy(learner)
 
 
-def time_row(row: Row, repeats: int) -> dict:
+def time_row(row: Row, repeats: int, fill: float = 1.0) -> dict:
     """Best and median seconds of one ``tell`` from the same learner state, and the phases of
     the best call."""
     torch.set_num_threads(row.threads)
@@ -283,14 +285,19 @@ def time_row(row: Row, repeats: int) -> dict:
         learner, tell = row.build()
         fresh = _copier(learner)
         tell(fresh())  # warm-up
-        times, phases = [], []
-        for _ in range(3 if row.slow else repeats):
+        times, phases, spent = [], [], 0.0
+        # fast rows: at least `repeats` calls and on until `fill` s are spent (at most 1,000):
+        # on a loaded machine the best of many is what estimates the cost
+        while len(times) < (3 if row.slow else repeats) or (
+            not row.slow and spent < fill and len(times) < 1000
+        ):
             current = fresh()
             timer = PhaseTimer() if PhaseTimer is not None else contextlib.nullcontext()
             t0 = time.perf_counter()
             with timer:
                 tell(current)
             times.append(time.perf_counter() - t0)
+            spent += times[-1]
             phases.append(dict(timer.seconds) if PhaseTimer is not None else {})
     best = min(range(len(times)), key=times.__getitem__)
     return {
@@ -478,7 +485,7 @@ def main(args: Args) -> None:
         return
     print(
         f"torch {torch.__version__}, threads {args.threads} (GP rows {args.gpreps_threads}); "
-        f"times in ms, best / median of {repeats} (3 for slow rows)"
+        f"times in ms, best / median of >= {repeats} calls (3 for slow rows)"
     )
     _, reason = mushroom_reps_or_reason()
     print(f"REPS peer: {reason}; the textbook scipy + numpy update stands in")
@@ -493,8 +500,14 @@ def main(args: Args) -> None:
     figures.update({k: round(v, 2) for k, v in rates.items()})
     figures["load_average"] = round(os.getloadavg()[0], 2)
     for row in todo:
-        before = run_against(folder, row.name, args) if folder else None
-        res = time_row(row, repeats)
+        before, res = None, None
+        for _ in range(args.rounds if folder else 1):  # interleaved: the load drifts
+            if folder:
+                again = run_against(folder, row.name, args)
+                if again is not None and (before is None or again["best"] < before["best"]):
+                    before = again
+            now = time_row(row, repeats)
+            res = now if res is None or now["best"] < res["best"] else res
         line = f"{row.name:<26} {1e3 * res['best']:>9.2f} / {1e3 * res['median']:>9.2f}"
         other = res["best"] - sum(res["phases"].values())  # the phases do not nest
         line += f" | {_phase_text(res['phases'])} other {1e3 * max(other, 0.0):.2f}"
