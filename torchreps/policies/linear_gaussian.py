@@ -55,8 +55,12 @@ def _scatter_about(
     one pass over Ω and no `n x d_ω` temporaries (whose first touch, page faults included,
     costs more than the arithmetic at large n). NaN or ±inf in Ω reach the sum."""
     n, d = omega.shape
+    if n <= _CHUNK:  # one chunk: the plain expressions, fewer operations
+        resid = omega - beta[0] if X is None else torch.addmm(omega, X, beta, alpha=-1)
+        weighted = resid * w[:, None]
+        return resid.mT @ weighted, weighted.sum(0)
     scatter, total = omega.new_zeros(d, d), omega.new_zeros(d)
-    rows = min(_CHUNK, n)
+    rows = _CHUNK
     resid, weighted = omega.new_empty(rows, d), omega.new_empty(rows, d)
     for start in range(0, n, rows):
         end = min(start + rows, n)
