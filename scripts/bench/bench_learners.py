@@ -28,18 +28,20 @@ Same-run baselines, where one applies:
 (exported to a temporary folder, run in a subprocess, interleaved with the current tree's
 rows) and prints the ratio: before/after figures of one run.
 
-    python scripts/bench/bench_learners.py --quick            # task sizes only, ~1 min
+    python scripts/bench/bench_learners.py --quick            # task sizes only, a few minutes
     python scripts/bench/bench_learners.py --large            # + 10x and REPS at N = 1e6
     python scripts/bench/bench_learners.py --quick --against main
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import copy
 import json
 import math
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -357,9 +359,10 @@ def mushroom_reps_or_reason():
     return None, "mushroom_rl importable, but its REPS needs an MDP object; not wired up here"
 
 
-def time_baseline(fn, args: tuple, repeats: int) -> tuple[float, float]:
+def time_baseline(fn, args: tuple, repeats: int, fill: float = 1.0) -> tuple[float, float]:
+    """Best and median seconds of ≥ ``repeats`` calls, on until ``fill`` s are spent."""
     times = []
-    for _ in range(repeats):
+    while len(times) < repeats or (sum(times) < fill and len(times) < 1000):
         t0 = time.perf_counter()
         fn(*args)
         times.append(time.perf_counter() - t0)
@@ -393,6 +396,8 @@ def baselines(args: Args, repeats: int) -> dict[str, dict]:
             return time.perf_counter() - t0
 
         times = [raw() for _ in range(repeats)]
+        while sum(times) < 0.5 and len(times) < 1000:  # as many as half a second allows
+            times.append(raw())
         out[f"cmaes pop={pop} d=15"] = {
             "name": "pycma tell",
             "best": min(times),
@@ -433,6 +438,7 @@ def export_tree(rev: str) -> str:
         ["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True
     ).stdout.strip()
     folder = tempfile.mkdtemp(prefix="bench_learners_")
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
     archive = subprocess.run(["git", "-C", root, "archive", rev], capture_output=True, check=True)
     subprocess.run(["tar", "-x", "-C", folder], input=archive.stdout, check=True)
     for name in ("models", "envs"):
