@@ -29,14 +29,21 @@ def test_contextual_reps_reaches_optimum_on_linear_quadratic(seed):
     assert _regret(task, learner) <= 0.01 * initial
 
 
-def _lq6_relative_regrets(seeds, iterations=120, samples=60, history=1, estimate="guarded"):
+def _lq6_relative_regrets(
+    seeds, iterations=120, samples=60, history=1, estimate="guarded", entropy_loss_bound=None
+):
     """Contextual REPS on a 6-D ω, 2-D context linear-quadratic task: regret of the mean policy
     after ``iterations`` updates, relative to the initial regret."""
     out = []
     for seed in seeds:
         task = make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
         learner = torchreps.ContextualREPS(
-            2, 6, epsilon=0.5, history=history, covariance_estimate=estimate
+            2,
+            6,
+            epsilon=0.5,
+            history=history,
+            covariance_estimate=estimate,
+            entropy_loss_bound=entropy_loss_bound,
         )
         initial = _regret(task, learner)
         learner.optimize(task, iterations, samples, generator=torch.Generator().manual_seed(seed))
@@ -51,10 +58,20 @@ def test_contextual_reps_does_not_collapse_early_on_a_6d_linear_quadratic():
     assert all(r <= 0.01 for r in rel), rel
 
 
+def test_entropy_loss_bound_prevents_the_early_collapse_on_a_6d_linear_quadratic():
+    """The seed paper's covariance with the entropy loss per update bounded by γ = ε = 0.5 nats:
+    within 1 % of the initial regret in every seed (measured: seeds 0–19 all ≤ 1e-9; without
+    the bound 7 of 10 on seeds 0–9)."""
+    rel = _lq6_relative_regrets(range(5), estimate="reliability", entropy_loss_bound=0.5)
+    assert all(r <= 0.01 for r in rel), rel
+
+
 @pytest.mark.slow
 def test_contextual_reps_6d_linear_quadratic_more_seeds_and_history():
     rel = _lq6_relative_regrets(range(10, 30)) + _lq6_relative_regrets(range(5), history=3)
     assert all(r <= 0.01 for r in rel), rel
+    bounded = _lq6_relative_regrets(range(20), estimate="reliability", entropy_loss_bound=0.5)
+    assert all(r <= 0.01 for r in bounded), bounded
 
 
 def test_episodic_reps_solves_a_context_free_bowl_and_is_blind_to_contexts():

@@ -181,7 +181,29 @@ def test_bad_input(call, match):
         call(LinearGaussianPolicy(2, 3))
 
 
+def test_entropy_loss_bound_scales_the_fit_to_lose_exactly_gamma():
+    """A fit that would lose more than γ nats is scaled to lose exactly γ (same shape, same
+    mean); a fit within the bound, or without one, is the plain weighted ML fit."""
+    g = torch.Generator().manual_seed(3)
+    s = torch.rand(40, 2, generator=g, dtype=torch.float64)
+    omega = 0.05 * torch.randn(40, 3, generator=g, dtype=torch.float64)  # far below Σ_old = I
+    w = torch.rand(40, generator=g, dtype=torch.float64)
+    free = LinearGaussianPolicy(2, 3).fit(s, omega, w)
+    bounded = LinearGaussianPolicy(2, 3, entropy_loss_bound=0.7).fit(s, omega, w)
+    start = LinearGaussianPolicy(2, 3).entropy()
+    assert float(start - free.entropy()) > 0.7
+    assert_close(start - bounded.entropy(), torch.tensor(0.7, dtype=torch.float64))
+    ratio = bounded.cov / free.cov
+    assert_close(ratio, torch.full_like(ratio, float(ratio[0, 0])))
+    assert_close(bounded.a, free.a)
+    assert_close(bounded.A, free.A)
+    loose = LinearGaussianPolicy(2, 3, entropy_loss_bound=1e3).fit(s, omega, w)
+    assert_close(loose.cov, free.cov)
+
+
 def test_constructor_validation():
+    with pytest.raises(ValueError, match="entropy_loss_bound"):
+        LinearGaussianPolicy(1, 2, entropy_loss_bound=-0.1)
     with pytest.raises(ValueError, match="param_dim"):
         LinearGaussianPolicy(1, 0)
     with pytest.raises(ValueError, match="covariance_estimate"):

@@ -186,6 +186,10 @@ class HiREPS(OptionsLearner):
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
             entropy lost to sampling noise; see
             :class:`~torchreps.policies.LinearGaussianPolicy`).
+        entropy_loss_bound: γ, the most entropy (nats) one weighted ML fit may remove from an
+            option (every EM iteration fits once; see
+            :func:`~torchreps.policies.linear_gaussian.bound_entropy_loss`); ``None``
+            (default): no bound.
         dtype, device: of the policy and of all computations.
     """
 
@@ -210,6 +214,7 @@ class HiREPS(OptionsLearner):
         option_epsilon: float | None = None,
         seed: int = 0,
         covariance_estimate: str = "reliability",
+        entropy_loss_bound: float | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -231,6 +236,7 @@ class HiREPS(OptionsLearner):
                 generator=torch.Generator().manual_seed(int(seed)),
                 prune_threshold=prune_threshold,
                 covariance_estimate=covariance_estimate,
+                entropy_loss_bound=entropy_loss_bound,
                 dtype=dtype,
                 device=device,
             )

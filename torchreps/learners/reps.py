@@ -70,6 +70,10 @@ class ContextualREPS(Learner):
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
             entropy lost to sampling noise; see
             :class:`~torchreps.policies.LinearGaussianPolicy`).
+        entropy_loss_bound: γ, the most entropy (nats) one update may remove from the policy
+            (:func:`~torchreps.policies.linear_gaussian.bound_entropy_loss`); ``None``
+            (default): no bound. γ = ε prevents the premature collapse of the 6-D
+            linear-quadratic test but slows hockey (README). Opt-in.
         dtype, device: of the policy and of all computations.
     """
 
@@ -88,6 +92,7 @@ class ContextualREPS(Learner):
         dual_ridge: float = 0.0,
         min_eigenvalue: float = 1e-10,
         covariance_estimate: str = "reliability",
+        entropy_loss_bound: float | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -109,6 +114,7 @@ class ContextualREPS(Learner):
             device=device,
             context_features=policy_features,
             covariance_estimate=covariance_estimate,
+            entropy_loss_bound=entropy_loss_bound,
         )
         self.buffer = SampleBuffer(history)
         self.iteration = 0
@@ -143,6 +149,7 @@ class REPS(ContextBlind, ContextualREPS):
         init_cov: torch.Tensor | None = None,
         min_eigenvalue: float = 1e-10,
         covariance_estimate: str = "reliability",
+        entropy_loss_bound: float | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -157,6 +164,7 @@ class REPS(ContextBlind, ContextualREPS):
             init_cov=init_cov,
             min_eigenvalue=min_eigenvalue,
             covariance_estimate=covariance_estimate,
+            entropy_loss_bound=entropy_loss_bound,
             dtype=dtype,
             device=device,
         )

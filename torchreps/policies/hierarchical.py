@@ -34,6 +34,8 @@ class HierarchicalPolicy(nn.Module):
         init_std: initial exploration standard deviation of default options.
         prune_threshold: options with π(o) below this are removed by :meth:`fit` (default 1e-4).
         ridge, min_eigenvalue: passed to default option policies.
+        covariance_estimate, entropy_loss_bound: passed to default option policies (see
+            :class:`LinearGaussianPolicy`).
         dtype, device: of the buffers.
     """
 
@@ -51,6 +53,7 @@ class HierarchicalPolicy(nn.Module):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
         covariance_estimate: str = "reliability",
+        entropy_loss_bound: float | None = None,
     ) -> None:
         super().__init__()
         if not 0.0 <= float(prune_threshold) < 1.0:
@@ -61,6 +64,7 @@ class HierarchicalPolicy(nn.Module):
             "ridge": float(ridge),
             "min_eigenvalue": float(min_eigenvalue),
             "covariance_estimate": covariance_estimate,
+            "entropy_loss_bound": entropy_loss_bound,
         }
         if options is None:
             num = gating.num_options if gating is not None else int(num_options)
@@ -108,6 +112,7 @@ class HierarchicalPolicy(nn.Module):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
         covariance_estimate: str = "reliability",
+        entropy_loss_bound: float | None = None,
     ) -> HierarchicalPolicy:
         """Many options with random means a_o ~ N(mean, diag(spread²)) and covariance init_std² I,
         a uniform prior and gating Gaussians N(context_mean, context_std² I) (e.g. 15–30 options
@@ -125,6 +130,7 @@ class HierarchicalPolicy(nn.Module):
                 mean=a_o,
                 init_std=init_std,
                 covariance_estimate=covariance_estimate,
+                entropy_loss_bound=entropy_loss_bound,
                 **kw,
             )
             for a_o in a
@@ -148,6 +154,7 @@ class HierarchicalPolicy(nn.Module):
             options=options,
             prune_threshold=prune_threshold,
             covariance_estimate=covariance_estimate,
+            entropy_loss_bound=entropy_loss_bound,
             **kw,
         )
 

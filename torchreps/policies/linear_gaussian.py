@@ -12,7 +12,12 @@ from torch import nn
 
 from ..warnings import NumericalWarning
 
-__all__ = ["COVARIANCE_ESTIMATES", "LinearGaussianPolicy", "weighted_residual_covariance"]
+__all__ = [
+    "COVARIANCE_ESTIMATES",
+    "LinearGaussianPolicy",
+    "bound_entropy_loss",
+    "weighted_residual_covariance",
+]
 
 
 def _floored_cholesky(
@@ -115,6 +120,43 @@ def weighted_residual_covariance(
     return cov, c, nu
 
 
+def bound_entropy_loss(
+    cov: torch.Tensor, old_cov: torch.Tensor, gamma: float, min_eigenvalue: float = 0.0
+) -> torch.Tensor:
+    """The covariance closest to ``cov`` whose Gaussian has lost at most γ nats of entropy
+    against ``old_cov``: H(N(·, Σ_old)) − H(N(·, Σ)) = ½ (log det Σ_old − log det Σ) ≤ γ.
+
+    If the fit Σ̂ loses ΔH > γ, the result is c Σ̂ with c = exp(2 (ΔH − γ) / d), which loses
+    exactly γ. Scaling is the projection: minimising KL(N(μ, Σ) ‖ N(μ, Σ̂)) (or the reverse KL)
+    over Σ subject to log det Σ = b has the stationarity condition Σ⁻¹ ∝ Σ̂⁻¹ (resp. Σ ∝ Σ̂),
+    so the bound changes the size of the exploration and never its shape or the mean. It is
+    the entropy bound of MORE (Abdolmaleki et al., NeurIPS 2015) on the ML step of REPS, with
+    the loss per update bounded by γ rather than relative to a target entropy.
+
+    Why: the weighted ML covariance of ν effective samples is biased in its log-determinant,
+    E log det Σ̂ ≈ log det Σ − d (d + 1) / (2 ν) (:func:`weighted_residual_covariance`), so
+    with few samples an update loses entropy that the weights do not ask for, and over many
+    updates the exploration collapses before the mean has converged.
+
+    Args:
+        cov: Σ̂, the new estimate, `d x d` (symmetric positive semi-definite).
+        old_cov: Σ_old, `d x d`.
+        gamma: γ ≥ 0 in nats.
+        min_eigenvalue: eigenvalues are clamped to this when the log-determinants are taken.
+
+    Returns:
+        Σ̂ or c Σ̂, `d x d`.
+    """
+    d = cov.shape[-1]
+    floor = max(float(min_eigenvalue), 1e-300)
+    logdet_new = torch.log(torch.linalg.eigvalsh(0.5 * (cov + cov.mT)).clamp_min(floor)).sum()
+    logdet_old = torch.log(torch.linalg.eigvalsh(old_cov).clamp_min(floor)).sum()
+    loss = 0.5 * float(logdet_old - logdet_new)
+    if loss <= gamma:
+        return cov
+    return cov * math.exp(2.0 * (loss - gamma) / d)
+
+
 def as_contexts(contexts: torch.Tensor | int, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
     """Contexts `* x d_s` on ``ref``'s device and dtype; an int n stands for n empty contexts
     (only when ``context_dim`` is 0)."""
@@ -153,6 +195,12 @@ class LinearGaussianPolicy(nn.Module):
             exploration: hockey with contextual REPS, 25 × 50 episodes, seed 0, greedy return
             −0.27 guarded against −0.06 with the default; episodic REPS on sequential hockey
             0.07 against 0.77 (README). Hence opt-in.
+        entropy_loss_bound: γ ≥ 0, the most entropy (nats) one :meth:`fit` may remove,
+            H(π_old) − H(π_new) ≤ γ (see :func:`bound_entropy_loss`); ``None`` (default): no
+            bound. With γ = ε (the learner's KL bound) contextual REPS on the 6-D
+            linear-quadratic task reaches ≤ 1 % of the initial regret in 10 of 10 seeds
+            (default: 7 of 10), but hockey with contextual REPS, 25 × 50 episodes, seeds 0 / 1,
+            ends at a greedy return of −0.24 / −0.10 against −0.06 / −0.04 (README). Opt-in.
         dtype, device: of the buffers.
 
     Buffers (follow ``.to()`` and ``state_dict()``):
@@ -173,8 +221,17 @@ class LinearGaussianPolicy(nn.Module):
         device: torch.device | str | None = None,
         context_features: Callable[[torch.Tensor], torch.Tensor] | None = None,
         covariance_estimate: str = "reliability",
+        entropy_loss_bound: float | None = None,
     ) -> None:
         super().__init__()
+        if entropy_loss_bound is not None:
+            gamma = float(entropy_loss_bound)
+            if not gamma >= 0 or math.isinf(gamma):
+                raise ValueError(
+                    f"entropy_loss_bound must be finite and >= 0 (or None), got {gamma}"
+                )
+            entropy_loss_bound = gamma
+        self.entropy_loss_bound = entropy_loss_bound
         if covariance_estimate not in COVARIANCE_ESTIMATES:
             raise ValueError(
                 f"covariance_estimate must be one of {COVARIANCE_ESTIMATES}, "
@@ -344,6 +401,8 @@ class LinearGaussianPolicy(nn.Module):
                 NumericalWarning,
                 stacklevel=2,
             )
+        if self.entropy_loss_bound is not None:
+            cov = bound_entropy_loss(cov, self.cov, self.entropy_loss_bound, self.min_eigenvalue)
         cov, chol = _floored_cholesky(cov, self.min_eigenvalue)
         self.a.copy_(a)
         self.A.copy_(A)
