@@ -264,11 +264,12 @@ def test_fixed_option_marginal_keeps_a_context_free_prior_exactly():
 
 @pytest.mark.slow
 def test_fixed_option_marginal_on_unequal_widths_contextual():
-    """Measured, not the issue's target: on a contextual two-optima task of unequal widths the
-    narrow side keeps more prior after 10 updates with option_epsilon = 0 than with the paper's
-    M-step (seeds 0–2: 0.05, 0.29, 0.10 against 0.00, 0.02, 0.00), but the options' context
-    profiles still drift towards the wide optimum, so both are held at the end in only 1–2 of 5
-    seeds (paper: 0 of 5)."""
+    """Measured, not the issue's target: on a contextual two-optima task of unequal widths in
+    4-D the narrow side keeps more prior after 10 updates with option_epsilon = 0 than with the
+    paper's M-step (seeds 0–2: 0.05, 0.29, 0.10 against 0.00, 0.02, 0.00), but after 40 × 200
+    samples both optima are held in 0 of seeds 0–4 (guarded covariance: 1 of 5): each option
+    learns from ~13 samples per update and either collapses or, exploring widely, is carried
+    across the narrow basin by the weighted average of its M-step (README, HiREPS section)."""
     kept, paper = [], []
     for seed in (0, 1, 2):
         for option_epsilon, out in ((0.0, kept), (None, paper)):
@@ -290,12 +291,99 @@ def test_fixed_option_marginal_on_unequal_widths_contextual():
     assert sum(kept) > 4 * max(sum(paper), 0.02), (kept, paper)
 
 
-def test_one_option_with_fixed_marginal_is_contextual_reps():
+UNEQUAL_2D = Bimodal(context_dim=1, param_dim=2, widths=(1.0, 0.4))  # optimum 1 is narrow
+
+
+def _covers_both(task: Bimodal, policy: HierarchicalPolicy) -> bool:
+    """Whether, for each optimum, an option with prior > 0.02 stays within 0.3 of it at every
+    context in [−1, 1]."""
+    s = torch.linspace(-1, 1, 11, dtype=F64)[:, None]
+    dist = (policy.option_means(s)[None] - task.optimal_params(s)[:, :, None]).norm(dim=-1)
+    held = (dist.amax(1) < 0.3) & (policy.gating.prior > 0.02)  # `2 x O`
+    return bool(held.any(1).all())
+
+
+def _unequal_run(seed: int, option_epsilon, iterations=40, samples=200, num_options=15):
+    learner = HiREPS(
+        1,
+        2,
+        num_options=num_options,
+        init_spread=2.0,
+        init_std=1.0,
+        epsilon=0.5,
+        history=2,
+        option_epsilon=option_epsilon,
+        seed=seed,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an infeasible entropy bound is dropped (and reported)
+        history = learner.optimize(
+            UNEQUAL_2D, iterations, samples, generator=torch.Generator().manual_seed(seed)
+        )
+    return learner, history
+
+
+def test_fixed_option_marginal_holds_both_optima_of_unequal_width_fast():
+    """Default-suite version of the slow test below (8 options, 25 × 100 samples): both optima
+    held with option_epsilon = 0 in seeds 0 and 2 (measured on seeds 0–2: 3 of 3; the seed
+    paper's M-step: 1 of 3, not seeds 0 and 2)."""
+    for seed in (0, 2):
+        learner, _ = _unequal_run(seed, 0.0, iterations=25, samples=100, num_options=8)
+        assert _covers_both(UNEQUAL_2D, learner.policy), seed
+
+
+@pytest.mark.slow
+def test_fixed_option_marginal_holds_both_optima_of_unequal_width_in_9_of_10_seeds():
+    """Two optima of equal return, widths 1 and 0.4 (2-D ω, 1-D context), 15 options, ε = 0.5,
+    history 2, 40 × 200 samples: both held in ≥ 9 of seeds 0–9 with option_epsilon = 0
+    (measured 10 of 10), against at most 2 with the seed paper's M-step (measured 1 of 10:
+    the narrow optimum's options are pruned); the option count never grows."""
+    kept, paper = [], []
+    for seed in range(10):
+        learner, history = _unequal_run(seed, 0.0, 40, 200)
+        assert all(h["active_options"] <= 15 for h in history)
+        kept.append(_covers_both(UNEQUAL_2D, learner.policy))
+        learner, _ = _unequal_run(seed, None, 40, 200)
+        paper.append(_covers_both(UNEQUAL_2D, learner.policy))
+    assert sum(kept) >= 9, kept
+    assert sum(paper) <= 2, paper
+
+
+@pytest.mark.slow
+def test_fixed_option_marginal_holds_both_optima_of_bimodal_in_9_of_10_seeds():
+    covered = []
+    for seed in range(10):
+        learner = HiREPS(
+            1,
+            2,
+            num_options=15,
+            init_spread=2.0,
+            init_std=1.0,
+            option_epsilon=0.0,
+            seed=seed,
+            **SETTINGS,
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            learner.optimize(TASK, generator=torch.Generator().manual_seed(seed), **BUDGET)
+        covered.append(_covers_both(TASK, learner.policy))
+    assert sum(covered) >= 9, covered
+
+
+@pytest.mark.parametrize("entropy_loss_bound", [None, 0.05])
+def test_one_option_with_fixed_marginal_is_contextual_reps(entropy_loss_bound):
     task = LinearQuadratic(context_dim=1, param_dim=2)
     hireps = HiREPS(
-        1, 2, num_options=1, option_epsilon=0.0, em_iterations=1, init_spread=0.0, init_std=1.0
+        1,
+        2,
+        num_options=1,
+        option_epsilon=0.0,
+        em_iterations=1,
+        init_spread=0.0,
+        init_std=1.0,
+        entropy_loss_bound=entropy_loss_bound,
     )
-    creps = ContextualREPS(1, 2, init_std=1.0)
+    creps = ContextualREPS(1, 2, init_std=1.0, entropy_loss_bound=entropy_loss_bound)
     for it in range(3):
         g = torch.Generator().manual_seed(it)
         s = task.sample_contexts(50, g)

@@ -180,7 +180,10 @@ class HiREPS(OptionsLearner):
         option_epsilon: bound ε_o on KL(p(o) ‖ q(o)), the change of the marginal over options
             per M-step (see :func:`~torchreps.duals.solve_hireps`); keeps options on solutions
             that score lower while they explore (a narrower optimum) from being pruned before
-            they converge. ``None``: no bound, the seed paper's M-step.
+            they converge. ``None``: no bound, the seed paper's M-step. What it does not fix:
+            an option learns from its share of the samples (N/O per update), and an option
+            whose exploration spans two basins is averaged across by its weighted ML step, so
+            a narrow optimum in more dimensions (4-D ω, README) is still lost.
         seed: seed of the random initialisation.
         covariance_estimate: how the weighted ML fit estimates the covariance:
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
