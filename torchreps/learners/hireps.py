@@ -6,7 +6,8 @@ few EM iterations on it:
 - E-step: responsibilities p̃(o | s_i, ω_i) of the current policy (Eq. 9, log space);
 - M-step: the HiREPS dual (:func:`~torchreps.duals.solve_hireps`) for p(s_i, ω_i, o) (Eq. 11),
   then weighted ML of the gating and of every option policy, and removal of options whose prior
-  falls under the threshold.
+  falls under the threshold. With the option marginal held (``option_epsilon=0``) and a
+  context, the gating is kept and only the options are refitted (``fit_gating``).
 
 The entropy bound κ (Eq. 10) is set once per update to ``entropy_fraction`` times the expected
 entropy of the current responsibilities, so options are pushed apart at a fixed relative rate.
@@ -81,6 +82,7 @@ def em_update(
     weights: Callable[[Any, list[torch.Tensor]], list[torch.Tensor]],
     entropy_fraction: float | None,
     em_iterations: int,
+    fit_gating: bool = True,
 ) -> EMOutcome:
     """The EM loop of HiREPS (seed paper, Eq. 8–11), for one policy or one per step.
 
@@ -99,6 +101,7 @@ def em_update(
         weights: ``weights(result, resps)``, the list of the K policies' sample weights.
         entropy_fraction: see above; ``None`` for no bound.
         em_iterations: number of EM iterations.
+        fit_gating: refit the gating of each policy in the M-step (``False``: options only).
     """
     kappa, iterations, converged, relaxed, result = None, 0, True, False, None
     for em in range(int(em_iterations)):
@@ -112,7 +115,7 @@ def em_update(
         relaxed |= dropped
         p_all = weights(result, resps)
         for pol, s, w, p in zip(policies, contexts, params, p_all, strict=True):
-            pol.fit(s, w, p)
+            pol.fit(s, w, p, fit_gating=fit_gating)
         iterations += result.iterations
         converged &= bool(result.converged)
     return EMOutcome(result, kappa, iterations, converged, relaxed)
@@ -184,6 +187,23 @@ class HiREPS(OptionsLearner):
             an option learns from its share of the samples (N/O per update), and an option
             whose exploration spans two basins is averaged across by its weighted ML step, so
             a narrow optimum in more dimensions (4-D ω, README) is still lost.
+        fit_gating: whether the M-step refits the gating π(o | s) ∝ π(o) N(s | μ_o, Σ_o) by
+            weighted ML. ``None`` (default): not when ``option_epsilon`` is 0 and
+            ``context_dim`` > 0, otherwise yes (the seed paper; without a context the gating is
+            the prior, which ε_o = 0 holds anyway). Why: with ε_o = 0 the M-step keeps the
+            joint over contexts and options, Σ_i p_io φ(s_i) = Σ_i q_i π(o | s_i) φ(s_i) for
+            every o, i.e. p(s, o) = μ(s) π_old(o | s) in the features; under the exact
+            constraint the conditional p(o | s) is π_old(o | s), so the gating is kept and only
+            the options move. Refitting it fits each N(s | μ_o, Σ_o) to μ(s) π(o | s) instead,
+            one EM step of a Gaussian mixture on the context density: a context Gaussian
+            contracts towards the contexts where its option already wins, the gating tiles the
+            context space, and options sitting on a solution lose their contexts, and prior,
+            to their neighbours and are pruned (two optima of unequal width, seed 8: five
+            options on the narrow optimum pruned within 20 updates). The cost: the prior stays
+            where it was, no option is pruned and π(o | s) does not say which option is better
+            (mixture mean return on ``bimodal`` after 30 × 200 samples −0.1 to −1.0, against
+            ≈ 0 with the paper's M-step), so choose between options by evaluating them.
+            ``True``: refit (the behaviour before, for comparison).
         seed: seed of the random initialisation.
         covariance_estimate: how the weighted ML fit estimates the covariance:
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
@@ -218,6 +238,7 @@ class HiREPS(OptionsLearner):
         seed: int = 0,
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
+        fit_gating: bool | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -228,6 +249,8 @@ class HiREPS(OptionsLearner):
         if option_epsilon is not None and not float(option_epsilon) >= 0:
             raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
         self.option_epsilon = None if option_epsilon is None else float(option_epsilon)
+        held = self.option_epsilon == 0.0 and int(context_dim) > 0
+        self.fit_gating = not held if fit_gating is None else bool(fit_gating)
         if policy is None:
             policy = self._random_policy(
                 num_options,
@@ -285,6 +308,7 @@ class HiREPS(OptionsLearner):
             lambda res, resps: [res.weights],
             self.entropy_fraction,
             self.em_iterations,
+            fit_gating=self.fit_gating,
         )
         g = torch.Generator().manual_seed(self.iteration + 1)
         return {

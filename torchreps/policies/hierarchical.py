@@ -226,7 +226,11 @@ class HierarchicalPolicy(nn.Module):
 
     # -- weighted maximum likelihood ---------------------------------------------------------------
     def fit(
-        self, contexts: torch.Tensor | int, params: torch.Tensor, weights: torch.Tensor
+        self,
+        contexts: torch.Tensor | int,
+        params: torch.Tensor,
+        weights: torch.Tensor,
+        fit_gating: bool = True,
     ) -> HierarchicalPolicy:
         """Weighted ML of gating and options from p(s_i, ω_i, o), then :meth:`prune`, in place.
 
@@ -238,6 +242,8 @@ class HierarchicalPolicy(nn.Module):
             contexts: `n x d_s` (or n for context-free policies).
             params: `n x d_ω`.
             weights: `n x O` non-negative weights, e.g. the HiREPS weights of Eq. 11.
+            fit_gating: refit the gating (prior and context Gaussians); ``False`` keeps it
+                and refits the options only.
 
         Returns:
             ``self``.
@@ -249,7 +255,8 @@ class HierarchicalPolicy(nn.Module):
         if not isinstance(weights, torch.Tensor) or weights.shape != (n, self.num_options):
             raise ValueError(f"weights must have shape ({n}, {self.num_options})")
         w = weights.to(s)
-        self.gating.fit(s, w)
+        if fit_gating:
+            self.gating.fit(s, w)
         mass = w.sum(0)
         for o, pol in enumerate(self.options):
             w_o = w[:, o]
