@@ -337,8 +337,10 @@ def test_fixed_option_marginal_holds_both_optima_of_unequal_width_fast():
 def test_fixed_option_marginal_holds_both_optima_of_unequal_width_in_9_of_10_seeds():
     """Two optima of equal return, widths 1 and 0.4 (2-D ω, 1-D context), 15 options, ε = 0.5,
     history 2, 40 × 200 samples: both held in ≥ 9 of seeds 0–9 with option_epsilon = 0
-    (measured 10 of 10), against at most 2 with the seed paper's M-step (measured 1 of 10:
-    the narrow optimum's options are pruned); the option count never grows."""
+    (measured 9 of 10: in seed 4 no option is on the narrow optimum at every context; with the
+    gating refitted also 9 of 10, seed 8 failing), against at most 2 with the seed paper's
+    M-step (measured 1 of 10: the narrow optimum's options are pruned); the option count never
+    grows."""
     kept, paper = [], []
     for seed in range(10):
         learner, history = _unequal_run(seed, 0.0, 40, 200)
