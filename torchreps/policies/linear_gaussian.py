@@ -200,7 +200,7 @@ class LinearGaussianPolicy(nn.Module):
             bound. With γ = ε (the learner's KL bound) contextual REPS on the 6-D
             linear-quadratic task reaches ≤ 1 % of the initial regret in 10 of 10 seeds
             (default: 7 of 10), but hockey with contextual REPS, 25 × 50 episodes, seeds 0 / 1,
-            ends at a greedy return of −0.24 / −0.17 against −0.06 / −0.04 (README). Opt-in.
+            ends at a greedy return of −0.24 / −0.17 against −0.06 / −0.035 (README). Opt-in.
         dtype, device: of the buffers.
 
     Buffers (follow ``.to()`` and ``state_dict()``):
