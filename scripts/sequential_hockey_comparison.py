@@ -88,6 +88,9 @@ class Args:
     """number of seeds to run"""
     first_seed: int = 0
     """seeds are first_seed, first_seed + 1, ..."""
+    entropy_loss_bound: float | None = None
+    """γ: the most entropy (nats) one update may remove from each policy, for both learners
+    (None: no bound, the seed paper's update)"""
     ray: bool = False
     """run the seeds as Ray tasks (one CPU and one rollout thread each)"""
     ray_address: str | None = None
@@ -95,7 +98,9 @@ class Args:
     out: str = "results/sequential_hockey"
 
 
-def shot_policies(task, options: int, seed: int) -> list[HierarchicalPolicy]:
+def shot_policies(
+    task, options: int, seed: int, entropy_loss_bound: float | None = None
+) -> list[HierarchicalPolicy]:
     """Per shot: options around the demonstration (one at it, the others spread by one
     exploration std), each with the task's exploration std, gating Gaussians of 1 m over the
     table."""
@@ -107,7 +112,12 @@ def shot_policies(task, options: int, seed: int) -> list[HierarchicalPolicy]:
         z = torch.randn(options, task.param_dim, generator=g, dtype=torch.float64)
         z[0] = 0.0
         means = task.initial_params() + std * z
-        opts = [LinearGaussianPolicy.with_std(2, task.param_dim, m, std) for m in means]
+        opts = [
+            LinearGaussianPolicy.with_std(
+                2, task.param_dim, m, std, entropy_loss_bound=entropy_loss_bound
+            )
+            for m in means
+        ]
         gating = GaussianGating(2, options, means=((lo + hi) / 2).expand(options, 2), init_std=1.0)
         policies.append(HierarchicalPolicy(2, task.param_dim, gating=gating, options=opts))
     return policies
@@ -127,7 +137,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
         epsilon=args.epsilon,
         history=args.history,
         rbf_centers=args.rbf_centers,
-        policies=shot_policies(task, args.options, seed),
+        policies=shot_policies(task, args.options, seed, args.entropy_loss_bound),
     )
     epi = torchreps.ContextualREPS(
         2,
@@ -136,6 +146,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
         history=args.history,
         init_mean=episodic_task.initial_params(),
         init_std=episodic_task.exploration_std(),
+        entropy_loss_bound=args.entropy_loss_bound,
     )
     test_contexts = task.sample_contexts(args.test_episodes, torch.Generator().manual_seed(test_g))
 
