@@ -22,13 +22,46 @@ demonstration's ω. After the movement the DMP brakes (its follow-through) and t
 
 Return (the seed paper's): ``R = −min_t ‖x_ctrl(t) − b‖² − (d_T − d*)²`` with d_T the distance
 between
-the target puck's start and rest positions. The episode is simulated for ``duration`` s
-(default 2.5 s = 1250 steps of 2 ms); the
+the target puck's start and rest positions. The episode is simulated for ``duration`` s; the
 remaining free slide of each puck afterwards is added in closed form (a puck at speed v on
 Coulomb friction stops after v²/(2μg) along a straight line), and ``info["unresolved"]`` flags
-episodes where the control puck would still reach the target after the simulated window.
+episodes where the control puck would still reach the target after the simulated window (the
+closed form cannot simulate that contact: the control puck would slide through the target).
+The default window, :meth:`HockeyTargetShooting.resolving_duration` (4.26 s = 2130 steps of
+2 ms), is long enough that this cannot happen: the control puck meets the puck by the end of
+the slowest movement, and a puck that reaches distance D at all gets there within
+sqrt(2 D / (μ g)) s (the slowest arrival comes to rest on the target). With the 2.5 s window of
+earlier versions, slow shots for small d* met the target after the window in up to 14 of 100
+test contexts of a learned policy and were scored as misses that the forward models (which
+simulate to the end) predicted as touches.
 Parameters whose DMP leaves the joint position or velocity limits are not simulated and get
 ``−invalid_penalty · (1 + excess)``.
+
+Impact noise (the simulator's floor for d_T). A shot is deterministic, but not smooth in ω:
+sweeping the demonstration's τ over ±0.4 % in 64 steps (target at (2.0, 0.75), d_T ≈ 0.5 m),
+where d_T ∝ v² ∝ 1/τ² moves by well under 1 mm per step, d_T scatters about its trend with a
+standard deviation of 2.7 cm and jumps by up to 8.6 cm between neighbouring τ. The cause is
+the time step: an impact starts at the first step that finds the bodies overlapping, so its
+arrival phase within the step (an initial penetration between 0 and v · dt) changes the
+spring-damper contact's outcome by a few per cent from shot to shot (the restitution is
+calibrated on the phase average, :func:`.sim.physics.restitution_solref`). The mallet's launch
+speed scatters by 0.6 % and the puck–puck speed ratio by 0.6 %; the slide to the target
+amplifies the launch error about threefold, and d_T goes with the square of both. Measured
+(same sweep; launch / ratio scatter, d_T scatter, largest jump):
+
+=============  ==============  =======  ========  ================================
+time step      launch, ratio   d_T      jump      cost
+=============  ==============  =======  ========  ================================
+2 ms (default) 0.61 %, 0.62 %  2.70 cm  8.6 cm    1
+1 ms           0.30 %, 0.31 %  1.21 cm  3.6 cm    2×
+0.5 ms         0.12 %, 0.16 %  0.51 cm  1.7 cm    4×
+2 ms, RK4      0.34 %, 0.37 %  1.27 cm  2.2 cm    ≈ 4× (and e off its calibration)
+=============  ==============  =======  ========  ================================
+
+The implicit-fast integrator changes nothing (2.70 cm): the error is in where the impact
+starts, not in how it is integrated. ``timestep=0.0005`` gives a scatter below 1 cm with the
+same slide law and phase-averaged restitution (tests/envs/test_hockey.py); the default stays
+2 ms, at which the learning results in README were measured.
 """
 
 from __future__ import annotations
@@ -72,6 +105,7 @@ class HockeyShooter:
         movement_horizon: time (s) after which every movement has ended and braked; the arm
             holds its position from then on.
         n_threads: rollout threads.
+        timestep: physics time step (s); the impacts' restitution is calibrated at it.
     """
 
     def __init__(
@@ -87,12 +121,17 @@ class HockeyShooter:
         demo_speed: float,
         movement_horizon: float,
         n_threads: int | None,
+        timestep: float = 0.002,
     ) -> None:
         if not duration > 0:
             raise ValueError(f"duration must be > 0 s, got {duration}")
         self.ctrl_puck, self.target_puck = ctrl_puck, target_puck
         self.restitution = float(restitution)  # puck–puck
-        self.model = hc.build_hockey_model([ctrl_puck, target_puck], restitution, stick_restitution)
+        if not 0 < timestep <= 0.005:
+            raise ValueError(f"timestep must be in (0, 0.005] s, got {timestep}")
+        self.model = hc.build_hockey_model(
+            [ctrl_puck, target_puck], restitution, stick_restitution, timestep=timestep
+        )
         self.dt = float(self.model.opt.timestep)
         self.duration = float(duration)
         self.movement_duration = float(movement_duration)
@@ -241,6 +280,7 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
 
     Args:
         duration: simulated time per episode (s); the free slides afterwards are closed-form.
+            Default :meth:`resolving_duration` (every contact happens within the window).
         movement_duration: nominal DMP duration (s); the movement lasts ``τ`` times this.
         n_basis: DMP basis functions per joint.
         friction: sliding friction μ of both pucks on the table.
@@ -252,6 +292,9 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         invalid_penalty: returns of parameters outside the joint limits are
             ``−invalid_penalty · (1 + excess)`` (excess: relative limit excess, capped at 10).
         n_threads: rollout threads.
+        timestep: physics time step (s). The default 2 ms leaves d_T of a shot scattering by
+            2.7 cm under a ±0.4 % change of τ (the impacts' arrival phase within a step, see the
+            module docstring); 0.5 ms brings it to 0.5 cm at four times the simulation cost.
     """
 
     context_dim = 3
@@ -264,7 +307,7 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
 
     def __init__(
         self,
-        duration: float = 2.5,
+        duration: float | None = None,
         movement_duration: float = 0.5,
         n_basis: int = 20,
         friction: float = 0.05,
@@ -275,6 +318,7 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         tau_range: tuple[float, float] = (0.3, 2.0),
         invalid_penalty: float = 10.0,
         n_threads: int | None = None,
+        timestep: float = 0.002,
     ) -> None:
         if not 0.0 < tau_range[0] < tau_range[1]:
             raise ValueError(f"tau_range must satisfy 0 < low < high, got {tau_range}")
@@ -285,6 +329,8 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         self.invalid_penalty = float(invalid_penalty)
         self.tau_range = (float(tau_range[0]), float(tau_range[1]))
         aim = 0.5 * (np.array(self.context_low[:2]) + np.array(self.context_high[:2]))
+        if duration is None:
+            duration = self.resolving_duration(friction, movement_duration, self.tau_range[1])
         self.shooter = HockeyShooter(
             hc.Puck("ctrl", mass=puck_mass, friction=friction, rgba=(0.1, 0.3, 0.9, 1.0)),
             hc.Puck("target", mass=puck_mass, friction=friction, rgba=(0.9, 0.2, 0.1, 1.0)),
@@ -297,10 +343,35 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
             demo_speed,
             self.tau_range[1] * movement_duration + 0.5,
             n_threads,
+            timestep,
         )
         self.model = self.shooter.model
         self._kinematics = Kinematics()
         self._mallet_offset = _mallet_offset(self.model)  # the mallet's centre, tool frame
+
+    @classmethod
+    def resolving_duration(
+        cls, friction: float, movement_duration: float, tau_max: float, margin: float = 0.1
+    ) -> float:
+        """A window (s) within which every puck–puck contact of an episode happens.
+
+        The control puck is struck by the end of the movement, at most ``tau_max ·
+        movement_duration`` s; launched at v, it reaches distance D after
+        (v − sqrt(v² − 2 μ g D)) / (μ g) ≤ sqrt(2 D / (μ g)) s (equality when it stops there),
+        and the farthest target it can meet is D = |corner − CTRL_START| − 2 r from its start
+        (centres 2 r apart at contact). Plus ``margin`` s.
+        """
+        start = np.asarray(CTRL_START)
+        corners = np.array(
+            [
+                [x, y]
+                for x in (cls.context_low[0], cls.context_high[0])
+                for y in (cls.context_low[1], cls.context_high[1])
+            ]
+        )
+        reach = np.linalg.norm(corners - start, axis=1).max() - 2 * hc.Puck("p").radius
+        slide = np.sqrt(2.0 * reach / (friction * hc.GRAVITY))
+        return float(np.ceil((tau_max * movement_duration + slide + margin) * 100) / 100)
 
     @property
     def param_bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -378,7 +449,7 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         stroke_std: tuple[float, float] = (0.005, 0.01),
         velocity_std: tuple[float, float] = (0.2, 0.1),
         tau_std: float = 0.03,
-        isotropic: float = 0.03,
+        isotropic: float = 0.003,
     ) -> torch.Tensor:
         """Initial exploration covariance of ω, `15 x 15`, shaped by what decides the shot.
 
@@ -396,7 +467,14 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         and mapped into ω with the pseudo-inverse J⁺ = D Jᵀ (J D Jᵀ)⁻¹ of J = ∂plan/∂ω at the
         demonstration (central differences of the exact kinematics), weighted by
         D = diag(:meth:`exploration_std`²): Σ = J⁺ Σ_plan J⁺ᵀ + isotropic² D. The small
-        isotropic part keeps Σ full rank. Compared with diag(exploration_std²) (a mallet spread
+        isotropic part keeps Σ full rank; it is kept tiny (0.3 % of exploration_std) because a
+        learner's mean moves in every explored direction, also in the 10 that the mallet's plan
+        does not see, and there it moves by sampling noise alone (no return depends on it as far
+        as the plan tells): with 3 %, GPREPS's policy mean had wandered 0.03–0.04 rad off the
+        demonstration in those directions after 40–100 real episodes, and a step of 0.04 rad
+        along them (plan unchanged) turns the launch by 20–210 mrad, so the forward models,
+        which see only the plan, mispredicted the fast shots and the policy drifted (README).
+        Compared with diag(exploration_std²) (a mallet spread
         of 3.1 × 2.3 cm, a third of the swings missing the puck) the puck's launch is learnable
         from few episodes (README, results).
 

@@ -118,6 +118,36 @@ def test_friction_travel_is_v2_over_2_mu_g(task, speed, angle):
     np.testing.assert_allclose(direction, v / speed, atol=1e-3)
 
 
+def test_default_window_holds_the_slowest_contact(task):
+    """The control puck, launched (in the simulator) just fast enough to touch a target at the
+    far corner of the box, reaches it before the default window ends, even when it is struck
+    at the end of the slowest movement: no contact can happen after the window, where the
+    closed-form tail would let the puck slide through the target."""
+    mu = task.shooter.ctrl_puck.friction
+    corner = np.array([task.context_high[0], task.context_high[1]])
+    start = np.asarray(CTRL_START)
+    direction = (corner - start) / np.linalg.norm(corner - start)
+    reach = np.linalg.norm(corner - start) - 2 * task.shooter.ctrl_puck.radius
+    speed = 1.002 * math.sqrt(2 * mu * hc.GRAVITY * reach)
+    model = task.model
+    data = mujoco.MjData(model)
+    sl = hc.puck_qpos_slice(model, "ctrl")
+    data.qpos[sl.start : sl.start + 2] = [1.0, -0.5]  # clear of the arm and the other puck
+    adr = model.jnt_dofadr[model.joint("ctrl_x").id]
+    data.qvel[adr : adr + 2] = speed * direction
+    origin = data.qpos[sl.start : sl.start + 2].copy()
+    steps = 0
+    while np.linalg.norm(data.qpos[sl.start : sl.start + 2] - origin) < reach:
+        mujoco.mj_step(model, data)
+        steps += 1
+        assert np.linalg.norm(data.qvel[adr : adr + 2]) > 0, "stopped short"
+    movement = task.tau_range[1] * task.shooter.movement_duration
+    assert movement + steps * model.opt.timestep < task.shooter.duration
+    assert task.shooter.duration == task.resolving_duration(
+        mu, task.shooter.movement_duration, task.tau_range[1]
+    )
+
+
 def test_closed_form_rest_position_matches_simulation(task):
     mu = task.shooter.target_puck.friction
     start, v = np.array([2.0, -0.3]), np.array([0.6, 0.4])
@@ -151,13 +181,15 @@ def _measured_restitution(model: mujoco.MjModel, approach_speed: float, offset: 
     return float(-after / before)
 
 
+@pytest.mark.parametrize("timestep", [0.002, 0.0005])
 @pytest.mark.parametrize("restitution", [0.5, 0.8])
 @pytest.mark.parametrize("speed", [0.5, 2.0])
-def test_measured_restitution_equals_configured(restitution, speed):
-    """Phase-averaged e equals the configured e; single impacts scatter by a few hundredths
-    (the impact starts at the first 2 ms step that finds the pucks overlapping)."""
+def test_measured_restitution_equals_configured(restitution, speed, timestep):
+    """Phase-averaged e equals the configured e at either time step; single impacts scatter
+    by a few hundredths (the impact starts at the first step that finds the pucks
+    overlapping)."""
     pucks = [hc.Puck("ctrl", friction=0.05), hc.Puck("target", friction=0.05)]
-    model = hc.build_hockey_model(pucks, restitution=restitution)
+    model = hc.build_hockey_model(pucks, restitution=restitution, timestep=timestep)
     offsets = speed * model.opt.timestep * np.arange(8) / 8
     measured = np.array([_measured_restitution(model, speed, x) for x in offsets])
     assert measured.mean() == pytest.approx(restitution, abs=0.02)
@@ -258,7 +290,7 @@ def test_exploration_cov_spreads_the_mallet_as_specified(task):
     pos, vel = plan[:, :2], plan[:, 2:4]
     spread = torch.stack([pos @ along, pos @ across, vel @ along, vel @ across, plan[:, 4]]).std(1)
     requested = torch.tensor([0.005, 0.01, 0.2, 0.1, 0.03], dtype=torch.float64)
-    # + the isotropic part (3% of exploration_std: ~3% of the diagonal's plan spread).
+    # + the isotropic part (0.3% of exploration_std: ~0.3% of the diagonal's plan spread).
     torch.testing.assert_close(spread, requested, rtol=0.1, atol=0.0)
     assert float((task.limit_excess(w[:500]) > 0).double().mean()) < 0.02
     flat = ContextualTask.exploration_cov(task)  # the default of every task
@@ -277,3 +309,33 @@ def test_time_constants_outside_their_range_are_invalid_and_penalised(task):
     assert (info["return"][:5] <= -task.invalid_penalty).all()
     assert (task.limit_excess(w)[:5] > 0).all() and float(task.limit_excess(w)[5]) == 0.0
     assert task.evaluate(s[:0], w[:0]).shape == (0,)  # an empty batch is no error
+
+
+def _travel_scatter(task):
+    """Std (m) of d_T, about a linear trend, when the demonstration's τ is swept over ±0.4 % in
+    64 steps with the target at (2.0, 0.75); and the largest change between neighbours."""
+    n = 64
+    w = task.initial_params().repeat(n, 1)
+    w[:, 14] *= 1 + torch.linspace(-0.004, 0.004, n, dtype=torch.float64)
+    s = torch.tensor([[2.0, 0.75, 0.5]], dtype=torch.float64).repeat(n, 1)
+    info = task.rollout(s, w)
+    assert info["contact_time"].isfinite().all()
+    d = info["travel"]
+    x = torch.stack([torch.ones(n, dtype=torch.float64), torch.linspace(-1, 1, n)], 1)
+    trend = x @ torch.linalg.lstsq(x, d[:, None]).solution
+    return float((d - trend[:, 0]).std()), float((d[1:] - d[:-1]).abs().max())
+
+
+@pytest.mark.slow
+def test_fine_timestep_cuts_the_impact_scatter_and_keeps_the_physics(task):
+    """At 2 ms steps d_T scatters by ~2.7 cm under a ±0.4 % change of τ (where d_T ∝ v² ∝ 1/τ²
+    moves by < 1 mm per step of the sweep), from the arrival phase of the two impacts within a
+    step; at 0.5 ms by ~0.5 cm, with the same slide law and phase-averaged restitution."""
+    fine = HockeyTargetShooting(timestep=0.0005, n_threads=2)
+    coarse_std, coarse_jump = _travel_scatter(task)
+    fine_std, fine_jump = _travel_scatter(fine)
+    assert coarse_std > 0.02 and fine_std < 0.01, (coarse_std, fine_std)
+    assert fine_jump < 0.5 * coarse_jump, (coarse_jump, fine_jump)
+    mu = fine.shooter.ctrl_puck.friction
+    stop = _slide(fine.model, "ctrl", np.array([1.5, -0.5]), np.array([1.0, 0.0]), 2.5)
+    assert stop[0] - 1.5 == pytest.approx(1.0 / (2 * mu * hc.GRAVITY), rel=0.02)

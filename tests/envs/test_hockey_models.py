@@ -282,6 +282,7 @@ def _gpreps(task, seed):
         init_cov=task.exploration_cov(),
         density="uniform",
         seed=seed,
+        covariance_estimate="guarded",  # as scripts/hockey_comparison.py
         policy_features=CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low)),
     )
 
@@ -308,15 +309,18 @@ def test_gpreps_learns_target_shooting_from_few_real_episodes(task):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="the paper's 5 cm in <= 100 real episodes is not met on every seed: a few contexts "
-    "at the edge of the box (b_y > 0.9 m with d* > 0.5 m) still miss by 0.4-0.6 m (README)",
-)
 def test_gpreps_places_the_target_within_5_cm_in_100_real_episodes(task):
-    """The seed paper's headline on seed 0 (the hardest of three): after 20 + 80 real episodes,
-    median |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the test contexts."""
+    """The seed paper's headline on seed 0 (the seed this test has always run): after 20 + 80
+    real episodes, median |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the
+    test contexts (measured −0.017, 4.2 cm, 100 %). Not every seed gets there: of seeds 0–6
+    (README) seed 5 ends at −0.117, its policy mean leaving the joint limits at one corner
+    context (−10.3 there; the other 99 contexts average −0.015)."""
     learner = _gpreps(task, seed=0)
     learner.optimize(task, 81, 1, generator=torch.Generator().manual_seed(0))
+    assert len(learner.buffer) == 100
     mean_return, median_miss, contact = _test_score(task, learner)
-    assert median_miss <= 0.05 and mean_return >= -0.03 and contact >= 0.9
+    assert median_miss <= 0.05 and mean_return >= -0.03 and contact >= 0.9, (
+        mean_return,
+        median_miss,
+        contact,
+    )
