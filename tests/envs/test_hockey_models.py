@@ -312,9 +312,10 @@ def test_gpreps_learns_target_shooting_from_few_real_episodes(task):
 def test_gpreps_places_the_target_within_5_cm_in_100_real_episodes(task):
     """The seed paper's headline on seed 0 (the seed this test has always run): after 20 + 80
     real episodes, median |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the
-    test contexts (measured −0.017, 4.2 cm, 100 %). Not every seed gets there: of seeds 0–6
+    test contexts (measured −0.017, 4.2 cm, 100 %). Not every seed gets there: of seeds 0–8
     (README) seed 5 ends at −0.117, its policy mean leaving the joint limits at one corner
-    context (−10.3 there; the other 99 contexts average −0.015)."""
+    context (−10.3 there; the other 99 contexts average −0.015), and seed 8 at a median miss
+    of 5.9 cm."""
     learner = _gpreps(task, seed=0)
     learner.optimize(task, 81, 1, generator=torch.Generator().manual_seed(0))
     assert len(learner.buffer) == 100
