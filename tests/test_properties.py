@@ -143,9 +143,12 @@ def test_sequential_dual_answers_or_says_why(steps, n, options, scale, eps, seed
         result = solve_sequential_hireps(
             rewards * 10.0**scale, phi, final * 10.0**scale, resp, eps, 0.9
         )
+    assert result.weights.shape == (steps, n, options) and result.kl.shape == (steps,)
     for k in range(steps):  # every step's joint over samples and options is a distribution
         step = dataclasses.replace(result, weights=result.weights[k], kl=float(result.kl[k]))
         _check_dual(step, eps, caught)
+    if result.converged:  # the bound holds at every step at once
+        assert bool((result.kl <= eps * (1 + KL_TOL) + 1e-12).all())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         unit = solve_sequential_hireps(rewards, phi, final, resp, eps, 0.9)
