@@ -32,6 +32,7 @@ from typing import Any
 import torch
 
 from . import envs
+from .sweep import raise_cause
 
 try:
     import ray
@@ -163,10 +164,7 @@ class RayEvaluator:
                 results[k] = ray.get(ref)
                 del pending[k]
             except RayTaskError as err:  # the task itself raised: the caller gets its error
-                cause = getattr(err, "cause", None)
-                if isinstance(cause, BaseException):
-                    raise cause.with_traceback(None) from None
-                raise RuntimeError(str(err)) from None
+                raise_cause(err)
             except RayActorError:
                 restarts += 1
                 if restarts > self.max_restarts:

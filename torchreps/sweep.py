@@ -15,7 +15,7 @@ import it.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import torch
 from tqdm import tqdm
@@ -87,15 +87,21 @@ def sweep(
                     except RayTaskError as err:  # the run itself raised: re-raise its error
                         for other in pending:
                             ray.cancel(other)
-                        cause = getattr(err, "cause", None)
-                        if isinstance(cause, BaseException):
-                            raise cause.with_traceback(None) from None
-                        raise RuntimeError(str(err)) from None
+                        raise_cause(err)
                     bar.update()
         return results
     finally:
         if started:
             ray.shutdown()
+
+
+def raise_cause(err: BaseException) -> NoReturn:
+    """Raise the exception a Ray task or actor call raised (a ``RayTaskError``'s cause) as
+    itself, of its own type and message, without Ray's traceback dump."""
+    cause = getattr(err, "cause", None)
+    if isinstance(cause, BaseException):
+        raise cause.with_traceback(None) from None
+    raise RuntimeError(str(err)) from None
 
 
 def _call(fn: Callable[..., T], threads: int, *args: Any) -> T:
