@@ -67,24 +67,90 @@ class _GaussianNLL(torch.autograd.Function):
         return grad_K, grad_r
 
 
+class _SquaredExponentialNLL(torch.autograd.Function):
+    """½ rᵀK⁻¹r + log|L| per batch element for the ARD SE kernel plus noise, with the gradient
+    with respect to (ℓ, σ²_f, σ²_n, r) in closed form.
+
+    K = K_f + σ²_n I, (K_f)_ik = σ²_f exp(−½ Σ_j (z_ij − z_kj)²), z = x/ℓ. With
+    W = K⁻¹ − ααᵀ (α = K⁻¹r) and M = W ∘ K_f, R&W Eq. 5.9 gives ∂/∂θ = ½ Σ_ik W_ik ∂K_ik/∂θ:
+
+    * ∂/∂σ²_n = ½ tr W;  ∂/∂σ²_f = ½ Σ_ik M_ik / σ²_f;
+    * ∂/∂ℓ_j = ½ Σ_ik M_ik (z_ij − z_kj)² / ℓ_j = (Σ_i m_i z²_ij − Σ_i z_ij (M z)_ij) / ℓ_j,
+      m = M 1, because M is symmetric;
+    * ∂/∂r = α.
+
+    So a gradient costs the factorisation, K⁻¹, and three passes over `D x N x N` (W, M and
+    M z), where autograd through the kernel's expression takes about twenty.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, lengthscale: Tensor, outputscale: Tensor, noise: Tensor, r):
+        # x: D x N x d, lengthscale: D x 1 x d, outputscale: D, noise: D x 1, r: D x N
+        z = x / lengthscale
+        z = z - z.mean(-2, keepdim=True)  # centred, as GPyTorch does, for accuracy
+        half_sq = -0.5 * z.square().sum(-1)  # D x N
+        log_scale = outputscale.log()[:, None, None]
+        # log K_f = log σ²_f − ½ sq_i − ½ sq_k + z_i·z_k, at most log σ²_f (rounding aside)
+        K = torch.baddbmm(half_sq[:, :, None] + log_scale, z, z.mT)
+        K.add_(half_sq[:, None, :]).clamp_max_(log_scale).exp_()
+        diagonal = K.diagonal(dim1=-2, dim2=-1)
+        diagonal.add_(noise)
+        L = psd_safe_cholesky(K)
+        diagonal.sub_(noise)  # K holds K_f again, for the backward pass
+        alpha = torch.cholesky_solve(r.unsqueeze(-1), L).squeeze(-1)
+        ctx.save_for_backward(z, lengthscale, outputscale, K, L, alpha)
+        return 0.5 * (r * alpha).sum(-1) + L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        z, lengthscale, outputscale, K_f, L, alpha = ctx.saved_tensors
+        W = torch.cholesky_inverse(L).baddbmm_(alpha[:, :, None], alpha[:, None, :], alpha=-1.0)
+        grad_noise = 0.5 * grad * W.diagonal(dim1=-2, dim2=-1).sum(-1)
+        M = W.mul_(K_f)
+        m = M.sum(-1)  # D x N
+        grad_outputscale = 0.5 * grad * m.sum(-1) / outputscale
+        per_dim = (m[:, :, None] * z.square()).sum(-2) - (z * torch.bmm(M, z)).sum(-2)  # D x d
+        grad_lengthscale = grad[:, None, None] * per_dim[:, None, :] / lengthscale
+        grad_r = grad[:, None] * alpha
+        return None, grad_lengthscale, grad_outputscale, grad_noise[:, None], grad_r
+
+
 def negative_mll(gp: gpytorch.models.ExactGP) -> Tensor:
     """−(log p(y | X, θ) + log p(θ)) / N summed over the output batch (R&W Eq. 2.30).
 
     The same objective as GPyTorch's ``ExactMarginalLogLikelihood`` on a batch GP with a
     Gaussian likelihood (each output's priors added to its own term, divided by N), with the
-    gradient of :class:`_GaussianNLL`.
+    gradient of :class:`_SquaredExponentialNLL` for the batch GP's kernel (of
+    :class:`_GaussianNLL` for any other).
     """
     (x,) = gp.train_inputs
     y = gp.train_targets  # shape [D, N]
-    K = _train_covariance(gp, x)  # a fresh tensor, so the in-place σ²_n I is safe
-    K.diagonal(dim1=-2, dim2=-1).add_(gp.likelihood.noise)
     r = y - gp.mean_module(x)
     num_data = y.shape[-1]
-    value = _GaussianNLL.apply(K, r) + 0.5 * num_data * math.log(2 * math.pi)
+    if _is_ard_squared_exponential(gp.covar_module) and gp.likelihood.noise.dim() == 2:
+        base = gp.covar_module.base_kernel
+        nll = _SquaredExponentialNLL.apply(
+            x, base.lengthscale, gp.covar_module.outputscale, gp.likelihood.noise, r
+        )
+    else:
+        K = _train_covariance(gp, x)  # a fresh tensor, so the in-place σ²_n I is safe
+        K.diagonal(dim1=-2, dim2=-1).add_(gp.likelihood.noise)
+        nll = _GaussianNLL.apply(K, r)
+    value = nll + 0.5 * num_data * math.log(2 * math.pi)
     for _, module, prior, closure, _ in gp.named_priors():
         log_p = _log_prior(prior, closure(module))
         value = value - log_p.reshape(*log_p.shape[: value.dim()], -1).sum(-1)
     return value.sum() / num_data
+
+
+def _is_ard_squared_exponential(kernel: gpytorch.kernels.Kernel) -> bool:
+    """σ²_f exp(−½ ‖(x − x')/ℓ‖²) with one lengthscale per input: the batch GP's kernel."""
+    base = getattr(kernel, "base_kernel", None)
+    return (
+        type(kernel) is gpytorch.kernels.ScaleKernel
+        and type(base) is gpytorch.kernels.RBFKernel
+        and base.ard_num_dims is not None
+    )
 
 
 def _train_covariance(gp: gpytorch.models.ExactGP, x: Tensor) -> Tensor:
@@ -93,16 +159,12 @@ def _train_covariance(gp: gpytorch.models.ExactGP, x: Tensor) -> Tensor:
     For the batch GP's kernel, σ²_f exp(−½ ‖(x − x')/ℓ‖²) (ARD SE), directly: the inputs
     scaled by ℓ and centred (as GPyTorch does, for accuracy), squared distances from one
     batched product, a dozen tensor operations where the kernel modules' call builds and
-    evaluates a lazy tensor (about half of a small fit's time). Any other kernel: its own call.
+    evaluates a lazy tensor. Any other kernel: its own call.
     """
     kernel = gp.covar_module
-    base = getattr(kernel, "base_kernel", None)
-    if not (
-        type(kernel) is gpytorch.kernels.ScaleKernel
-        and type(base) is gpytorch.kernels.RBFKernel
-        and base.ard_num_dims is not None
-    ):
+    if not _is_ard_squared_exponential(kernel):
         return kernel(x).to_dense()
+    base = kernel.base_kernel
     z = x / base.lengthscale  # D x N x d
     z = z - z.mean(-2, keepdim=True)
     sq = z.square().sum(-1)

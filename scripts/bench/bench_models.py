@@ -1,7 +1,9 @@
 """Benchmark of the GP forward models: hyperparameter fit time and batched trajectory sampling.
 
 Reads top to bottom: arguments, a synthetic system (6 inputs → 4 outputs), the fit timings for
-each N, then M × L trajectories of T steps sampled in one batched call per step against a naive
+each N, one fit against the plain GPyTorch recipe (the same batch ARD-SE GP on the same
+standardised data, Adam × 100 on ``ExactMarginalLogLikelihood``) with both models' held-out
+error, then M × L trajectories of T steps sampled in one batched call per step against a naive
 loop over single trajectories on the same model, in the same run. The last line printed is one
 JSON object with every figure: ``{"bench": "models", ...}``.
 
@@ -17,6 +19,7 @@ import time
 import warnings
 from dataclasses import dataclass
 
+import gpytorch
 import torch
 import tyro
 
@@ -39,6 +42,14 @@ class Args:
     """also time fits whose θ comes from this many points for larger N (0: skip)"""
     warm_refit_iter: int = 10
     """then refit on all N warm-started from the subset θ, up to this many iterations (0: skip)"""
+    baseline_points: int = 700
+    """N of the fit against the plain GPyTorch recipe (0: skip)"""
+    baseline_iter: int = 100
+    """Adam iterations of the GPyTorch recipe"""
+    baseline_lr: float = 0.1
+    """Adam learning rate of the GPyTorch recipe"""
+    test_points: int = 2000
+    """held-out points for the error of both fits"""
     pairs: int = 500
     """M artificial (s, ω) pairs"""
     samples_per_pair: int = 20
@@ -99,6 +110,64 @@ def time_fit(model: GPForwardModel, X: torch.Tensor, Y: torch.Tensor, args: Args
     }
 
 
+class _RecipeGP(gpytorch.models.ExactGP):
+    """GPyTorch's batch-independent multi-output recipe: one ARD-SE GP per output column."""
+
+    def __init__(self, x: torch.Tensor, y: torch.Tensor, likelihood) -> None:
+        super().__init__(x, y, likelihood)
+        batch = torch.Size([y.shape[0]])
+        self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
+        self.covar_module = gpytorch.kernels.ScaleKernel(
+            gpytorch.kernels.RBFKernel(ard_num_dims=x.shape[-1], batch_shape=batch),
+            batch_shape=batch,
+        )
+
+    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+def recipe_fit(X, Y, X_test, args: Args) -> tuple[float, torch.Tensor, torch.Tensor]:
+    """The plain GPyTorch recipe on the data GPForwardModel sees (differences Y − X[:, :4],
+    inputs and targets standardised): Adam on the exact marginal likelihood. Returns the fit
+    time and the predictive mean and variance (with noise) of y at ``X_test``, original units."""
+    D = Y.shape[1]
+    target = Y - X[:, :D]
+    x_mu, x_sd = X.mean(0), X.std(0)
+    y_mu, y_sd = target.mean(0), target.std(0)
+    train_x = ((X - x_mu) / x_sd).expand(D, *X.shape)
+    train_y = ((target - y_mu) / y_sd).mT.contiguous()
+    sync(args.device)
+    start = time.perf_counter()
+    likelihood = gpytorch.likelihoods.GaussianLikelihood(batch_shape=torch.Size([D]))
+    gp = _RecipeGP(train_x, train_y, likelihood).to(X)
+    gp.train()
+    likelihood.train()
+    optimizer = torch.optim.Adam(gp.parameters(), lr=args.baseline_lr)
+    mll = gpytorch.mlls.ExactMarginalLogLikelihood(likelihood, gp)
+    for _ in range(args.baseline_iter):
+        optimizer.zero_grad()
+        loss = -mll(gp(train_x), train_y).sum()
+        loss.backward()
+        optimizer.step()
+    sync(args.device)
+    seconds = time.perf_counter() - start
+    gp.eval()
+    likelihood.eval()
+    with torch.no_grad(), gpytorch.settings.fast_pred_var(False):
+        test_x = ((X_test - x_mu) / x_sd).expand(D, *X_test.shape)
+        pred = likelihood(gp(test_x))
+        mean = pred.mean.mT * y_sd + y_mu + X_test[:, :D]
+        var = pred.variance.mT * y_sd**2
+    return seconds, mean, var
+
+
+def held_out_error(mean, var, Y_test) -> dict:
+    """RMSE and mean negative log predictive density (per output) on held-out points."""
+    err = Y_test - mean
+    nlpd = 0.5 * (err**2 / var + var.log() + math.log(2 * math.pi)).mean()
+    return {"rmse": float(err.pow(2).mean().sqrt()), "nlpd": float(nlpd)}
+
+
 def print_row(label: str, row: dict, note: str) -> None:
     if row["jitter"]:
         note += " (jitter added)"
@@ -152,6 +221,44 @@ def main(args: Args) -> None:
                     f"{n} warm", row, f"refit on all N from the subset θ (≤ {model.max_iter} it)"
                 )
 
+    # ---------------------------------------------------------------- against GPyTorch's recipe
+    baseline = None
+    if args.baseline_points:
+        n = args.baseline_points
+        X, Y = make_data(n, g, args.device)
+        X_test, Y_test = make_data(args.test_points, g, args.device)
+        recipe_s, mean, var = recipe_fit(X, Y, X_test, args)
+        recipe_err = held_out_error(mean, var, Y_test)
+        model = GPForwardModel(**common, max_iter=args.fit_max_iter)
+        ours = time_fit(model, X, Y, args)
+        with torch.no_grad():
+            ours_err = held_out_error(*model.predict(X_test), Y_test)
+        baseline = {
+            "points": n,
+            "gpytorch_adam_s": round(recipe_s, 4),
+            "gpytorch_adam_iter": args.baseline_iter,
+            "gpytorch_adam_lr": args.baseline_lr,
+            "gpytorch": recipe_err,
+            "ours_s": round(ours["fit_s"], 4),
+            "ours_evaluations": ours["evaluations"],
+            "ours": ours_err,
+            "speedup": round(recipe_s / ours["fit_s"], 2),
+        }
+        print(
+            f"\n# fit of N = {n} against GPyTorch's recipe (Adam x {args.baseline_iter}, lr "
+            f"{args.baseline_lr}); error on {args.test_points} held-out points"
+        )
+        print(f"{'fit':<26} {'time [s]':>9} {'RMSE':>10} {'NLPD':>8}")
+        print(
+            f"{'GPyTorch recipe (Adam)':<26} {recipe_s:>9.2f} {recipe_err['rmse']:>10.2e} "
+            f"{recipe_err['nlpd']:>8.3f}"
+        )
+        print(
+            f"{'GPForwardModel (L-BFGS)':<26} {ours['fit_s']:>9.2f} {ours_err['rmse']:>10.2e} "
+            f"{ours_err['nlpd']:>8.3f}   {ours['evaluations']} evaluations"
+        )
+        print(f"speed-up: {recipe_s / ours['fit_s']:.1f}x")
+
     # ---------------------------------------------------------------- trajectory sampling
     M, L, T = args.pairs, args.samples_per_pair, args.horizon
     X, Y = make_data(args.sampler_train_points, g, args.device)
@@ -202,6 +309,7 @@ def main(args: Args) -> None:
             key: {k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()}
             for key, row in fits.items()
         },
+        "against_gpytorch": baseline,
         "sampling": {
             "pairs": M,
             "samples_per_pair": L,

@@ -8,7 +8,7 @@ import torch
 from torch.testing import assert_close
 
 from torchreps.models import GPForwardModel
-from torchreps.models._mll import _GaussianNLL, negative_mll
+from torchreps.models._mll import _GaussianNLL, _SquaredExponentialNLL, negative_mll
 
 
 @pytest.mark.parametrize("use_priors", [True, False])
@@ -50,6 +50,24 @@ def test_gaussian_nll_gradcheck():
     expected = 0.5 * (r.detach() * torch.linalg.solve(Ks, r.detach())).sum(-1)
     expected = expected + 0.5 * torch.logdet(Ks)
     assert_close(_GaussianNLL.apply(Ks, r.detach()), expected)
+
+
+def test_squared_exponential_nll_gradcheck_and_value():
+    """The closed-form gradient in (ℓ, σ²_f, σ²_n, r) against finite differences, and the value
+    against ½ rᵀK⁻¹r + ½ log|K| of the kernel written out densely."""
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(7, 3, generator=g, dtype=torch.float64).expand(2, 7, 3)
+    lengthscale = (torch.rand(2, 1, 3, generator=g, dtype=torch.float64) + 0.4).requires_grad_()
+    outputscale = torch.tensor([0.8, 2.1], dtype=torch.float64, requires_grad=True)
+    noise = torch.tensor([[0.05], [0.3]], dtype=torch.float64, requires_grad=True)
+    r = torch.randn(2, 7, generator=g, dtype=torch.float64, requires_grad=True)
+    args = (x, lengthscale, outputscale, noise, r)
+    assert torch.autograd.gradcheck(_SquaredExponentialNLL.apply, args)
+    d2 = ((x[:, :, None, :] - x[:, None, :, :]) / lengthscale[:, :, None, :]).square().sum(-1)
+    K = outputscale[:, None, None] * torch.exp(-0.5 * d2) + noise[:, :, None] * torch.eye(7)
+    K, rr = K.detach(), r.detach()
+    expected = 0.5 * (rr * torch.linalg.solve(K, rr)).sum(-1) + 0.5 * torch.logdet(K)
+    assert_close(_SquaredExponentialNLL.apply(*(a.detach() for a in args)), expected)
 
 
 def test_failed_factorisation_restores_best_hyperparameters(monkeypatch):
