@@ -1,0 +1,53 @@
+"""The benchmark scripts run end to end at tiny sizes (figures are not asserted: no timings in
+tests), and their same-run baselines compute what they claim to."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "scripts" / "bench"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_dmp_euler_baseline_converges_to_the_dmp():
+    """The Euler loop integrates the same ODE as DMP.trajectory: first order in the step."""
+    bench = _load("bench_dmp")
+    coarse = bench.main(bench.Args(batch=3, steps=101, repeats=1, threads=1))
+    fine = bench.main(bench.Args(batch=3, steps=1001, repeats=1, threads=1))
+    for key in ("ours_forward_ms", "ours_backward_ms", "euler_over_ours_backward"):
+        assert coarse[key] > 0
+    assert fine["euler_max_error_relative"] < 0.02
+    assert fine["euler_max_error_relative"] < 0.2 * coarse["euler_max_error_relative"]
+
+
+def test_bench_models_runs_the_gpytorch_recipe_against_the_fit(capsys):
+    bench = _load("bench_models")
+    bench.main(
+        bench.Args(
+            fit_sizes=(30,),
+            baseline_points=40,
+            baseline_iter=5,
+            test_points=50,
+            pairs=4,
+            samples_per_pair=2,
+            horizon=3,
+            sampler_train_points=30,
+            naive_trajectories=2,
+        )
+    )
+    out = capsys.readouterr().out
+    assert "GPyTorch recipe (Adam)" in out and '"against_gpytorch"' in out
+    record = out.strip().splitlines()[-1]
+    assert '"speedup"' in record and '"rmse"' in record
+    pytest.importorskip("json").loads(record)
