@@ -38,6 +38,17 @@ def test_a_run_is_self_describing(tmp_path, capsys):
     assert curve["episodes"] == [12, 24, 36] and len(curve["eval_return"]) == 2  # at 2 and 3
 
 
+def test_torch_threads_are_set_for_the_run_and_recorded(tmp_path, capsys):
+    before = torch.get_num_threads()
+    try:
+        code, out = _run([*FAST, "--torch-threads", "1", "--run-dir", tmp_path / "run"], capsys)
+        assert code == 0, out.err
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["torch_threads"] == 1
+
+
 def test_resume_uses_the_saved_settings_refuses_contradictions_and_extends(tmp_path, capsys):
     run = tmp_path / "run"
     assert _run([*FAST, "--epsilon", "0.3", "--run-dir", run], capsys)[0] == 0
@@ -66,6 +77,7 @@ def test_resume_uses_the_saved_settings_refuses_contradictions_and_extends(tmp_p
         (["--task-config", "[1]"], "--task-config must be a JSON object"),
         (["--task-config", '{"nope": 1}'], "does not fit task"),
         (["--device", "cuda:7"], "CUDA is not available"),
+        (["--torch-threads", "-1"], "--torch-threads must be >= 0"),
         (["--resume", "no/such/run"], "no run there"),
         (["--samples", "2"], "needs at least 5 samples"),
         (["--algo", "cmaes", "--samples", "2"], "popsize must be >= 3"),

@@ -125,6 +125,9 @@ class Args:
     """folder of an existing run to continue with its saved settings"""
     device: str = "cpu"
     """torch device of the learner"""
+    torch_threads: int = 0
+    """torch intra-op threads (0: torch's default, one per core); 1 is faster for GPREPS's many
+    small operations where the cores are shared, e.g. with MuJoCo's rollout threads"""
     workers: int = 0
     """simulate episodes on this many Ray workers (0: in this process; needs
     torchreps[distributed])"""
@@ -146,6 +149,7 @@ RUN_CONTROL = (
     "run_dir",
     "resume",
     "device",
+    "torch_threads",
     "debug",
 )
 
@@ -470,6 +474,10 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
         raise UserError("--eval-every and --video-every must be >= 0")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {args.device}: CUDA is not available on this machine")
+    if args.torch_threads < 0:
+        raise UserError("--torch-threads must be >= 0")
+    if args.torch_threads:
+        torch.set_num_threads(args.torch_threads)
     task = make_task(args)
     if args.workers > 0:
         task = distributed_task(args, task)
