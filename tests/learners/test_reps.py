@@ -74,6 +74,30 @@ def test_contextual_reps_6d_linear_quadratic_more_seeds_and_history():
     assert all(r <= 0.01 for r in bounded), bounded
 
 
+def test_trust_region_projection_reduces_to_the_seed_papers_update_with_many_samples():
+    """With 20,000 samples the weighted ML fit lies inside the dual's trust region (the
+    Pythagorean identity of the docstring), so the projected update is the seed paper's; with
+    60 samples in 6-D the fit overshoots it and is pulled back onto it."""
+    task = make("linear-quadratic", context_dim=2, param_dim=3, seed=0)
+    plain = torchreps.ContextualREPS(2, 3)
+    projected = torchreps.ContextualREPS(2, 3, project_onto_trust_region=True)
+    plain.step(task, 20_000, torch.Generator().manual_seed(0))
+    info = projected.step(task, 20_000, torch.Generator().manual_seed(0))
+    assert info["projection_t"] == 1.0 and info["fit_kl"] < 0.5
+    for name in ("a", "A", "cov"):
+        assert_close(getattr(projected.policy, name), getattr(plain.policy, name))
+    task6 = make("linear-quadratic", context_dim=2, param_dim=6, seed=0)
+    small = torchreps.ContextualREPS(2, 6, project_onto_trust_region=True)
+    history = small.optimize(task6, 10, 60, generator=torch.Generator().manual_seed(0))
+    over = [h for h in history if h["fit_kl"] > 0.5]
+    assert len(over) >= 5 and all(h["projection_t"] < 1.0 for h in over)
+    # the episodic learner (no context features) takes the same path
+    bowl = make("linear-quadratic", context_dim=0, param_dim=6)
+    reps = torchreps.REPS(6, project_onto_trust_region=True)
+    h = reps.optimize(bowl, 3, 30, generator=torch.Generator().manual_seed(0))
+    assert all(x["fit_kl"] > 0.5 and x["policy_kl"] <= 0.5 * (1 + 1e-6) for x in h)
+
+
 def test_episodic_reps_solves_a_context_free_bowl_and_is_blind_to_contexts():
     g = torch.Generator().manual_seed(0)
     bowl = make("linear-quadratic", context_dim=0, param_dim=4)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -238,3 +240,72 @@ def test_context_features_fit_a_quadratic_mean():
     assert_close(copy.mean(s), policy.mean(s))
     with pytest.raises(TypeError, match="context_features"):
         LinearGaussianPolicy(3, 2, context_features="quadratic")
+
+
+def _weighted_kl(p: LinearGaussianPolicy, q: LinearGaussianPolicy, s, w) -> float:
+    """Σ_i w̃_i KL(p(·|s_i) ‖ q(·|s_i)) by torch.distributions."""
+    kl = kl_divergence(MultivariateNormal(p.mean(s), p.cov), MultivariateNormal(q.mean(s), q.cov))
+    return float((w / w.sum()) @ kl)
+
+
+def _projection_problem(seed=20):
+    g = torch.Generator().manual_seed(seed)
+    old, fit = _random_policy(seed=seed), _random_policy(seed=seed + 1)
+    s = 2 * torch.rand(50, 2, generator=g, dtype=torch.float64) - 1
+    w = torch.exp(torch.randn(50, generator=g, dtype=torch.float64))
+    return old, fit, s, w
+
+
+def test_trust_region_projection_meets_epsilon_with_the_geometric_mixture():
+    """The projected policy has E_s KL(π* ‖ π_old) = ε (p-weighted contexts) and is the
+    geometric mixture π_f^t π_old^(1−t) at every context: log π* − t log π_f − (1 − t) log π_old
+    does not depend on ω."""
+    old, fit, s, w = _projection_problem()
+    proj = copy.deepcopy(fit)
+    t, kl_fit = proj.project_onto_trust_region_(old, s, 0.5, weights=w)
+    assert kl_fit == pytest.approx(_weighted_kl(fit, old, s, w), rel=1e-9)
+    assert kl_fit > 0.5 and 0.0 < t < 1.0
+    assert _weighted_kl(proj, old, s, w) == pytest.approx(0.5, rel=1e-8)
+    omega = proj.sample(s.expand(7, 50, 2), generator=torch.Generator().manual_seed(0))
+    gap = proj.log_prob(s, omega) - t * fit.log_prob(s, omega) - (1 - t) * old.log_prob(s, omega)
+    assert float(gap.std(0).max()) < 1e-8 * float(gap.abs().max())  # constant in ω per context
+
+
+def test_trust_region_projection_is_the_closest_policy_inside_the_trust_region():
+    """No linear-Gaussian policy near π* with E_s KL(· ‖ π_old) ≤ ε is closer to the fit in
+    E_s KL(· ‖ π_f): random perturbations, pulled back inside along the geometric path."""
+    old, fit, s, w = _projection_problem(seed=30)
+    proj = copy.deepcopy(fit)
+    proj.project_onto_trust_region_(old, s, 0.5, weights=w)
+    best = _weighted_kl(proj, fit, s, w)
+    g = torch.Generator().manual_seed(1)
+    worse = 0
+    for _ in range(100):
+        cand = copy.deepcopy(proj)
+        cand.a.add_(0.05 * torch.randn(3, generator=g, dtype=torch.float64))
+        cand.A.add_(0.05 * torch.randn(3, 2, generator=g, dtype=torch.float64))
+        B = 0.05 * torch.randn(3, 3, generator=g, dtype=torch.float64)
+        E = torch.linalg.matrix_exp(B + B.T)
+        cov = E @ proj.cov @ E.T
+        cand.cov.copy_(cov)
+        cand.scale_tril.copy_(torch.linalg.cholesky(cov))
+        cand.project_onto_trust_region_(old, s, 0.5, weights=w)  # feasible
+        assert _weighted_kl(cand, old, s, w) <= 0.5 * (1 + 1e-8)
+        worse += _weighted_kl(cand, fit, s, w) >= best - 1e-10
+    assert worse == 100
+
+
+def test_trust_region_projection_leaves_a_fit_inside_unchanged_and_validates():
+    old, _, s, w = _projection_problem()
+    fit = copy.deepcopy(old)
+    fit.a.add_(0.01)
+    t, kl_fit = copy.deepcopy(fit).project_onto_trust_region_(old, s, 0.5, weights=w)
+    moved = copy.deepcopy(fit)
+    moved.project_onto_trust_region_(old, s, 0.5)
+    assert t == 1.0 and kl_fit < 0.5
+    assert_close(moved.a, fit.a, rtol=0, atol=0)
+    assert_close(moved.cov, fit.cov, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="epsilon"):
+        fit.project_onto_trust_region_(old, s, 0.0)
+    with pytest.raises(ValueError, match="weights"):
+        fit.project_onto_trust_region_(old, s, 0.5, weights=w[:3])

@@ -29,11 +29,16 @@ def reps_update(
     returns: torch.Tensor,
     epsilon: float,
     ridge: float = 0.0,
+    project: bool = False,
 ) -> dict[str, float]:
     """One contextual REPS step on samples (s_i, ω_i, R_i): solve the dual for the weights p_i,
-    then refit ``policy`` in place by weighted ML. Returns ``kl``, ``eta``, ``converged``,
-    ``iterations`` (of the dual), ``entropy`` (new policy) and ``policy_kl`` (KL(new ‖ old),
-    mean over the contexts)."""
+    then refit ``policy`` in place by weighted ML and, with ``project``, move the fit back onto
+    the trust region E_s KL(π_new ‖ π_old) ≤ ε, E_s over the contexts weighted by p_i
+    (:func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`). Returns ``kl``,
+    ``eta``, ``converged``, ``iterations`` (of the dual), ``entropy`` (new policy) and
+    ``policy_kl`` (KL(new ‖ old), mean over the contexts); with ``project`` also ``fit_kl``
+    (the fit's KL before the projection) and ``projection_t`` (t of the geometric mixture,
+    1 where the fit was inside)."""
     with phase("features"):
         phi = features.fit(contexts)(contexts)
     with phase("dual"):
@@ -41,8 +46,12 @@ def reps_update(
     old = copy.deepcopy(policy)
     with phase("fit"):
         policy.fit(contexts, params, result.weights)
+        extra = {}
+        if project:
+            t, fit_kl = policy.project_onto_trust_region_(old, contexts, epsilon, result.weights)
+            extra = {"fit_kl": fit_kl, "projection_t": t}
     with phase("diagnostics"):
-        return {
+        return extra | {
             "kl": float(result.kl),
             "eta": float(result.eta),
             "converged": float(result.converged),
@@ -79,6 +88,13 @@ class ContextualREPS(Learner):
             (:func:`~torchreps.policies.linear_gaussian.bound_entropy_loss`); ``None``
             (default): no bound. γ = ε prevents the premature collapse of the 6-D
             linear-quadratic test but slows hockey (README). Opt-in.
+        project_onto_trust_region: after the weighted ML fit, take the policy closest to it
+            with E_s KL(π_new ‖ π_old) ≤ ε, the dual's own bound (a geometric mixture of the
+            fit and the old policy,
+            :func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`). With many
+            samples the fit is inside and nothing changes; with few it overshoots (measured
+            KL of the fit, ε = 0.5: ≈ 0.9 on the 6-D linear-quadratic test, 3–4.5 on hockey
+            with 50 samples). Off by default (the seed paper's update).
         dtype, device: of the policy and of all computations.
     """
 
@@ -98,6 +114,7 @@ class ContextualREPS(Learner):
         min_eigenvalue: float = 1e-10,
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
+        project_onto_trust_region: bool = False,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -107,6 +124,7 @@ class ContextualREPS(Learner):
         self.epsilon = float(epsilon)
         self.features = make_features(features)
         self.dual_ridge = float(dual_ridge)
+        self.project_onto_trust_region = bool(project_onto_trust_region)
         self.policy = LinearGaussianPolicy.with_std(
             self.context_dim,
             self.param_dim,
@@ -133,7 +151,16 @@ class ContextualREPS(Learner):
         ``entropy`` (of the new policy), ``policy_kl`` (mean KL(new ‖ old) over the sample
         contexts), ``converged`` and ``iterations``."""
         s, omega, r = self.buffer.data()
-        return reps_update(self.policy, self.features, s, omega, r, self.epsilon, self.dual_ridge)
+        return reps_update(
+            self.policy,
+            self.features,
+            s,
+            omega,
+            r,
+            self.epsilon,
+            self.dual_ridge,
+            project=self.project_onto_trust_region,
+        )
 
 
 class REPS(ContextBlind, ContextualREPS):
@@ -155,6 +182,7 @@ class REPS(ContextBlind, ContextualREPS):
         min_eigenvalue: float = 1e-10,
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
+        project_onto_trust_region: bool = False,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -170,6 +198,7 @@ class REPS(ContextBlind, ContextualREPS):
             min_eigenvalue=min_eigenvalue,
             covariance_estimate=covariance_estimate,
             entropy_loss_bound=entropy_loss_bound,
+            project_onto_trust_region=project_onto_trust_region,
             dtype=dtype,
             device=device,
         )

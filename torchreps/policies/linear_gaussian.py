@@ -16,6 +16,7 @@ __all__ = [
     "COVARIANCE_ESTIMATES",
     "LinearGaussianPolicy",
     "bound_entropy_loss",
+    "project_onto_trust_region",
     "weighted_residual_covariance",
 ]
 
@@ -221,6 +222,89 @@ def bound_entropy_loss(
     return cov * math.exp(2.0 * (loss - gamma) / d)
 
 
+def project_onto_trust_region(
+    beta: torch.Tensor,
+    cov: torch.Tensor,
+    old_beta: torch.Tensor,
+    old_cov: torch.Tensor,
+    second_moment: torch.Tensor,
+    epsilon: float,
+) -> tuple[torch.Tensor, torch.Tensor, float, float]:
+    """The policy closest to the fit π_f whose mean KL from π_old is at most ε (the dual's
+    trust region, Eq. 2–3 of the seed paper, applied to the fitted Gaussian).
+
+    Both policies are N(ω | βᵀx, Σ) with x = [1, ψ(s)] and β = [a, A]ᵀ (`(1 + F) x d_ω`). With
+    K(π) = E_s KL(π(·|s) ‖ π_old(·|s)) over the batch's contexts, the I-projection
+
+        π* = argmin_π E_s KL(π ‖ π_f)  subject to  K(π) ≤ ε
+
+    has the Lagrangian stationarity condition log π*(ω|s) = t log π_f(ω|s) + (1 − t)
+    log π_old(ω|s) + const(s) with t = 1/(1 + η) ∈ (0, 1]: a geometric mixture, at every
+    context, which is again linear-Gaussian with a context-free covariance: precision
+    Λ_t = t Λ_f + (1 − t) Λ_old and coefficients β_t = (t β_f Λ_f + (1 − t) β_old Λ_old) Σ_t.
+    K along this path grows monotonically from 0 (t = 0) to K(π_f) (dK/dt = t Var_{π_t}[log
+    π_f/π_old] ≥ 0), so t solves K(π_t) = ε where K(π_f) > ε, and π* = π_f otherwise.
+
+    In the coordinates u = Uᵀ L_old⁻¹ ω (L_old the Cholesky factor of Σ_old and L_old⁻¹ Σ_f
+    L_old⁻ᵀ = U diag(λ) Uᵀ) the old policy has covariance I and the fit diag(λ); with
+    D = (β_f − β_old) L_old⁻ᵀ U and m_j = (Dᵀ M D)_jj (M = E_s x xᵀ, ``second_moment``),
+
+        σ_j(t) = λ_j / (t + (1 − t) λ_j),  K(t) = ½ Σ_j [σ_j − 1 − log σ_j + m_j t² σ_j² / λ_j²],
+
+    so that every evaluation of K costs O(d_ω) after one eigendecomposition.
+
+    Why: the dual bounds KL(p ‖ q) ≤ ε for q(s, ω) = μ(s) π_old(ω|s), which splits into
+    KL(p(s) ‖ μ(s)) + E_{p(s)} KL(p(·|s) ‖ π_old(·|s)). The weighted ML fit matches the
+    p-weighted moments E_p[ω xᵀ] and E_p[(ω − βᵀx)(ω − βᵀx)ᵀ] (the sufficient statistics of the
+    conditional family, π_old among its members), so in the limit of many samples the
+    Pythagorean identity E_{p(s)} KL(p ‖ π_old) = E_{p(s)} KL(p ‖ π_f) + E_{p(s)} KL(π_f ‖ π_old)
+    gives E_{p(s)} KL(π_f ‖ π_old) = ε − KL(p(s) ‖ μ(s)) − E_{p(s)} KL(p ‖ π_f) ≤ ε: with E_s
+    weighted by p the projection is then inactive and the update is the seed paper's. With
+    few samples the fit can overshoot, by the estimation error of its (1 + F) d_ω mean and
+    d_ω(d_ω + 1)/2 covariance parameters (measured, ε = 0.5: KL ≈ 0.9 per update on the 6-D
+    linear-quadratic test with 60 samples, 3–4.5 on hockey with 50 samples and d_ω = 15).
+
+    Args:
+        beta, cov: the fit's β_f (`(1 + F) x d_ω`) and Σ_f (`d_ω x d_ω`, positive definite).
+        old_beta, old_cov: β_old and Σ_old of the policy before the update.
+        second_moment: M = E_s x xᵀ over the batch's contexts, `(1 + F) x (1 + F)`.
+        epsilon: ε > 0.
+
+    Returns:
+        (β*, Σ*, t, K(π_f)): t = 1 (and π* = π_f) where the fit is inside the trust region.
+    """
+    chol_old = torch.linalg.cholesky(old_cov)
+    half = torch.linalg.solve_triangular(chol_old, cov, upper=False)
+    white = torch.linalg.solve_triangular(chol_old, half.mT, upper=False)
+    lam, U = torch.linalg.eigh(0.5 * (white + white.mT))
+    lam = lam.clamp_min(1e-300)
+    # D = (β_f − β_old) L_old⁻ᵀ U, via L_old⁻¹ (β_f − β_old)ᵀ
+    diff = torch.linalg.solve_triangular(chol_old, (beta - old_beta).mT, upper=False)
+    D = diff.mT @ U  # `(1 + F) x d_ω`
+    m = ((second_moment @ D) * D).sum(0)  # (Dᵀ M D)_jj
+
+    def kl(t: float) -> float:
+        sigma = lam / (t + (1.0 - t) * lam)
+        mean_term = m * (t * sigma / lam) ** 2
+        return 0.5 * float((sigma - 1.0 - torch.log(sigma) + mean_term).sum())
+
+    kl_fit = kl(1.0)
+    if not kl_fit > epsilon:
+        return beta, cov, 1.0, kl_fit
+    lo, hi = 0.0, 1.0
+    for _ in range(200):  # bisection: K is monotone in t
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if kl(mid) <= epsilon else (lo, mid)
+        if hi - lo <= 1e-12 * hi:
+            break
+    t = lo
+    sigma = lam / (t + (1.0 - t) * lam)
+    back = chol_old @ U  # u → ω
+    new_cov = (back * sigma) @ back.mT
+    new_beta = old_beta + (D * (t * sigma / lam)) @ back.mT
+    return new_beta, 0.5 * (new_cov + new_cov.mT), t, kl_fit
+
+
 def as_contexts(contexts: torch.Tensor | int, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
     """Contexts `* x d_s` on ``ref``'s device and dtype; an int n stands for n empty contexts
     (only when ``context_dim`` is 0)."""
@@ -412,6 +496,59 @@ class LinearGaussianPolicy(nn.Module):
         logdet = 2.0 * (logdet_other - self.scale_tril.diagonal().log().sum())
         kl = 0.5 * (trace + _mahalanobis(other.scale_tril, diff) - self.param_dim + logdet)
         return kl.mean()
+
+    def project_onto_trust_region_(
+        self,
+        old: LinearGaussianPolicy,
+        contexts: torch.Tensor | int,
+        epsilon: float,
+        weights: torch.Tensor | None = None,
+    ) -> tuple[float, float]:
+        """Move this policy (a fit) in place to the closest one, in E_s KL(· ‖ fit), with
+        E_s KL(π(·|s) ‖ π_old(·|s)) ≤ ε (:func:`project_onto_trust_region`; a no-op where the
+        fit is inside).
+
+        Args:
+            old: the policy before the update (same dimensions and features).
+            contexts: `n x d_s` (or n for context-free policies).
+            epsilon: ε > 0.
+            weights: `n` non-negative weights of the contexts in E_s (the REPS weights p_i,
+                under which the dual bounds the conditional KL); uniform if ``None``.
+
+        Returns:
+            (t, KL of the fit): t = 1 where the fit is inside the trust region.
+        """
+        if not float(epsilon) > 0:
+            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if old.param_dim != self.param_dim or old.feature_dim != self.feature_dim:
+            raise ValueError("old policy must have the same param_dim and features")
+        s = self._contexts(contexts)
+        if s.ndim != 2:
+            raise ValueError(f"contexts must have shape (n, {self.context_dim})")
+        n = s.shape[0]
+        X = torch.cat([s.new_ones(n, 1), s], 1)
+        if weights is None:
+            w = s.new_full((n,), 1.0 / max(n, 1))
+        else:
+            if not isinstance(weights, torch.Tensor) or weights.shape != (n,):
+                raise ValueError(f"weights must have shape ({n},)")
+            w = weights.to(s)
+            if not (_all_finite(w) and float(w.sum()) > 0 and float(w.min()) >= 0):
+                raise ValueError("weights must be finite, non-negative, with a positive sum")
+            w = w / w.sum()
+        second_moment = (X.mT * w) @ X
+        beta = torch.cat([self.a[None], self.A.mT], 0)
+        old_beta = torch.cat([old.a[None], old.A.mT], 0)
+        beta, cov, t, kl_fit = project_onto_trust_region(
+            beta, self.cov, old_beta, old.cov, second_moment, float(epsilon)
+        )
+        if t < 1.0:
+            cov, chol = _floored_cholesky(cov, self.min_eigenvalue)
+            self.a.copy_(beta[0])
+            self.A.copy_(beta[1:].mT)
+            self.cov.copy_(cov)
+            self.scale_tril.copy_(chol)
+        return t, kl_fit
 
     # -- weighted maximum likelihood ----------------------------------------------------------
     def fit(
