@@ -94,7 +94,12 @@ class ContextualREPS(Learner):
             :func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`). With many
             samples the fit is inside and nothing changes; with few it overshoots (measured
             KL of the fit, ε = 0.5: ≈ 0.9 on the 6-D linear-quadratic test, 3–4.5 on hockey
-            with 50 samples). Off by default (the seed paper's update).
+            with 50 samples). Projected, the 6-D linear-quadratic test reaches ≤ 1 % of the
+            initial regret in 8 of seeds 0–9 (default 7), since the projection shortens the
+            mean's and the covariance's steps alike, and hockey (25 × 50 episodes, seeds
+            0–2) ends at a greedy median miss of 16, 17, 12 cm against 7.6, 6.5, 9.3 cm
+            (:class:`~torchreps.policies.LinearGaussianPolicy`). Off by default (the seed
+            paper's update).
         dtype, device: of the policy and of all computations.
     """
 

@@ -339,21 +339,37 @@ class LinearGaussianPolicy(nn.Module):
             ``"guarded"`` (leverage-corrected, with the previous Σ as a (d + 1)-sample prior and
             an unbiased log-determinant, so that an update loses no entropy to sampling noise
             in expectation). The guard prevents premature collapse (the 6-D linear-quadratic
-            test) but slows learning where few samples per update must shrink a wide
-            exploration: hockey with contextual REPS, 25 × 50 episodes, seed 0, greedy return
-            −0.27 guarded against −0.06 with the default; episodic REPS on sequential hockey
-            0.07 against 0.77 (README). Hence opt-in.
+            test: 10 of 10 seeds within 1 % of the initial regret, against 7 of 10) but slows
+            hockey, see below. Hence opt-in.
         entropy_loss_bound: γ ≥ 0, the most entropy (nats) one :meth:`fit` may remove,
             H(π_old) − H(π_new) ≤ γ (see :func:`bound_entropy_loss`); ``None`` (default): no
             bound. With γ = ε (the learner's KL bound) contextual REPS on the 6-D
             linear-quadratic task reaches ≤ 1 % of the initial regret in 10 of 10 seeds
-            (default: 7 of 10), but hockey with contextual REPS, 25 × 50 episodes, seeds 0 / 1,
-            ends at a greedy return of −0.24 / −0.17 against −0.06 / −0.035 (README). Opt-in.
+            (default: 7 of 10) but slows hockey, see below. Opt-in.
         dtype, device: of the buffers.
 
     Buffers (follow ``.to()`` and ``state_dict()``):
         a: `d_ω`; A: `d_ω x F` (F = d_s without features); cov: `d_ω x d_ω`; scale_tril:
         Cholesky factor of cov.
+
+    Why the seed paper's covariance stays the default (contextual REPS, ε = 0.5, measured per
+    update and averaged over updates 6 to the end; 6-D linear-quadratic task with 60 samples,
+    seeds 0–9; hockey, d_ω = 15, d_s = 3, 50 samples, seeds 0–2): with ν effective degrees of
+    freedom the fit loses about d(d + 1)/(4ν) nats of entropy per update to sampling noise
+    alone (:func:`weighted_residual_covariance`), 0.37 nats on the linear-quadratic task
+    (ν ≈ 29) and 2.5 nats on hockey (ν ≈ 24; 3.3 with the exact Wishart expectation). The
+    fit's entropy falls 0.48 and 1.4 nats per update, and its KL from the old policy is 0.90
+    and 3.0 nats (ε = 0.5). With the log-determinant bias removed (the ``"leverage"``
+    estimate scaled by exp(b/d), b the exact bias) the linear-quadratic entropy still falls
+    0.52 nats per update, while hockey's rises 0.34: there the weights ask for a wider
+    search, and the default's convergence in 25 updates comes from the sampling noise, the
+    same loss that stalls the linear-quadratic task. Greedy hockey return / median miss after
+    25 × 50 episodes, seeds 0 / 1 / 2: default −0.078 / 7.6 cm, −0.021 / 6.5 cm,
+    −0.056 / 9.3 cm; ``"guarded"`` −0.081 / 15 cm, −0.309 / 27 cm, −0.118 / 21 cm; γ = ε
+    −1.19 / 18 cm, −0.185 / 23 cm, −0.116 / 20 cm; the trust-region projection of
+    :class:`~torchreps.learners.ContextualREPS` −0.092 / 16 cm, −0.133 / 17 cm,
+    −0.068 / 12 cm (linear-quadratic: 8 of 10); the unbiased log-determinant alone
+    −0.45 / 58 cm, −0.57 / 76 cm (seeds 0 / 1; linear-quadratic: 10 of 10).
     """
 
     def __init__(
