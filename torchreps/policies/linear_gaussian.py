@@ -361,7 +361,7 @@ class LinearGaussianPolicy(nn.Module):
     fit's entropy falls 0.48 and 1.4 nats per update, and its KL from the old policy is 0.90
     and 3.0 nats (ε = 0.5). With the log-determinant bias removed (the ``"leverage"``
     estimate scaled by exp(b/d), b the exact bias) the linear-quadratic entropy still falls
-    0.52 nats per update, while hockey's rises 0.34: there the weights ask for a wider
+    0.52 nats per update, while hockey's rises 0.17: there the weights ask for a wider
     search, and the default's convergence in 25 updates comes from the sampling noise, the
     same loss that stalls the linear-quadratic task. Greedy hockey return / median miss after
     25 × 50 episodes, seeds 0 / 1 / 2: default −0.078 / 7.6 cm, −0.021 / 6.5 cm,
@@ -369,7 +369,7 @@ class LinearGaussianPolicy(nn.Module):
     −1.19 / 18 cm, −0.185 / 23 cm, −0.116 / 20 cm; the trust-region projection of
     :class:`~torchreps.learners.ContextualREPS` −0.092 / 16 cm, −0.133 / 17 cm,
     −0.068 / 12 cm (linear-quadratic: 8 of 10); the unbiased log-determinant alone
-    −0.45 / 58 cm, −0.57 / 76 cm (seeds 0 / 1; linear-quadratic: 10 of 10).
+    −0.45 / 58 cm, −0.57 / 76 cm, −0.21 / 32 cm (linear-quadratic: 10 of 10, one at 0.96 %).
     """
 
     def __init__(
