@@ -1,0 +1,147 @@
+"""Per-update diagnostics of contextual REPS's weighted ML step: where the entropy goes.
+
+    python scripts/bench/bench_reps_collapse.py --task lq --seeds 0 1 2
+    python scripts/bench/bench_reps_collapse.py --task hockey --seeds 0 --estimate guarded
+    python scripts/bench/bench_reps_collapse.py --task hockey --seeds 0 --project
+
+Tasks: ``lq`` is the 6-D ω, 2-D context linear-quadratic objective of the learners' collapse
+test (120 updates of 60 samples by default), ``hockey`` the hockey task with the CLI's
+settings (``learners.make("creps", task)``, 25 updates of 50 episodes). ε = 0.5, history 1.
+
+Per update (contextual REPS's dual on the batch, then the weighted ML fit): the fit's KL from
+the old policy, E_s KL(π_fit ‖ π_old) over the batch's contexts, split into its mean and
+covariance parts (before the trust-region projection where ``--project``), the entropy change,
+the effective sample size 1/Σ w̃², the Satterthwaite degrees of freedom ν of the
+leverage-corrected scatter and the entropy the sampling noise alone takes per update,
+d(d + 1)/(4ν) to second order (:func:`torchreps.policies.linear_gaussian.weighted_residual_
+covariance`). After the run: the regret of the mean relative to the initial one (``lq``) or
+the greedy policy's metrics on the CLI's 100 held-out contexts (``hockey``). Prints per seed
+the averages over the first 5 updates and over the rest, then one JSON line (the same per seed).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import statistics
+from dataclasses import dataclass, field
+
+import torch
+import tyro
+
+import torchreps
+from torchreps import envs, learners
+from torchreps.cli import evaluate
+from torchreps.policies.linear_gaussian import weighted_residual_covariance
+
+
+@dataclass
+class Args:
+    task: str = "lq"
+    """lq (6-D linear-quadratic) or hockey"""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    iterations: int | None = None
+    """updates (default: 120 for lq, 25 for hockey)"""
+    samples: int | None = None
+    """episodes per update (default: 60 for lq, 50 for hockey)"""
+    estimate: str = "reliability"
+    """covariance_estimate of the policy"""
+    entropy_loss_bound: float | None = None
+    project: bool = False
+    """project the fit onto the dual's trust region"""
+
+
+def build(args: Args, seed: int):
+    options = {
+        "covariance_estimate": args.estimate,
+        "entropy_loss_bound": args.entropy_loss_bound,
+        "project_onto_trust_region": args.project,
+    }
+    if args.task == "lq":
+        task = envs.make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
+        return task, torchreps.ContextualREPS(2, 6, epsilon=0.5, **options), 120, 60
+    if args.task == "hockey":
+        task = envs.make("hockey")
+        return task, learners.make("creps", task, epsilon=0.5, **options), 25, 50
+    raise ValueError(f"task must be lq or hockey, got {args.task!r}")
+
+
+def run_seed(args: Args, seed: int) -> dict:
+    task, learner, iterations, samples = build(args, seed)
+    iterations, samples = args.iterations or iterations, args.samples or samples
+    policy = learner.policy
+    fit, record = policy.fit, {}
+
+    def diagnosed_fit(contexts, params, weights):
+        old = copy.deepcopy(policy)
+        w = weights / weights.sum()
+        X = torch.cat([torch.ones_like(w)[:, None], policy._contexts(contexts)], 1)
+        eye = torch.eye(policy.param_dim, dtype=w.dtype)
+        _, _, nu = weighted_residual_covariance(
+            X, w, None, (X.T * w) @ X, eye, "leverage", scatter=eye
+        )
+        fit(contexts, params, weights)
+        d = policy.param_dim
+        cov_part = 0.5 * float(
+            torch.cholesky_solve(policy.cov, old.scale_tril).diagonal().sum()
+            - d
+            + torch.logdet(old.cov)
+            - torch.logdet(policy.cov)
+        )
+        kl = float(policy.kl(old, contexts))
+        record.update(
+            fit_kl=kl,
+            fit_kl_mean=kl - cov_part,
+            fit_kl_cov=cov_part,
+            entropy_change=float(policy.entropy() - old.entropy()),
+            ess=float(1.0 / (w @ w)),
+            nu=nu,
+            noise_entropy_loss=d * (d + 1) / (4.0 * nu),
+        )
+        return policy
+
+    policy.fit = diagnosed_fit
+
+    def score() -> float:
+        s = task.sample_contexts(2000, generator=torch.Generator().manual_seed(123))
+        return float((task.optimum(s) - task.evaluate(s, policy.mean(s))).mean())
+
+    initial = score() if args.task == "lq" else None
+    g = torch.Generator().manual_seed(seed)
+    rows = []
+    for _ in range(iterations):
+        info = learner.step(task, samples, g)
+        # with --project the policy moved after the fit: its entropy change is the update's
+        rows.append(record | {"policy_kl": info["policy_kl"], "entropy": info["entropy"]})
+    if args.task == "lq":
+        final = {"relative_regret": score() / initial}
+    else:
+        final = evaluate(task, policy, 100, seed + 10_000)
+    return {"seed": seed, "final": final, "updates": rows}
+
+
+def main(args: Args) -> dict:
+    torch.set_num_threads(1)
+    out = {"args": vars(args), "seeds": []}
+    for seed in args.seeds:
+        res = run_seed(args, seed)
+        summary = {"seed": seed, "final": res["final"], "entropy": res["updates"][-1]["entropy"]}
+        out["seeds"].append(summary)
+        for label, rows in (("first 5", res["updates"][:5]), ("rest", res["updates"][5:])):
+            if not rows:
+                continue
+            mean = {k: statistics.mean(r[k] for r in rows) for k in rows[0]}
+            summary[label] = mean
+            print(
+                f"seed {seed} {label}: fit KL {mean['fit_kl']:.2f} (mean {mean['fit_kl_mean']:.2f}"
+                f", cov {mean['fit_kl_cov']:.2f}), policy KL {mean['policy_kl']:.2f}, "
+                f"ΔH(fit) {mean['entropy_change']:+.2f}, noise loss "
+                f"{mean['noise_entropy_loss']:.2f}, ESS {mean['ess']:.1f}, ν {mean['nu']:.1f}"
+            )
+        print(f"seed {seed}: final {res['final']}, entropy {res['updates'][-1]['entropy']:.1f}")
+    print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
