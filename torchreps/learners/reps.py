@@ -97,7 +97,7 @@ class ContextualREPS(Learner):
             with 50 samples). Projected, the 6-D linear-quadratic test reaches ≤ 1 % of the
             initial regret in 8 of seeds 0–9 (default 7), since the projection shortens the
             mean's and the covariance's steps alike, and hockey (25 × 50 episodes, seeds
-            0–2) ends at a greedy median miss of 16, 17, 12 cm against 7.6, 6.5, 9.3 cm
+            0–2) ends at a greedy median miss of 18, 19, 12 cm against 7.6, 6.5, 9.3 cm
             (:class:`~torchreps.policies.LinearGaussianPolicy`). Off by default (the seed
             paper's update).
         dtype, device: of the policy and of all computations.

@@ -367,9 +367,12 @@ class LinearGaussianPolicy(nn.Module):
     25 × 50 episodes, seeds 0 / 1 / 2: default −0.078 / 7.6 cm, −0.021 / 6.5 cm,
     −0.056 / 9.3 cm; ``"guarded"`` −0.081 / 15 cm, −0.309 / 27 cm, −0.118 / 21 cm; γ = ε
     −1.19 / 18 cm, −0.185 / 23 cm, −0.116 / 20 cm; the trust-region projection of
-    :class:`~torchreps.learners.ContextualREPS` −0.092 / 16 cm, −0.133 / 17 cm,
-    −0.068 / 12 cm (linear-quadratic: 8 of 10); the unbiased log-determinant alone
+    :class:`~torchreps.learners.ContextualREPS` −0.094 / 18 cm, −0.132 / 19 cm,
+    −0.067 / 12 cm (linear-quadratic: 8 of 10); the unbiased log-determinant alone
     −0.45 / 58 cm, −0.57 / 76 cm, −0.21 / 32 cm (linear-quadratic: 10 of 10, one at 0.96 %).
+    The guarded estimate is slower rather than worse: on hockey seed 1 it reaches −0.028 /
+    7.9 cm after 50–60 updates (entropy −86 nats, still exploring), where the default stays at
+    −0.02 / 5.9 cm from update 20 on (entropy −141).
     """
 
     def __init__(
