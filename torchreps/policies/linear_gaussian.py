@@ -370,9 +370,9 @@ class LinearGaussianPolicy(nn.Module):
     :class:`~torchreps.learners.ContextualREPS` −0.094 / 18 cm, −0.132 / 19 cm,
     −0.067 / 12 cm (linear-quadratic: 8 of 10); the unbiased log-determinant alone
     −0.45 / 58 cm, −0.57 / 76 cm, −0.21 / 32 cm (linear-quadratic: 10 of 10, one at 0.96 %).
-    The guarded estimate is slower rather than worse: on hockey seed 1 it reaches −0.028 /
-    7.9 cm after 50–60 updates (entropy −86 nats, still exploring), where the default stays at
-    −0.02 / 5.9 cm from update 20 on (entropy −141).
+    On hockey seed 1 (one seed measured) the guarded estimate is slower, not stuck: it
+    reaches −0.028 / 7.9 cm after 50–60 updates (entropy −86 nats, still exploring), where the
+    default stays at −0.02 / 5.9 cm from update 20 on (entropy −141).
     """
 
     def __init__(
