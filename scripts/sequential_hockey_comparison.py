@@ -58,10 +58,27 @@ from tqdm import tqdm
 import torchreps
 from torchreps import envs
 from torchreps.envs.wrappers import OpenLoopTask
+from torchreps.features import FeatureMap
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
 from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
+VALUE_FEATURES = ("radial", "quadratic", "linear", "rbf")
+
+
+class RadialFeatures(FeatureMap):
+    """φ(s) = [1, ρ, ρ², ρ³, s_x, s_y] with ρ = ‖s‖, the target's distance from the robot's base
+    (the quantity the zone reward pays): a smooth value function V_k(s) of the distance, with a
+    linear term for the direction, from six features per shot."""
+
+    def __call__(self, contexts: torch.Tensor) -> torch.Tensor:
+        rho = contexts.norm(dim=-1, keepdim=True)
+        return torch.cat([torch.ones_like(rho), rho, rho**2, rho**3, contexts], -1)
+
+
+def value_features(name: str) -> FeatureMap | str | None:
+    """The ``--value-features`` choice as SequentialHiREPS's ``features`` argument."""
+    return {"radial": RadialFeatures(), "rbf": None}.get(name, name)
 
 
 @dataclasses.dataclass
@@ -76,8 +93,12 @@ class Args:
     """KL bound per update (both learners)"""
     history: int = 4
     """iterations whose samples are reused (both learners)"""
+    value_features: str = "quadratic"
+    """value-function features φ_k(s) of time-indexed HiREPS: "quadratic" (constant, linear
+    and quadratic terms of the target's position; see the module docstring), "linear" or
+    "rbf" (``rbf_centers`` Gaussians at sample points, the median bandwidth)"""
     rbf_centers: int = 30
-    """RBF centres of time-indexed HiREPS's value-function features"""
+    """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
     """simulated time per shot (s) while learning (the task's default is 2.5 s; see the module
     docstring); the final policies are also evaluated with the default window"""
@@ -136,6 +157,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
         task.horizon,
         epsilon=args.epsilon,
         history=args.history,
+        features=value_features(args.value_features),
         rbf_centers=args.rbf_centers,
         policies=shot_policies(task, args.options, seed, args.entropy_loss_bound),
     )
@@ -182,6 +204,10 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
 
 
 def main(args: Args) -> dict:
+    if args.value_features not in VALUE_FEATURES:
+        raise ValueError(
+            f"value_features must be one of {VALUE_FEATURES}, got {args.value_features!r}"
+        )
     for name in ("seeds", "eval_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(args, name)}")

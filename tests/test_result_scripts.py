@@ -56,3 +56,33 @@ def test_a_two_seed_sweep_on_ray_gives_the_numbers_of_the_run_in_process(tmp_pat
         runs[how] = json.loads((out / "options.json").read_text())["runs"]
     assert [r["seed"] for r in runs["ray"]] == [0, 1]
     assert runs["ray"] == runs["local"]  # every option's winding and return, every seed
+
+
+def _sequential_script():
+    import importlib.util
+
+    path = ROOT / "scripts" / "sequential_hockey_comparison.py"
+    spec = importlib.util.spec_from_file_location("sequential_hockey_comparison", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sequential_hockey_radial_features_are_smooth_in_the_distance_from_the_robot():
+    import torch
+
+    script = _sequential_script()
+    s = torch.tensor([[0.9, 0.7], [1.5, 1.2], [-0.3, 0.4]], dtype=torch.float64)
+    phi = script.RadialFeatures()(s)
+    rho = s.norm(dim=-1)
+    assert phi.shape == (3, 6)
+    torch.testing.assert_close(phi[:, 0], torch.ones(3, dtype=torch.float64))
+    torch.testing.assert_close(phi[:, 1:4], torch.stack([rho, rho**2, rho**3], -1))
+    torch.testing.assert_close(phi[:, 4:], s)
+
+
+def test_sequential_hockey_script_names_a_bad_value_feature_choice():
+    script = _sequential_script()
+    with pytest.raises(ValueError, match="value_features"):
+        script.main(script.Args(value_features="splines"))
