@@ -29,19 +29,36 @@ episodes, greedy return on the 100 test episodes; optimum 3):
 
 * 5 options per shot (the earlier default) fits each option from ~10 effective samples in 14
   dimensions: its covariance loses most directions in the first update (option entropy −26 →
-  −65 … −120 nats) and what is left depends on the draw (with the earlier μ_T = 0.1, seed 7
-  ends at 0.48 against 1.14 for episodic REPS, the same seed with the learners on separate
-  random streams at 1.65; the greedy shot 1 never leaves zone 0 there). One option
-  per shot (a time-indexed contextual REPS; the per-shot context does the adapting) with
-  the earlier 30 × 50 episodes and history 2: 0.98; history 4: 0.72; 2 × the exploration std:
-  0.76 (seed 0);
-* the demonstration at 2.2 m/s instead of 1.8 m/s (:class:`~torchreps.envs.SequentialHockey`'s
-  ``demo_speed``): 1.78 (seed 0); with ε = 1 instead of 0.5: 0.71;
-* 60 updates of 25 episodes with history 4 (the same 1,500 episodes; each fit still sees 100
-  episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
-  the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
+  −65 … −120 nats) and what is left depends on the draw. One option per shot (a time-indexed
+  contextual REPS; the per-shot context does the adapting), 60 updates of 25 episodes with
+  history 4 (each fit sees 100 episodes), the demonstration at 2.2 m/s
+  (:class:`~torchreps.envs.SequentialHockey`'s ``demo_speed``; 2.5 m/s: 1.52 on seed 0).
+* Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
+  centres): the effective sample size stays at 40–58 of 100 in every step and update (no
+  weight collapse), but the greedy shot 1 moves the target by 0.15–0.20 m in every one of the
+  60 updates (the shots 2 and 3 grow to 0.38 / 0.34 m), leaving it at 1.12–1.42 m; the option
+  entropies fall −26 → −87 / −87 / −94 nats, and by the last update all 25 exploring episodes
+  end in zone 2 (the greedy targets at 1.65–1.96 m). The zone reward is flat inside a zone,
+  so once no sample crosses 2.2 m nothing points further out. Zone 3 is within reach from
+  there: the shots learned below move the target by 0.4–0.6 m each.
+* Value features (the V_k of Eq. 12–15): "quadratic" (6 per shot) lets V_2 and V_3 rank the
+  target's positions by how far out they are from few samples, and shot 1 learns (the greedy
+  shot 1 moves the target 0.31 m after 20 updates on seed 0, 0.16 m with the RBF features and
+  quadratic terms added); seeds 0 / 1: 2.09 / 2.74 (on seed 0 the greedy shot 1 breaks the
+  joint limits in 11 of the 100 test episodes). RBF with quadratic terms: 0.56 after 40
+  updates (seed 0); "linear": 1.17 (seed 0); [1, ρ, ρ², ρ³, s] with ρ = ‖s‖: 2.62 / 1.86.
+  With the quadratic features, ε = 0.75: 2.76 / 1.65; 100 updates of 15 episodes with history
+  6: 2.79 / 1.72; an entropy-loss bound of 0.5 nats per update: 1.81 (seed 1); 1.5 × the
+  exploration std: 1.95 (seed 1). Where these stop short it is zone 2 with the exploration
+  nearly gone (entropy −80 … −113 nats).
+* The "guarded" covariance estimate of the options (an update loses no entropy to the
+  sampling noise of ~45 effective samples in 14 dimensions, only what the weights ask for):
+  2.83 / 2.63 on seeds 0 / 1 with the quadratic features, entropy −26 → −58 … −63 nats, 100 %
+  / 85 % of the test episodes in zone 3.
 
-Episodic REPS gets the same ε, history and schedule.
+Episodic REPS gets the same ε, history and schedule, and keeps the default ("reliability")
+covariance estimate: with "guarded" it ends at 0.07 (see
+:class:`~torchreps.policies.LinearGaussianPolicy`).
 """
 
 from __future__ import annotations
@@ -58,27 +75,12 @@ from tqdm import tqdm
 import torchreps
 from torchreps import envs
 from torchreps.envs.wrappers import OpenLoopTask
-from torchreps.features import FeatureMap
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
 from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
-VALUE_FEATURES = ("radial", "quadratic", "linear", "rbf")
-
-
-class RadialFeatures(FeatureMap):
-    """φ(s) = [1, ρ, ρ², ρ³, s_x, s_y] with ρ = ‖s‖, the target's distance from the robot's base
-    (the quantity the zone reward pays): a smooth value function V_k(s) of the distance, with a
-    linear term for the direction, from six features per shot."""
-
-    def __call__(self, contexts: torch.Tensor) -> torch.Tensor:
-        rho = contexts.norm(dim=-1, keepdim=True)
-        return torch.cat([torch.ones_like(rho), rho, rho**2, rho**3, contexts], -1)
-
-
-def value_features(name: str) -> FeatureMap | str | None:
-    """The ``--value-features`` choice as SequentialHiREPS's ``features`` argument."""
-    return {"radial": RadialFeatures(), "rbf": None}.get(name, name)
+VALUE_FEATURES = ("quadratic", "linear", "rbf")
+COVARIANCE_ESTIMATES = ("guarded", "reliability", "leverage")
 
 
 @dataclasses.dataclass
@@ -97,6 +99,10 @@ class Args:
     """value-function features φ_k(s) of time-indexed HiREPS: "quadratic" (constant, linear
     and quadratic terms of the target's position; see the module docstring), "linear" or
     "rbf" (``rbf_centers`` Gaussians at sample points, the median bandwidth)"""
+    hireps_covariance: str = "guarded"
+    """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
+    :class:`~torchreps.policies.LinearGaussianPolicy`; episodic REPS keeps "reliability", its
+    better choice here, see the module docstring)"""
     rbf_centers: int = 30
     """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
@@ -120,7 +126,11 @@ class Args:
 
 
 def shot_policies(
-    task, options: int, seed: int, entropy_loss_bound: float | None = None
+    task,
+    options: int,
+    seed: int,
+    entropy_loss_bound: float | None = None,
+    covariance_estimate: str = "reliability",
 ) -> list[HierarchicalPolicy]:
     """Per shot: options around the demonstration (one at it, the others spread by one
     exploration std), each with the task's exploration std, gating Gaussians of 1 m over the
@@ -135,7 +145,12 @@ def shot_policies(
         means = task.initial_params() + std * z
         opts = [
             LinearGaussianPolicy.with_std(
-                2, task.param_dim, m, std, entropy_loss_bound=entropy_loss_bound
+                2,
+                task.param_dim,
+                m,
+                std,
+                entropy_loss_bound=entropy_loss_bound,
+                covariance_estimate=covariance_estimate,
             )
             for m in means
         ]
@@ -157,9 +172,11 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
         task.horizon,
         epsilon=args.epsilon,
         history=args.history,
-        features=value_features(args.value_features),
+        features=None if args.value_features == "rbf" else args.value_features,
         rbf_centers=args.rbf_centers,
-        policies=shot_policies(task, args.options, seed, args.entropy_loss_bound),
+        policies=shot_policies(
+            task, args.options, seed, args.entropy_loss_bound, args.hireps_covariance
+        ),
     )
     epi = torchreps.ContextualREPS(
         2,
@@ -207,6 +224,11 @@ def main(args: Args) -> dict:
     if args.value_features not in VALUE_FEATURES:
         raise ValueError(
             f"value_features must be one of {VALUE_FEATURES}, got {args.value_features!r}"
+        )
+    if args.hireps_covariance not in COVARIANCE_ESTIMATES:
+        raise ValueError(
+            f"hireps_covariance must be one of {COVARIANCE_ESTIMATES}, "
+            f"got {args.hireps_covariance!r}"
         )
     for name in ("seeds", "eval_every"):
         if getattr(args, name) < 1:

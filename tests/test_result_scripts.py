@@ -69,20 +69,9 @@ def _sequential_script():
     return module
 
 
-def test_sequential_hockey_radial_features_are_smooth_in_the_distance_from_the_robot():
-    import torch
-
-    script = _sequential_script()
-    s = torch.tensor([[0.9, 0.7], [1.5, 1.2], [-0.3, 0.4]], dtype=torch.float64)
-    phi = script.RadialFeatures()(s)
-    rho = s.norm(dim=-1)
-    assert phi.shape == (3, 6)
-    torch.testing.assert_close(phi[:, 0], torch.ones(3, dtype=torch.float64))
-    torch.testing.assert_close(phi[:, 1:4], torch.stack([rho, rho**2, rho**3], -1))
-    torch.testing.assert_close(phi[:, 4:], s)
-
-
-def test_sequential_hockey_script_names_a_bad_value_feature_choice():
+def test_sequential_hockey_script_names_a_bad_feature_or_covariance_choice():
     script = _sequential_script()
     with pytest.raises(ValueError, match="value_features"):
         script.main(script.Args(value_features="splines"))
+    with pytest.raises(ValueError, match="hireps_covariance"):
+        script.main(script.Args(hireps_covariance="sample"))
