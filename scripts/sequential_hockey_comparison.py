@@ -55,6 +55,19 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   sampling noise of ~45 effective samples in 14 dimensions, only what the weights ask for):
   2.83 / 2.63 on seeds 0 / 1 with the quadratic features, entropy −26 → −58 … −63 nats, 100 %
   / 85 % of the test episodes in zone 3.
+* That pair does not carry over to seeds it was not tuned on: ``--value-features quadratic
+  --hireps-covariance guarded --seeds 5 --first-seed 2`` gives time-indexed HiREPS 1.33 /
+  2.15 / 1.78 / 1.57 / 1.72 (1.71 ± 0.30) against episodic REPS 1.06 / 1.18 / 0.89 / 0.16 /
+  0.57, where the defaults give 1.79 ± 0.65 (seeds 2–4: 1.82 each). On seed 4 the exploring
+  episodes of the last 20 updates end 84–100 % in zone 2 and none in zone 3, at 1.94–2.02 m
+  on average (entropy still −55 … −63 nats): the greedy shots 1 and 2 move the target only
+  0.23 / 0.26 m, shot 3 (paid by r_F directly) 0.56 m. Inside zone 2 the final reward is flat,
+  so the weights see no difference between a target left at 1.85 m and one at 2.15 m, and a
+  KL-bounded step moves the shots only where some samples cross a zone boundary. Wider
+  exploration to make them cross (2 × the exploration std, guarded): 0.64 / 0.58 (seeds
+  2 / 4, the shots learn slower); ε = 1 (guarded, quadratic): 1.40 (seed 4). The defaults
+  therefore stay at the RBF features and the "reliability" estimate; time-indexed HiREPS's
+  ≥ 2.5 on unseen seeds is not reached with 1,500 episodes by any setting measured here.
 
 Episodic REPS gets the same ε, history and schedule, and keeps the default ("reliability")
 covariance estimate: with "guarded" it ends at 0.07 (see
@@ -79,8 +92,8 @@ from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussia
 from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
-VALUE_FEATURES = ("quadratic", "linear", "rbf")
-COVARIANCE_ESTIMATES = ("guarded", "reliability", "leverage")
+VALUE_FEATURES = ("rbf", "quadratic", "linear")
+COVARIANCE_ESTIMATES = ("reliability", "guarded", "leverage")
 
 
 @dataclasses.dataclass
@@ -95,14 +108,14 @@ class Args:
     """KL bound per update (both learners)"""
     history: int = 4
     """iterations whose samples are reused (both learners)"""
-    value_features: str = "quadratic"
-    """value-function features φ_k(s) of time-indexed HiREPS: "quadratic" (constant, linear
-    and quadratic terms of the target's position; see the module docstring), "linear" or
-    "rbf" (``rbf_centers`` Gaussians at sample points, the median bandwidth)"""
-    hireps_covariance: str = "guarded"
+    value_features: str = "rbf"
+    """value-function features φ_k(s) of time-indexed HiREPS: "rbf" (``rbf_centers`` Gaussians
+    at sample points, the median bandwidth), "quadratic" (constant, linear and quadratic terms
+    of the target's position) or "linear"; see the module docstring"""
+    hireps_covariance: str = "reliability"
     """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
-    :class:`~torchreps.policies.LinearGaussianPolicy`; episodic REPS keeps "reliability", its
-    better choice here, see the module docstring)"""
+    :class:`~torchreps.policies.LinearGaussianPolicy`: "reliability", "guarded" or "leverage");
+    episodic REPS keeps "reliability"; see the module docstring"""
     rbf_centers: int = 30
     """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
