@@ -29,10 +29,20 @@ episodes, greedy return on the 100 test episodes; optimum 3):
 
 * 5 options per shot (the earlier default) fits each option from ~10 effective samples in 14
   dimensions: its covariance loses most directions in the first update (option entropy −26 →
-  −65 … −120 nats) and what is left depends on the draw. One option per shot (a time-indexed
-  contextual REPS; the per-shot context does the adapting), 60 updates of 25 episodes with
-  history 4 (each fit sees 100 episodes), the demonstration at 2.2 m/s
-  (:class:`~torchreps.envs.SequentialHockey`'s ``demo_speed``; 2.5 m/s: 1.52 on seed 0).
+  −65 … −120 nats) and what is left depends on the draw (with the earlier μ_T = 0.1, seed 7
+  ends at 0.48 against 1.14 for episodic REPS, the same seed with the learners on separate
+  random streams at 1.65; the greedy shot 1 never leaves zone 0 there). One option
+  per shot (a time-indexed contextual REPS; the per-shot context does the adapting) with
+  the earlier 30 × 50 episodes and history 2: 0.98; history 4: 0.72; 2 × the exploration std:
+  0.76 (seed 0);
+* the demonstration at 2.2 m/s instead of 1.8 m/s (:class:`~torchreps.envs.SequentialHockey`'s
+  ``demo_speed``): 1.78 (seed 0); with ε = 1 instead of 0.5: 0.71;
+* 60 updates of 25 episodes with history 4 (the same 1,500 episodes; each fit still sees 100
+  episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
+  the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
+
+Measured on the present task (μ_T = 0.18), time-indexed HiREPS alone, same schedule:
+
 * Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
   centres): the effective sample size stays at 40–58 of 100 in every step and update (no
   weight collapse), but the greedy shot 1 moves the target by 0.15–0.20 m in every one of the
@@ -40,7 +50,8 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   entropies fall −26 → −87 / −87 / −94 nats, and by the last update all 25 exploring episodes
   end in zone 2 (the greedy targets at 1.65–1.96 m). The zone reward is flat inside a zone,
   so once no sample crosses 2.2 m nothing points further out. Zone 3 is within reach from
-  there: the shots learned below move the target by 0.4–0.6 m each.
+  there: the shots learned below move the target by 0.4–0.6 m each. A stronger
+  demonstration (2.5 m/s) does not get there either: 1.52 (seed 0).
 * Value features (the V_k of Eq. 12–15): "quadratic" (6 per shot) lets V_2 and V_3 rank the
   target's positions by how far out they are from few samples, and shot 1 learns (the greedy
   shot 1 moves the target 0.31 m after 20 updates on seed 0, 0.16 m with the RBF features and
