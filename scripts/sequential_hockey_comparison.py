@@ -76,7 +76,10 @@ Measured on the present task (μ_T = 0.18), time-indexed HiREPS alone, same sche
   so the weights see no difference between a target left at 1.85 m and one at 2.15 m, and a
   KL-bounded step moves the shots only where some samples cross a zone boundary. Wider
   exploration to make them cross (2 × the exploration std, guarded): 0.64 / 0.58 (seeds
-  2 / 4, the shots learn slower); ε = 1 (guarded, quadratic): 1.40 (seed 4). The defaults
+  2 / 4, the shots learn slower); ε = 1 (guarded, quadratic): 1.40 (seed 4); two options per
+  shot started at the demonstration and at a 2.5 m/s shot at the start box's centre (diverse
+  shot strengths for the options to choose from; guarded, quadratic): 2.70 / 1.17 on seeds
+  2 / 4, 1.36 / 1.76 / 0.75 / 1.00 / 1.86 on seeds 7–11 (mean 1.35). The defaults
   therefore stay at the RBF features and the "reliability" estimate; time-indexed HiREPS's
   ≥ 2.5 on unseen seeds is not reached with 1,500 episodes by any setting measured here.
 
