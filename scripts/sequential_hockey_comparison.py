@@ -41,7 +41,51 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
   the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
 
-Episodic REPS gets the same ε, history and schedule.
+Measured on the present task (μ_T = 0.18), time-indexed HiREPS alone, same schedule:
+
+* Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
+  centres): the effective sample size stays at 40–58 of 100 in every step and update (no
+  weight collapse), but the greedy shot 1 moves the target by 0.15–0.20 m in every one of the
+  60 updates (the shots 2 and 3 grow to 0.38 / 0.34 m), leaving it at 1.12–1.42 m; the option
+  entropies fall −26 → −87 / −87 / −94 nats, and by the last update all 25 exploring episodes
+  end in zone 2 (the greedy targets at 1.65–1.96 m). The zone reward is flat inside a zone,
+  so once no sample crosses 2.2 m nothing points further out. Zone 3 is within reach from
+  there: the shots learned below move the target by 0.4–0.6 m each. A stronger
+  demonstration (2.5 m/s) does not get there either: 1.52 (seed 0).
+* Value features (the V_k of Eq. 12–15): "quadratic" (6 per shot) lets V_2 and V_3 rank the
+  target's positions by how far out they are from few samples, and shot 1 learns (the greedy
+  shot 1 moves the target 0.31 m after 20 updates on seed 0, 0.16 m with the RBF features and
+  quadratic terms added); seeds 0 / 1: 2.09 / 2.74 (on seed 0 the greedy shot 1 breaks the
+  joint limits in 11 of the 100 test episodes). RBF with quadratic terms: 0.56 after 40
+  updates (seed 0); "linear": 1.17 (seed 0); [1, ρ, ρ², ρ³, s] with ρ = ‖s‖: 2.62 / 1.86.
+  With the quadratic features, ε = 0.75: 2.76 / 1.65; 100 updates of 15 episodes with history
+  6: 2.79 / 1.72; an entropy-loss bound of 0.5 nats per update: 1.81 (seed 1); 1.5 × the
+  exploration std: 1.95 (seed 1). Where these stop short it is zone 2 with the exploration
+  nearly gone (entropy −80 … −113 nats).
+* The "guarded" covariance estimate of the options (an update loses no entropy to the
+  sampling noise of ~45 effective samples in 14 dimensions, only what the weights ask for):
+  2.83 / 2.63 on seeds 0 / 1 with the quadratic features, entropy −26 → −58 … −63 nats, 100 %
+  / 85 % of the test episodes in zone 3.
+* That pair does not carry over to seeds it was not tuned on: ``--value-features quadratic
+  --hireps-covariance guarded --seeds 5 --first-seed 2`` gives time-indexed HiREPS 1.33 /
+  2.15 / 1.78 / 1.57 / 1.72 (1.71 ± 0.30) against episodic REPS 1.06 / 1.18 / 0.89 / 0.16 /
+  0.57, where the defaults give 1.79 ± 0.65 (seeds 2–4: 1.82 each). On seed 4 the exploring
+  episodes of the last 20 updates end 84–100 % in zone 2 and none in zone 3, at 1.94–2.02 m
+  on average (entropy still −55 … −63 nats): the greedy shots 1 and 2 move the target only
+  0.23 / 0.26 m, shot 3 (paid by r_F directly) 0.56 m. Inside zone 2 the final reward is flat,
+  so the weights see no difference between a target left at 1.85 m and one at 2.15 m, and a
+  KL-bounded step moves the shots only where some samples cross a zone boundary. Wider
+  exploration to make them cross (2 × the exploration std, guarded): 0.64 / 0.58 (seeds
+  2 / 4, the shots learn slower); ε = 1 (guarded, quadratic): 1.40 (seed 4); two options per
+  shot started at the demonstration and at a 2.5 m/s shot at the start box's centre (diverse
+  shot strengths for the options to choose from; guarded, quadratic): 2.70 / 1.17 on seeds
+  2 / 4, 1.36 / 1.76 / 0.75 / 1.00 / 1.86 on seeds 7–11 (mean 1.35). The defaults
+  therefore stay at the RBF features and the "reliability" estimate; time-indexed HiREPS's
+  ≥ 2.5 on unseen seeds is not reached with 1,500 episodes by any setting measured here.
+
+Episodic REPS gets the same ε, history and schedule, and keeps the default ("reliability")
+covariance estimate: with "guarded" it ends at 0.07 (see
+:class:`~torchreps.policies.LinearGaussianPolicy`).
 """
 
 from __future__ import annotations
@@ -62,6 +106,8 @@ from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussia
 from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
+VALUE_FEATURES = ("rbf", "quadratic", "linear")
+COVARIANCE_ESTIMATES = ("reliability", "guarded", "leverage")
 
 
 @dataclasses.dataclass
@@ -76,8 +122,16 @@ class Args:
     """KL bound per update (both learners)"""
     history: int = 4
     """iterations whose samples are reused (both learners)"""
+    value_features: str = "rbf"
+    """value-function features φ_k(s) of time-indexed HiREPS: "rbf" (``rbf_centers`` Gaussians
+    at sample points, the median bandwidth), "quadratic" (constant, linear and quadratic terms
+    of the target's position) or "linear"; see the module docstring"""
+    hireps_covariance: str = "reliability"
+    """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
+    :class:`~torchreps.policies.LinearGaussianPolicy`: "reliability", "guarded" or "leverage");
+    episodic REPS keeps "reliability"; see the module docstring"""
     rbf_centers: int = 30
-    """RBF centres of time-indexed HiREPS's value-function features"""
+    """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
     """simulated time per shot (s) while learning (the task's default is 2.5 s; see the module
     docstring); the final policies are also evaluated with the default window"""
@@ -99,7 +153,11 @@ class Args:
 
 
 def shot_policies(
-    task, options: int, seed: int, entropy_loss_bound: float | None = None
+    task,
+    options: int,
+    seed: int,
+    entropy_loss_bound: float | None = None,
+    covariance_estimate: str = "reliability",
 ) -> list[HierarchicalPolicy]:
     """Per shot: options around the demonstration (one at it, the others spread by one
     exploration std), each with the task's exploration std, gating Gaussians of 1 m over the
@@ -114,7 +172,12 @@ def shot_policies(
         means = task.initial_params() + std * z
         opts = [
             LinearGaussianPolicy.with_std(
-                2, task.param_dim, m, std, entropy_loss_bound=entropy_loss_bound
+                2,
+                task.param_dim,
+                m,
+                std,
+                entropy_loss_bound=entropy_loss_bound,
+                covariance_estimate=covariance_estimate,
             )
             for m in means
         ]
@@ -136,8 +199,11 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
         task.horizon,
         epsilon=args.epsilon,
         history=args.history,
+        features=None if args.value_features == "rbf" else args.value_features,
         rbf_centers=args.rbf_centers,
-        policies=shot_policies(task, args.options, seed, args.entropy_loss_bound),
+        policies=shot_policies(
+            task, args.options, seed, args.entropy_loss_bound, args.hireps_covariance
+        ),
     )
     epi = torchreps.ContextualREPS(
         2,
@@ -182,6 +248,15 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
 
 
 def main(args: Args) -> dict:
+    if args.value_features not in VALUE_FEATURES:
+        raise ValueError(
+            f"value_features must be one of {VALUE_FEATURES}, got {args.value_features!r}"
+        )
+    if args.hireps_covariance not in COVARIANCE_ESTIMATES:
+        raise ValueError(
+            f"hireps_covariance must be one of {COVARIANCE_ESTIMATES}, "
+            f"got {args.hireps_covariance!r}"
+        )
     for name in ("seeds", "eval_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(args, name)}")

@@ -56,3 +56,22 @@ def test_a_two_seed_sweep_on_ray_gives_the_numbers_of_the_run_in_process(tmp_pat
         runs[how] = json.loads((out / "options.json").read_text())["runs"]
     assert [r["seed"] for r in runs["ray"]] == [0, 1]
     assert runs["ray"] == runs["local"]  # every option's winding and return, every seed
+
+
+def _sequential_script():
+    import importlib.util
+
+    path = ROOT / "scripts" / "sequential_hockey_comparison.py"
+    spec = importlib.util.spec_from_file_location("sequential_hockey_comparison", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sequential_hockey_script_names_a_bad_feature_or_covariance_choice():
+    script = _sequential_script()
+    with pytest.raises(ValueError, match="value_features"):
+        script.main(script.Args(value_features="splines"))
+    with pytest.raises(ValueError, match="hireps_covariance"):
+        script.main(script.Args(hireps_covariance="sample"))
