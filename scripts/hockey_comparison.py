@@ -12,6 +12,8 @@ learner needed to match GPREPS's final median miss.
     python scripts/hockey_comparison.py                       # quick: 80 GPREPS episodes
     python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 --model-free-updates 200
     python scripts/hockey_comparison.py --seeds 3 --ray   # every (seed, learner) a Ray task
+    python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 \
+        --model-free-episodes 10000 --ray                # model-free to 10,000 episodes
 
 ``--ray`` runs each (seed, learner) pair as a Ray task (a local Ray started on demand, or
 ``--ray-address``); the per-run numbers are those of the run in this process.
@@ -48,6 +50,9 @@ class Args:
     """real episodes of the model-based learners' first update"""
     model_free_updates: int = 40
     """updates of contextual REPS and CrKR"""
+    model_free_episodes: int | None = None
+    """real episodes of contextual REPS and CrKR in place of --model-free-updates
+    (ceil(episodes / samples) updates), e.g. 10000 for the seed paper's comparison"""
     samples: int = 50
     """real episodes per update of the model-free learners"""
     epsilon: float = 0.5
@@ -109,6 +114,9 @@ def learners(task, args: Args, seed: int) -> dict:
     )
     quadratic = {"policy_features": CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low))}
     d_s, d_w = task.context_dim, task.param_dim
+    model_free_updates = args.model_free_updates
+    if args.model_free_episodes is not None:
+        model_free_updates = -(-args.model_free_episodes // args.samples)  # ceil
     return {
         "GPREPS": (
             torchreps.GPREPS(
@@ -145,10 +153,10 @@ def learners(task, args: Args, seed: int) -> dict:
         ),
         "REPS": (
             torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
-            args.model_free_updates,
+            model_free_updates,
             args.samples,
         ),
-        "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
+        "CrKR": (torchreps.CrKR(d_s, d_w, **common), model_free_updates, args.samples),
     }
 
 
@@ -161,6 +169,10 @@ def run_one(args: Args, seed: int, name: str) -> dict:
 
 
 def main(args: Args) -> dict:
+    if args.model_free_episodes is not None and args.model_free_episodes < 1:
+        raise ValueError(f"model_free_episodes must be >= 1, got {args.model_free_episodes}")
+    if args.samples < 1:
+        raise ValueError(f"samples must be >= 1, got {args.samples}")
     names = list(learners(envs.make("hockey"), args, 0))
     jobs = [(args, seed, name) for seed in range(args.seeds) for name in names]
     curves_per_job = sweep(run_one, jobs, use_ray=args.ray, address=args.ray_address)
@@ -182,6 +194,7 @@ def main(args: Args) -> dict:
         f"{'s/seed':>7s}"
     )
     target = curves["GPREPS"]["median_miss"][-1]
+    gpreps_episodes = curves["GPREPS"]["episodes"][-1]
     summary = {}
     for name, c in curves.items():
         finals = [r["return"][-1] for r in runs[name]]
@@ -202,6 +215,8 @@ def main(args: Args) -> dict:
             "median_miss": round(c["median_miss"][-1], 4),
             "contact": round(c["contact"][-1], 3),
             "episodes_to_match_gpreps": match,
+            # how many times GPREPS's real episodes (None: not matched within the run)
+            "episodes_ratio": None if match is None else round(match / gpreps_episodes, 2),
         }
     print(
         f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "

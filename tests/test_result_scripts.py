@@ -56,3 +56,29 @@ def test_a_two_seed_sweep_on_ray_gives_the_numbers_of_the_run_in_process(tmp_pat
         runs[how] = json.loads((out / "options.json").read_text())["runs"]
     assert [r["seed"] for r in runs["ray"]] == [0, 1]
     assert runs["ray"] == runs["local"]  # every option's winding and return, every seed
+
+
+def test_hockey_comparison_runs_the_model_free_learners_to_a_number_of_episodes(tmp_path):
+    """--model-free-episodes sets the model-free learners' real episodes (rounded up to whole
+    updates of --samples) and the table's episodes to match GPREPS come from those curves."""
+    cmd = [
+        sys.executable,
+        str(ROOT / "scripts" / "hockey_comparison.py"),
+        *("--gpreps-updates", "1", "--initial-samples", "5", "--samples", "5"),
+        *("--model-free-episodes", "12", "--test-contexts", "4", "--out", str(tmp_path)),
+    ]
+    done = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    saved = json.loads((tmp_path / "curves.json").read_text())
+    runs, target = saved["runs"], saved["mean"]["GPREPS"]["median_miss"][-1]
+    for name in ("REPS", "CrKR"):
+        assert runs[name][0]["episodes"] == [0, 5, 10, 15]  # ceil(12 / 5) updates of 5
+        assert summary[name]["episodes"] == 15
+        curve = runs[name][0]
+        matched = [
+            e for e, m in zip(curve["episodes"], curve["median_miss"], strict=True) if m <= target
+        ]
+        assert summary[name]["episodes_to_match_gpreps"] == (matched[0] if matched else None)
+    assert summary["GPREPS"]["episodes"] == 5
+    bad = subprocess.run([*cmd, "--model-free-episodes", "0"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "model_free_episodes" in bad.stderr

@@ -183,28 +183,37 @@ def test_contact_model_predicts_from_the_first_contact(task):
 
 
 def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
-    """Trained on 40 shots of the initial policy, the stick model predicts held-out launches
-    to ≤ 15 mrad of heading and ≤ 3 % of speed (median; measured 4–6 mrad, 1.0–1.2 %); with the
-    diagonal exploration_std() the same data gives 80–140 mrad, as most of the exploration goes
-    into directions that change the shot in ways the model sees as noise."""
+    """Trained on 40 / 80 shots of the initial policy, the stick model predicts 60 held-out
+    launches to ≤ 15 / 10 mrad of heading and ≤ 3 / 2 % of speed (median; measured on seeds
+    1–3 3.2–4.6 / 1.9–2.7 mrad and 0.95–1.08 / 0.54–0.97 %: the speed error is near the
+    simulator's 0.6 % launch scatter at 2 ms); with the diagonal exploration_std() 40 shots
+    give 80–140 mrad, as most of the exploration goes into directions that change the shot in
+    ways the model sees as noise."""
 
-    def errors(cov):
-        s, w = _shots(task, 100, seed=1, cov=cov)
+    def errors(cov, sizes):  # trained on the first n of each size, tested on the next 60
+        total = max(sizes) + 60
+        s, w = _shots(task, total, seed=1, cov=cov)
         info = task.rollout(s, w)
-        model = _fit(task, s[:40], w[:40], _rows(info, torch.arange(40)))
-        held_out = _fit(task, s[40:], w[40:], _rows(info, torch.arange(40, 100)))
+        rest = torch.arange(total - 60, total)
+        held_out = _fit(task, s[rest], w[rest], _rows(info, rest))
         x, real = held_out.data["stick"][0]
-        predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
         launched = real[:, 2:].norm(dim=-1) > 0.05
-        turn = torch.atan2(predicted[:, 3], predicted[:, 2]) - torch.atan2(real[:, 3], real[:, 2])
-        heading = (turn + torch.pi) % (2 * torch.pi) - torch.pi
-        speed = predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1
-        return heading[launched].abs().median(), speed[launched].abs().median(), launched
+        result = []
+        for n in sizes:
+            model = _fit(task, s[:n], w[:n], _rows(info, torch.arange(n)))
+            predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+            turn = torch.atan2(predicted[:, 3], predicted[:, 2])
+            turn = turn - torch.atan2(real[:, 3], real[:, 2])
+            heading = (turn + torch.pi) % (2 * torch.pi) - torch.pi
+            speed = predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1
+            result.append((heading[launched].abs().median(), speed[launched].abs().median()))
+        return result, launched
 
-    heading, speed, launched = errors(task.exploration_cov())
+    (at_40, at_80), launched = errors(task.exploration_cov(), (40, 80))
     assert launched.all()  # every swing of the shaped exploration hits the puck
-    assert heading < 0.015 and speed < 0.03, (heading, speed)
-    heading, _, _ = errors(torch.diag(task.exploration_std() ** 2))
+    assert at_40[0] < 0.015 and at_40[1] < 0.03, at_40
+    assert at_80[0] < 0.010 and at_80[1] < 0.02, at_80
+    ((heading, _),), _ = errors(torch.diag(task.exploration_std() ** 2), (40,))
     assert heading > 0.04, heading
 
 
