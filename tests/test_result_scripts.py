@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -12,21 +13,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 CASES = {
-    "hockey_comparison.py": (
-        [
-            "--gpreps-updates",
-            "1",
-            "--initial-samples",
-            "5",
-            "--model-free-updates",
-            "1",
-            "--samples",
-            "5",
-            "--test-contexts",
-            "4",
-        ],
-        {"GPREPS", "GP direct", "REPS", "CrKR"},
-    ),
     "tetherball_options.py": (["--seeds", "1", "--iterations", "1"], {"both_found", "seeds"}),
     "sequential_hockey_comparison.py": (
         ["--iterations", "1", "--episodes", "6", "--test-episodes", "4"],
@@ -59,26 +45,40 @@ def test_a_two_seed_sweep_on_ray_gives_the_numbers_of_the_run_in_process(tmp_pat
 
 
 def test_hockey_comparison_runs_the_model_free_learners_to_a_number_of_episodes(tmp_path):
-    """--model-free-episodes sets the model-free learners' real episodes (rounded up to whole
-    updates of --samples) and the table's episodes to match GPREPS come from those curves."""
+    """End to end at tiny settings: --model-free-episodes sets the model-free learners' real
+    episodes (rounded up to whole updates of --samples) and the table's episodes to match
+    GPREPS come from those curves."""
     cmd = [
         sys.executable,
         str(ROOT / "scripts" / "hockey_comparison.py"),
         *("--gpreps-updates", "1", "--initial-samples", "5", "--samples", "5"),
-        *("--model-free-episodes", "12", "--test-contexts", "4", "--out", str(tmp_path)),
+        *("--model-free-episodes", "8", "--test-contexts", "4", "--out", str(tmp_path)),
     ]
     done = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     saved = json.loads((tmp_path / "curves.json").read_text())
     runs, target = saved["runs"], saved["mean"]["GPREPS"]["median_miss"][-1]
     for name in ("REPS", "CrKR"):
-        assert runs[name][0]["episodes"] == [0, 5, 10, 15]  # ceil(12 / 5) updates of 5
-        assert summary[name]["episodes"] == 15
+        assert runs[name][0]["episodes"] == [0, 5, 10]  # ceil(8 / 5) updates of 5
+        assert summary[name]["episodes"] == 10
         curve = runs[name][0]
         matched = [
             e for e, m in zip(curve["episodes"], curve["median_miss"], strict=True) if m <= target
         ]
         assert summary[name]["episodes_to_match_gpreps"] == (matched[0] if matched else None)
+    assert set(summary) >= {"GPREPS", "GP direct", "REPS", "CrKR"}
     assert summary["GPREPS"]["episodes"] == 5
-    bad = subprocess.run([*cmd, "--model-free-episodes", "0"], capture_output=True, text=True)
-    assert bad.returncode != 0 and "model_free_episodes" in bad.stderr
+    assert any(tmp_path.glob("curves.png"))
+
+
+def test_hockey_comparison_rejects_bad_episode_counts(monkeypatch):
+    spec = importlib.util.spec_from_file_location(
+        "hockey_comparison", ROOT / "scripts" / "hockey_comparison.py"
+    )
+    script = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, script)  # its dataclass looks itself up there
+    spec.loader.exec_module(script)
+    with pytest.raises(ValueError, match="model_free_episodes"):
+        script.main(script.Args(model_free_episodes=0))
+    with pytest.raises(ValueError, match="samples"):
+        script.main(script.Args(samples=0))
