@@ -20,7 +20,9 @@ learner needed to match GPREPS's final median miss.
 
 Model-based learners use ``--initial-samples`` real episodes, then one per update; the
 model-free ones ``--samples`` per update. GPREPS's context density μ̂(s) is the uniform box of
-the real contexts (the task's contexts are uniform in a box).
+the real contexts (the task's contexts are uniform in a box), and the value function V(s) of
+its REPS dual is linear in 50 RBFs of the context (fitted on its 500 artificial samples per
+update); GP direct and the model-free learners keep V linear in s (not measured with RBFs).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from tqdm import tqdm
 import torchreps
 from torchreps import envs
 from torchreps.envs.hockey_models import HockeyForwardModels
-from torchreps.features import CenteredQuadratic
+from torchreps.features import CenteredQuadratic, RBFFeatures
 from torchreps.models import GPDirect
 from torchreps.sweep import sweep
 
@@ -130,6 +132,12 @@ def learners(task, args: Args, seed: int) -> dict:
                 # 500 artificial samples per update shrink the covariance fast; the guard keeps
                 # the exploration the models need (README: 5 seeds with, 3 without)
                 covariance_estimate="guarded",
+                # V(s) of the REPS dual on 50 RBFs of the context: with V linear in s the
+                # hard corner of the box (targets near b_y = 1 with a long d*, where every
+                # shot is worse than elsewhere) got 0.5 % of the weights for 10 % of the
+                # samples, and the policy mean there was left where the rest of the box put
+                # it (up to 20 of 100 test contexts missing d* by > 10 cm, README)
+                features=RBFFeatures(n_centers=50),
                 **common,
                 **quadratic,
             ),

@@ -127,3 +127,30 @@ def test_bad_input():
         learner.tell(torch.zeros(3, 1), torch.zeros(3, 2), torch.tensor([0.0, 1.0, float("inf")]))
     with pytest.raises(ValueError, match="contexts"):
         learner.tell(torch.zeros(3, 2), torch.zeros(3, 2), torch.zeros(3))
+
+
+def test_rbf_value_features_weight_a_hard_corner_of_the_contexts_fairly():
+    """Where every sample of a corner of the context box returns less (the hockey targets near
+    b_y = 1 with a long d*), a value function linear in s cannot follow the drop: the corner's
+    samples get a small share of the REPS weights, and the weighted ML fit leaves the policy
+    there to the rest of the box. With V(s) on RBFs of the context (the hockey GPREPS set-up)
+    the corner keeps about its share of the samples."""
+    from torchreps.duals import solve_creps
+    from torchreps.features import RBFFeatures, make_features
+
+    g = torch.Generator().manual_seed(0)
+    s = torch.rand(500, 3, generator=g, dtype=torch.float64)
+    # returns fall towards the corner s_1, s_2 → 1, by a random amount per sample
+    depth = ((s[:, 1] - 0.6).clamp(min=0) / 0.4) * ((s[:, 2] - 0.3).clamp(min=0) / 0.7)
+    severity = 0.5 + torch.rand(500, generator=g, dtype=torch.float64)
+    returns = -0.01 * torch.rand(500, generator=g, dtype=torch.float64) - 0.3 * depth**2 * severity
+    corner = (s[:, 1] > 0.8) & (s[:, 2] > 0.55)
+    share = {}
+    for name in ("linear", "quadratic", "rbf"):
+        features = RBFFeatures(n_centers=50) if name == "rbf" else make_features(name)
+        result = solve_creps(returns, features.fit(s)(s), 0.5)
+        assert result.converged
+        p = result.weights / result.weights.sum()
+        share[name] = float(p[corner].sum() / corner.double().mean())  # 1: its share
+    assert share["linear"] < 0.1 and share["quadratic"] < 0.1, share  # measured 0.006, 0.04
+    assert 0.6 < share["rbf"] < 1.5, share  # measured 0.99
