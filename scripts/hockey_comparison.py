@@ -20,9 +20,9 @@ learner needed to match GPREPS's final median miss.
 
 Model-based learners use ``--initial-samples`` real episodes, then one per update; the
 model-free ones ``--samples`` per update. GPREPS's context density μ̂(s) is the uniform box of
-the real contexts (the task's contexts are uniform in a box), and the value function V(s) of
-its REPS dual is linear in 50 RBFs of the context (fitted on its 500 artificial samples per
-update); GP direct and the model-free learners keep V linear in s (not measured with RBFs).
+the real contexts (the task's contexts are uniform in a box); ``--gpreps-value-features rbf``
+puts the value function V(s) of its REPS dual on 50 RBFs of the context instead of s itself
+(GP direct and the model-free learners keep V linear in s).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
+from typing import Literal
 
 import torch
 import tyro
@@ -57,6 +58,10 @@ class Args:
     (ceil(episodes / samples) updates), e.g. 10000 for the seed paper's comparison"""
     samples: int = 50
     """real episodes per update of the model-free learners"""
+    gpreps_value_features: Literal["linear", "rbf"] = "linear"
+    """V(s) of GPREPS's REPS dual: linear in s, or linear in 50 RBFs of the context (the hard
+    corner of the box gets its share of the weights; README: better mean return, larger
+    median miss)"""
     epsilon: float = 0.5
     """KL bound of the REPS updates"""
     test_contexts: int = 100
@@ -103,6 +108,16 @@ def run(
     return curve
 
 
+def value_features(name: str):
+    """GPREPS's value-function features. With V linear in s, the hard corner of the context
+    box (targets near b_y = 1 with a long d*, where every shot is worse than elsewhere) got
+    0.5 % of the REPS weights for 10 % of the artificial samples, so the weighted ML fit left
+    the policy mean there to the rest of the box; 50 RBFs of the context give it its share."""
+    if name not in ("linear", "rbf"):
+        raise ValueError(f"gpreps_value_features must be 'linear' or 'rbf', got {name!r}")
+    return RBFFeatures(n_centers=50) if name == "rbf" else "linear"
+
+
 def learners(task, args: Args, seed: int) -> dict:
     """name -> (learner, updates, real episodes per update after the first)."""
     # Every learner starts from the demonstration with the task's shaped exploration. The
@@ -132,12 +147,7 @@ def learners(task, args: Args, seed: int) -> dict:
                 # 500 artificial samples per update shrink the covariance fast; the guard keeps
                 # the exploration the models need (README: 5 seeds with, 3 without)
                 covariance_estimate="guarded",
-                # V(s) of the REPS dual on 50 RBFs of the context: with V linear in s the
-                # hard corner of the box (targets near b_y = 1 with a long d*, where every
-                # shot is worse than elsewhere) got 0.5 % of the weights for 10 % of the
-                # samples, and the policy mean there was left where the rest of the box put
-                # it (up to 20 of 100 test contexts missing d* by > 10 cm, README)
-                features=RBFFeatures(n_centers=50),
+                features=value_features(args.gpreps_value_features),
                 **common,
                 **quadratic,
             ),

@@ -53,6 +53,7 @@ def test_hockey_comparison_runs_the_model_free_learners_to_a_number_of_episodes(
         str(ROOT / "scripts" / "hockey_comparison.py"),
         *("--gpreps-updates", "1", "--initial-samples", "5", "--samples", "5"),
         *("--model-free-episodes", "8", "--test-contexts", "4", "--out", str(tmp_path)),
+        *("--gpreps-value-features", "rbf"),
     ]
     done = subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600)
     summary = json.loads(done.stdout.strip().splitlines()[-1])
@@ -82,3 +83,6 @@ def test_hockey_comparison_rejects_bad_episode_counts(monkeypatch):
         script.main(script.Args(model_free_episodes=0))
     with pytest.raises(ValueError, match="samples"):
         script.main(script.Args(samples=0))
+    with pytest.raises(ValueError, match="gpreps_value_features"):
+        script.value_features("cubic")
+    assert isinstance(script.value_features("rbf"), script.RBFFeatures)

@@ -278,7 +278,7 @@ def test_bad_input(task):
 
 def _gpreps(task, seed):
     import torchreps
-    from torchreps.features import CenteredQuadratic, RBFFeatures
+    from torchreps.features import CenteredQuadratic
 
     low, high = (
         torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high)
@@ -292,7 +292,6 @@ def _gpreps(task, seed):
         density="uniform",
         seed=seed,
         covariance_estimate="guarded",  # as scripts/hockey_comparison.py
-        features=RBFFeatures(n_centers=50),
         policy_features=CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low)),
     )
 
@@ -322,10 +321,9 @@ def test_gpreps_learns_target_shooting_from_few_real_episodes(task):
 def test_gpreps_places_the_target_within_5_cm_in_100_real_episodes(task):
     """The seed paper's headline on seed 0 (the seed this test has always run): after 20 + 80
     real episodes, median |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the
-    test contexts (measured −0.008, 2.9 cm, 100 %). Seeds 0–8 all meet it (mean return −0.008
-    to −0.014, median miss 2.9–4.3 cm, contact 99–100 %); with V(s) linear in s instead of the
-    RBFs, seed 6 did not (−0.032: the ten test contexts near b_y = 1 with d* > 0.55 averaged
-    −0.035 to −0.23 over the seeds against −0.010 to −0.052 with the RBFs)."""
+    test contexts (measured −0.013, 2.7 cm, 97 %). Of seeds 0–11 (README) all but seed 6 meet
+    it (−0.032: the ten test contexts near b_y = 1 with d* > 0.55 average −0.23 there, the
+    other 90 −0.010)."""
     learner = _gpreps(task, seed=0)
     learner.optimize(task, 81, 1, generator=torch.Generator().manual_seed(0))
     assert len(learner.buffer) == 100

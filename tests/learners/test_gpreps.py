@@ -133,8 +133,8 @@ def test_rbf_value_features_weight_a_hard_corner_of_the_contexts_fairly():
     """Where every sample of a corner of the context box returns less (the hockey targets near
     b_y = 1 with a long d*), a value function linear in s cannot follow the drop: the corner's
     samples get a small share of the REPS weights, and the weighted ML fit leaves the policy
-    there to the rest of the box. With V(s) on RBFs of the context (the hockey GPREPS set-up)
-    the corner keeps about its share of the samples."""
+    there to the rest of the box. With V(s) on RBFs of the context (``--gpreps-value-features
+    rbf`` of scripts/hockey_comparison.py) the corner keeps about its share of the samples."""
     from torchreps.duals import solve_creps
     from torchreps.features import RBFFeatures, make_features
 
