@@ -12,13 +12,17 @@ learner needed to match GPREPS's final median miss.
     python scripts/hockey_comparison.py                       # quick: 80 GPREPS episodes
     python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 --model-free-updates 200
     python scripts/hockey_comparison.py --seeds 3 --ray   # every (seed, learner) a Ray task
+    python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 \
+        --model-free-episodes 10000 --ray                # model-free to 10,000 episodes
 
 ``--ray`` runs each (seed, learner) pair as a Ray task (a local Ray started on demand, or
 ``--ray-address``); the per-run numbers are those of the run in this process.
 
 Model-based learners use ``--initial-samples`` real episodes, then one per update; the
 model-free ones ``--samples`` per update. GPREPS's context density μ̂(s) is the uniform box of
-the real contexts (the task's contexts are uniform in a box).
+the real contexts (the task's contexts are uniform in a box); ``--gpreps-value-features rbf``
+puts the value function V(s) of its REPS dual on 50 RBFs of the context instead of s itself
+(GP direct and the model-free learners keep V linear in s).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
+from typing import Literal
 
 import torch
 import tyro
@@ -35,7 +40,7 @@ from tqdm import tqdm
 import torchreps
 from torchreps import envs
 from torchreps.envs.hockey_models import HockeyForwardModels
-from torchreps.features import CenteredQuadratic
+from torchreps.features import CenteredQuadratic, RBFFeatures
 from torchreps.models import GPDirect
 from torchreps.sweep import sweep
 
@@ -48,8 +53,15 @@ class Args:
     """real episodes of the model-based learners' first update"""
     model_free_updates: int = 40
     """updates of contextual REPS and CrKR"""
+    model_free_episodes: int | None = None
+    """real episodes of contextual REPS and CrKR in place of --model-free-updates
+    (ceil(episodes / samples) updates), e.g. 10000 for the seed paper's comparison"""
     samples: int = 50
     """real episodes per update of the model-free learners"""
+    gpreps_value_features: Literal["linear", "rbf"] = "linear"
+    """V(s) of GPREPS's REPS dual: linear in s, or linear in 50 RBFs of the context (the hard
+    corner of the box gets its share of the weights; README: better mean return, larger
+    median miss)"""
     epsilon: float = 0.5
     """KL bound of the REPS updates"""
     test_contexts: int = 100
@@ -96,6 +108,16 @@ def run(
     return curve
 
 
+def value_features(name: str):
+    """GPREPS's value-function features. With V linear in s, the hard corner of the context
+    box (targets near b_y = 1 with a long d*, where every shot is worse than elsewhere) got
+    0.5 % of the REPS weights for 10 % of the artificial samples, so the weighted ML fit left
+    the policy mean there to the rest of the box; 50 RBFs of the context give it its share."""
+    if name not in ("linear", "rbf"):
+        raise ValueError(f"gpreps_value_features must be 'linear' or 'rbf', got {name!r}")
+    return RBFFeatures(n_centers=50) if name == "rbf" else "linear"
+
+
 def learners(task, args: Args, seed: int) -> dict:
     """name -> (learner, updates, real episodes per update after the first)."""
     # Every learner starts from the demonstration with the task's shaped exploration. The
@@ -109,6 +131,9 @@ def learners(task, args: Args, seed: int) -> dict:
     )
     quadratic = {"policy_features": CenteredQuadratic(0.5 * (low + high), 0.5 * (high - low))}
     d_s, d_w = task.context_dim, task.param_dim
+    model_free_updates = args.model_free_updates
+    if args.model_free_episodes is not None:
+        model_free_updates = -(-args.model_free_episodes // args.samples)  # ceil
     return {
         "GPREPS": (
             torchreps.GPREPS(
@@ -122,6 +147,7 @@ def learners(task, args: Args, seed: int) -> dict:
                 # 500 artificial samples per update shrink the covariance fast; the guard keeps
                 # the exploration the models need (README: 5 seeds with, 3 without)
                 covariance_estimate="guarded",
+                features=value_features(args.gpreps_value_features),
                 **common,
                 **quadratic,
             ),
@@ -145,10 +171,10 @@ def learners(task, args: Args, seed: int) -> dict:
         ),
         "REPS": (
             torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
-            args.model_free_updates,
+            model_free_updates,
             args.samples,
         ),
-        "CrKR": (torchreps.CrKR(d_s, d_w, **common), args.model_free_updates, args.samples),
+        "CrKR": (torchreps.CrKR(d_s, d_w, **common), model_free_updates, args.samples),
     }
 
 
@@ -161,6 +187,10 @@ def run_one(args: Args, seed: int, name: str) -> dict:
 
 
 def main(args: Args) -> dict:
+    if args.model_free_episodes is not None and args.model_free_episodes < 1:
+        raise ValueError(f"model_free_episodes must be >= 1, got {args.model_free_episodes}")
+    if args.samples < 1:
+        raise ValueError(f"samples must be >= 1, got {args.samples}")
     names = list(learners(envs.make("hockey"), args, 0))
     jobs = [(args, seed, name) for seed in range(args.seeds) for name in names]
     curves_per_job = sweep(run_one, jobs, use_ray=args.ray, address=args.ray_address)
@@ -182,6 +212,7 @@ def main(args: Args) -> dict:
         f"{'s/seed':>7s}"
     )
     target = curves["GPREPS"]["median_miss"][-1]
+    gpreps_episodes = curves["GPREPS"]["episodes"][-1]
     summary = {}
     for name, c in curves.items():
         finals = [r["return"][-1] for r in runs[name]]
@@ -202,6 +233,8 @@ def main(args: Args) -> dict:
             "median_miss": round(c["median_miss"][-1], 4),
             "contact": round(c["contact"][-1], 3),
             "episodes_to_match_gpreps": match,
+            # how many times GPREPS's real episodes (None: not matched within the run)
+            "episodes_ratio": None if match is None else round(match / gpreps_episodes, 2),
         }
     print(
         f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
