@@ -12,7 +12,7 @@ ray = pytest.importorskip("ray", reason="Ray missing: pip install 'torchreps[dis
 
 import torchreps  # noqa: E402
 from torchreps import envs  # noqa: E402
-from torchreps.distributed import RayEvaluator, WorkerWarning  # noqa: E402
+from torchreps.distributed import RayEvaluator, WorkerWarning, _shards  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -35,6 +35,27 @@ def _assert_same(a: dict, b: dict) -> None:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, equal_nan=True, msg=key)
 
 
+def _in_shards(task, s, omega, workers=2) -> dict:
+    """The batch rolled out in-process shard by shard, as the workers receive it: batched BLAS
+    kernels may round by batch size (the DMP's batched products do on some CPUs, at 1e-16), so
+    only equal shards give bit-equal episodes."""
+    ranges = _shards(s.shape[0], workers)
+    parts = [task.rollout(s[a:b], omega[a:b]) for a, b in ranges]
+    sizes = [b - a for a, b in ranges]
+
+    def per_episode(key):
+        return all(p[key].ndim and p[key].shape[0] == n for p, n in zip(parts, sizes, strict=True))
+
+    return {
+        k: torch.cat([p[k] for p in parts]) if per_episode(k) else parts[0][k] for k in parts[0]
+    }
+
+
+def _assert_close_to_whole_batch(got: dict, whole: dict) -> None:
+    for key in got:
+        torch.testing.assert_close(got[key], whole[key], rtol=0, atol=1e-12, equal_nan=True)
+
+
 def _batch(task, n, seed=0):
     g = torch.Generator().manual_seed(seed)
     s = task.sample_contexts(n, generator=g)
@@ -46,16 +67,15 @@ def _batch(task, n, seed=0):
 
 def test_rollouts_on_workers_equal_the_in_process_ones(hockey):
     s, omega = _batch(hockey.local, 7)
-    _assert_same(hockey.rollout(s, omega), envs.make("hockey").rollout(s, omega))
+    got, local = hockey.rollout(s, omega), envs.make("hockey")
+    _assert_same(got, _in_shards(local, s, omega))
+    _assert_close_to_whole_batch(got, local.rollout(s, omega))
     assert hockey.context_dim == hockey.local.context_dim  # metadata from the local copy
     with RayEvaluator("tetherball", num_workers=2) as remote:
         s, omega = _batch(remote.local, 3)
         got, local = remote.rollout(s, omega), envs.make("tetherball")
-        shards = [local.rollout(s[:2], omega[:2]), local.rollout(s[2:], omega[2:])]
-        _assert_same(got, {k: torch.cat([shards[0][k], shards[1][k]]) for k in got})
-        whole = local.rollout(s, omega)  # tetherball's batched arithmetic rounds by batch size
-        for key in got:
-            torch.testing.assert_close(got[key], whole[key], rtol=0, atol=1e-12, equal_nan=True)
+        _assert_same(got, _in_shards(local, s, omega))
+        _assert_close_to_whole_batch(got, local.rollout(s, omega))
 
 
 def test_workers_that_cannot_start_are_reported(hockey):
@@ -65,12 +85,12 @@ def test_workers_that_cannot_start_are_reported(hockey):
 
 def test_a_killed_worker_has_its_shard_rerun(hockey):
     s, omega = _batch(hockey.local, 6, seed=1)
-    expected = hockey.local.rollout(s, omega)
+    expected = _in_shards(hockey.local, s, omega)
     ray.kill(hockey.actors[1])  # dead before the batch
     with pytest.warns(WorkerWarning, match="re-run on a fresh worker"):
         _assert_same(hockey.rollout(s, omega), expected)
     s, omega = _batch(hockey.local, 256, seed=2)  # and one killed while the batch runs
-    expected = hockey.local.rollout(s, omega)
+    expected = _in_shards(hockey.local, s, omega)
     victim = hockey.actors[0]
     killer = threading.Thread(target=lambda: (time.sleep(0.3), ray.kill(victim)))
     killer.start()
