@@ -133,7 +133,7 @@ def negative_mll(gp: gpytorch.models.ExactGP) -> Tensor:
             x, base.lengthscale, gp.covar_module.outputscale, gp.likelihood.noise, r
         )
     else:
-        K = _train_covariance(gp, x)  # a fresh tensor, so the in-place σ²_n I is safe
+        K = gp.covar_module(x).to_dense()  # a fresh tensor, so the in-place σ²_n I is safe
         K.diagonal(dim1=-2, dim2=-1).add_(gp.likelihood.noise)
         nll = _GaussianNLL.apply(K, r)
     value = nll + 0.5 * num_data * math.log(2 * math.pi)
@@ -151,25 +151,6 @@ def _is_ard_squared_exponential(kernel: gpytorch.kernels.Kernel) -> bool:
         and type(base) is gpytorch.kernels.RBFKernel
         and base.ard_num_dims is not None
     )
-
-
-def _train_covariance(gp: gpytorch.models.ExactGP, x: Tensor) -> Tensor:
-    """k(X, X) of the training inputs, `D x N x N`.
-
-    For the batch GP's kernel, σ²_f exp(−½ ‖(x − x')/ℓ‖²) (ARD SE), directly: the inputs
-    scaled by ℓ and centred (as GPyTorch does, for accuracy), squared distances from one
-    batched product, a dozen tensor operations where the kernel modules' call builds and
-    evaluates a lazy tensor. Any other kernel: its own call.
-    """
-    kernel = gp.covar_module
-    if not _is_ard_squared_exponential(kernel):
-        return kernel(x).to_dense()
-    base = kernel.base_kernel
-    z = x / base.lengthscale  # D x N x d
-    z = z - z.mean(-2, keepdim=True)
-    sq = z.square().sum(-1)
-    d2 = torch.baddbmm(sq[..., :, None] + sq[..., None, :], z, z.mT, alpha=-2.0).clamp_min(0.0)
-    return kernel.outputscale[..., None, None] * torch.exp(-0.5 * d2)
 
 
 def _log_prior(prior: gpytorch.priors.Prior, value: Tensor) -> Tensor:

@@ -3,22 +3,8 @@ tests), and their same-run baselines compute what they claim to."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 import torch
-
-BENCH = Path(__file__).resolve().parents[1] / "scripts" / "bench"
-
-
-def _load(name: str):
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(autouse=True)
@@ -29,9 +15,9 @@ def _keep_torch_threads():
     torch.set_num_threads(threads)
 
 
-def test_bench_dmp_euler_baseline_converges_to_the_dmp():
+def test_bench_dmp_euler_baseline_converges_to_the_dmp(load_script):
     """The Euler loop integrates the same ODE as DMP.trajectory: first order in the step."""
-    bench = _load("bench_dmp")
+    bench = load_script("bench/bench_dmp.py")
     coarse = bench.main(bench.Args(batch=3, steps=101, repeats=1, threads=1))
     fine = bench.main(bench.Args(batch=3, steps=1001, repeats=1, threads=1))
     for key in ("ours_forward_ms", "ours_backward_ms", "euler_over_ours_backward"):
@@ -40,8 +26,8 @@ def test_bench_dmp_euler_baseline_converges_to_the_dmp():
     assert fine["euler_max_error_relative"] < 0.2 * coarse["euler_max_error_relative"]
 
 
-def test_bench_models_runs_the_gpytorch_recipe_against_the_fit(capsys):
-    bench = _load("bench_models")
+def test_bench_models_runs_the_gpytorch_recipe_against_the_fit(capsys, load_script):
+    bench = load_script("bench/bench_models.py")
     bench.main(
         bench.Args(
             fit_sizes=(30,),

@@ -12,7 +12,7 @@ ray = pytest.importorskip("ray", reason="Ray missing: pip install 'torchreps[dis
 
 import torchreps  # noqa: E402
 from torchreps import envs  # noqa: E402
-from torchreps.distributed import RayEvaluator, WorkerWarning, _shards  # noqa: E402
+from torchreps.distributed import RayEvaluator, WorkerWarning, _gather, _shards  # noqa: E402
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -46,9 +46,7 @@ def _in_shards(task, s, omega, workers=2) -> dict:
     def per_episode(key):
         return all(p[key].ndim and p[key].shape[0] == n for p, n in zip(parts, sizes, strict=True))
 
-    return {
-        k: torch.cat([p[k] for p in parts]) if per_episode(k) else parts[0][k] for k in parts[0]
-    }
+    return _gather(parts, {k for k in parts[0] if per_episode(k)})
 
 
 def _assert_close_to_whole_batch(got: dict, whole: dict) -> None:

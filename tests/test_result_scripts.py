@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -44,19 +43,8 @@ def test_a_two_seed_sweep_on_ray_gives_the_numbers_of_the_run_in_process(tmp_pat
     assert runs["ray"] == runs["local"]  # every option's winding and return, every seed
 
 
-def _sequential_script():
-    import importlib.util
-
-    path = ROOT / "scripts" / "sequential_hockey_comparison.py"
-    spec = importlib.util.spec_from_file_location("sequential_hockey_comparison", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_sequential_hockey_script_names_a_bad_feature_or_covariance_choice():
-    script = _sequential_script()
+def test_sequential_hockey_script_names_a_bad_feature_or_covariance_choice(load_script):
+    script = load_script("sequential_hockey_comparison.py")
     with pytest.raises(ValueError, match="value_features"):
         script.main(script.Args(value_features="splines"))
     with pytest.raises(ValueError, match="hireps_covariance"):
@@ -91,13 +79,8 @@ def test_hockey_comparison_runs_the_model_free_learners_to_a_number_of_episodes(
     assert any(tmp_path.glob("curves.png"))
 
 
-def test_hockey_comparison_rejects_bad_episode_counts(monkeypatch):
-    spec = importlib.util.spec_from_file_location(
-        "hockey_comparison", ROOT / "scripts" / "hockey_comparison.py"
-    )
-    script = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, script)  # its dataclass looks itself up there
-    spec.loader.exec_module(script)
+def test_hockey_comparison_rejects_bad_episode_counts(load_script):
+    script = load_script("hockey_comparison.py")
     with pytest.raises(ValueError, match="model_free_episodes"):
         script.main(script.Args(model_free_episodes=0))
     with pytest.raises(ValueError, match="samples"):

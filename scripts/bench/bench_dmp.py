@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 
 import torch
@@ -223,7 +222,6 @@ def main(args: Args) -> dict:
         print("mp_pytorch not installed (pip install --no-deps mp_pytorch): row skipped")
     figures["euler_max_error_relative"] = float(f"{euler_error:.3g}")
     print(f"Euler loop's largest deviation from ours: {euler_error:.2e} of the position range")
-    assert math.isfinite(euler_error)
     print(json.dumps(figures))
     return figures
 
