@@ -13,7 +13,7 @@ learner needed to match GPREPS's final median miss.
     python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 --model-free-updates 200
     python scripts/hockey_comparison.py --seeds 3 --ray   # every (seed, learner) a Ray task
     python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 \
-        --model-free-episodes 10000 --ray                # model-free to 10,000 episodes
+        --model-free-episodes 10000 --eval-every 500 --ray   # model-free to 10,000 episodes
 
 ``--ray`` runs each (seed, learner) pair as a Ray task (a local Ray started on demand, or
 ``--ray-address``); the per-run numbers are those of the run in this process.
@@ -58,6 +58,11 @@ class Args:
     (ceil(episodes / samples) updates), e.g. 10000 for the seed paper's comparison"""
     samples: int = 50
     """real episodes per update of the model-free learners"""
+    eval_every: int | None = None
+    """evaluate the model-free learners after the update that reaches each multiple of this many
+    real episodes, and after the last (default: after every update). At 10,000 episodes and 50
+    per update, evaluating after every update simulates twice as many test episodes as training
+    ones; the curves' resolution, and the episodes-to-match column's, is then this interval"""
     gpreps_value_features: Literal["linear", "rbf"] = "linear"
     """V(s) of GPREPS's REPS dual: linear in s, or linear in 50 RBFs of the context (the hard
     corner of the box gets its share of the weights; README: better mean return, larger
@@ -90,17 +95,32 @@ def evaluate(task, policy_mean, contexts) -> dict[str, float]:
 
 
 def run(
-    name: str, learner, task, updates: int, samples: int, test, seed: int, quiet: bool = False
+    name: str,
+    learner,
+    task,
+    updates: int,
+    samples: int,
+    test,
+    seed: int,
+    quiet: bool = False,
+    eval_every: int | None = None,
 ) -> dict:
+    """The learning curve: the policy mean evaluated on ``test`` before the first update and
+    after every update (or, with ``eval_every``, after the update that crosses each multiple of
+    ``eval_every`` real episodes, and after the last)."""
     g = torch.Generator().manual_seed(seed)
     curve = {"episodes": [0]} | {
         k: [v] for k, v in evaluate(task, learner.policy.mean, test).items()
     }
     start = time.perf_counter()
     episodes = 0
-    for _ in tqdm(range(updates), desc=name, unit="update", disable=quiet):
+    for update in tqdm(range(updates), desc=name, unit="update", disable=quiet):
+        before = episodes
         episodes += learner.batch_size(samples)
         learner.step(task, samples, g)
+        last = update == updates - 1
+        if eval_every is not None and not last and episodes // eval_every == before // eval_every:
+            continue
         curve["episodes"].append(episodes)
         for key, value in evaluate(task, learner.policy.mean, test).items():
             curve[key].append(value)
@@ -119,7 +139,8 @@ def value_features(name: str):
 
 
 def learners(task, args: Args, seed: int) -> dict:
-    """name -> (learner, updates, real episodes per update after the first)."""
+    """name -> (learner, updates, real episodes per update after the first, evaluation
+    interval in real episodes or None for every update)."""
     # Every learner starts from the demonstration with the task's shaped exploration. The
     # model-based ones have a policy mean quadratic in the context (a linear one cannot aim at
     # the corners of the target box: it left 18 % of the test contexts without contact); their
@@ -153,6 +174,7 @@ def learners(task, args: Args, seed: int) -> dict:
             ),
             args.gpreps_updates,
             1,
+            None,
         ),
         "GP direct": (
             torchreps.GPREPS(
@@ -168,13 +190,20 @@ def learners(task, args: Args, seed: int) -> dict:
             ),
             args.gpreps_updates,
             1,
+            None,
         ),
         "REPS": (
             torchreps.ContextualREPS(d_s, d_w, epsilon=args.epsilon, **common),
             model_free_updates,
             args.samples,
+            args.eval_every,
         ),
-        "CrKR": (torchreps.CrKR(d_s, d_w, **common), model_free_updates, args.samples),
+        "CrKR": (
+            torchreps.CrKR(d_s, d_w, **common),
+            model_free_updates,
+            args.samples,
+            args.eval_every,
+        ),
     }
 
 
@@ -182,8 +211,9 @@ def run_one(args: Args, seed: int, name: str) -> dict:
     """The learning curve of one learner from one seed (a job of the sweep)."""
     task = envs.make("hockey")
     test = task.sample_contexts(args.test_contexts, generator=torch.Generator().manual_seed(999))
-    learner, updates, samples = learners(task, args, seed)[name]
-    return run(f"{name} (seed {seed})", learner, task, updates, samples, test, seed, args.ray)
+    learner, updates, samples, eval_every = learners(task, args, seed)[name]
+    label = f"{name} (seed {seed})"
+    return run(label, learner, task, updates, samples, test, seed, args.ray, eval_every)
 
 
 def main(args: Args) -> dict:
@@ -191,6 +221,8 @@ def main(args: Args) -> dict:
         raise ValueError(f"model_free_episodes must be >= 1, got {args.model_free_episodes}")
     if args.samples < 1:
         raise ValueError(f"samples must be >= 1, got {args.samples}")
+    if args.eval_every is not None and args.eval_every < 1:
+        raise ValueError(f"eval_every must be >= 1 episodes, got {args.eval_every}")
     names = list(learners(envs.make("hockey"), args, 0))
     jobs = [(args, seed, name) for seed in range(args.seeds) for name in names]
     curves_per_job = sweep(run_one, jobs, use_ray=args.ray, address=args.ray_address)

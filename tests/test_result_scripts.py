@@ -88,3 +88,19 @@ def test_hockey_comparison_rejects_bad_episode_counts(load_script):
     with pytest.raises(ValueError, match="gpreps_value_features"):
         script.value_features("cubic")
     assert isinstance(script.value_features("rbf"), script.RBFFeatures)
+
+
+def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
+    """--eval-every 6 with 3 episodes per update: the curve holds the start, the updates that
+    cross 6 and 12 episodes and the last one, and nothing in between."""
+    script = load_script("hockey_comparison.py")
+    task = script.envs.make("hockey")
+    test = task.sample_contexts(2, generator=script.torch.Generator().manual_seed(1))
+    args = script.Args(samples=3, model_free_updates=5, eval_every=6)
+    learner, updates, samples, every = script.learners(task, args, 0)["REPS"]
+    assert (updates, samples, every) == (5, 3, 6)
+    curve = script.run("REPS", learner, task, updates, samples, test, 0, True, every)
+    assert curve["episodes"] == [0, 6, 12, 15]
+    assert all(len(curve[key]) == 4 for key in script.METRICS)
+    with pytest.raises(ValueError, match="eval_every"):
+        script.main(script.Args(eval_every=0))
