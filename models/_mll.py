@@ -173,6 +173,7 @@ def fit_hyperparameters(
     lr: float,
     tolerance: float,
     progress: bool,
+    loss_tolerance: float = 1e-9,
     warm: bool,
     cholesky_max_tries: int,
 ) -> FitResult:
@@ -190,6 +191,7 @@ def fit_hyperparameters(
         max_iter: Iteration budget.
         lr: Adam step size.
         tolerance: L-BFGS gradient tolerance; Adam's relative loss change.
+        loss_tolerance: L-BFGS's smallest loss decrease (and log-θ step) per iteration.
         progress: Show a tqdm bar.
         warm: Recorded in the result (the fit started from earlier hyperparameters).
         cholesky_max_tries: Jitter escalations per factorisation.
@@ -234,7 +236,7 @@ def fit_hyperparameters(
                     max_iter=max_iter,
                     max_eval=int(max_iter * 1.5) + 1,
                     tolerance_grad=tolerance,
-                    tolerance_change=1e-9,
+                    tolerance_change=loss_tolerance,
                     history_size=20,
                     line_search_fn="strong_wolfe",
                 )

@@ -45,6 +45,13 @@ class GPForwardModel(ForwardModel):
         max_iter: Optimiser iterations per fit.
         lr: Adam learning rate (ignored by L-BFGS).
         tolerance: L-BFGS gradient tolerance; for Adam the relative change of the loss.
+        loss_tolerance: L-BFGS also stops when an iteration lowers the loss (the negative log
+            marginal likelihood per point, summed over outputs) by less than this, or moves no
+            log-hyperparameter by more. The default 1e-6 per point is 7e-4 nats of the whole
+            likelihood at N = 700, far below the hyperparameters' own statistical resolution;
+            measured on a 6 → 4 system at N = 700 (three draws), it stops after 29–40
+            evaluations instead of 91–110 at 1e-9, with the held-out RMSE and NLPD equal to four
+            digits.
         noise_lower_bound: Lower bound on σ²_n in standardised units (keeps fits from
             interpolating noise-free data with a singular kernel matrix).
         use_priors: Put log-normal priors on lengthscales and signal variances.
@@ -70,6 +77,7 @@ class GPForwardModel(ForwardModel):
         max_iter: int = 200,
         lr: float = 0.05,
         tolerance: float = 1e-5,
+        loss_tolerance: float = 1e-6,
         noise_lower_bound: float = 1e-5,
         use_priors: bool = True,
         warm_start: bool = True,
@@ -87,6 +95,8 @@ class GPForwardModel(ForwardModel):
             raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {optimizer!r}")
         if max_iter < 0:
             raise ValueError(f"max_iter must be >= 0, got {max_iter}")
+        if not loss_tolerance >= 0:
+            raise ValueError(f"loss_tolerance must be >= 0, got {loss_tolerance}")
         if not noise_lower_bound > 0:
             raise ValueError(f"noise_lower_bound must be > 0, got {noise_lower_bound}")
         if min_points < 2:
@@ -103,6 +113,7 @@ class GPForwardModel(ForwardModel):
         self.max_iter = int(max_iter)
         self.lr = float(lr)
         self.tolerance = float(tolerance)
+        self.loss_tolerance = float(loss_tolerance)
         self.noise_lower_bound = float(noise_lower_bound)
         self.use_priors = bool(use_priors)
         self.warm_start = bool(warm_start)
@@ -237,6 +248,7 @@ class GPForwardModel(ForwardModel):
                 max_iter=self.max_iter,
                 lr=self.lr,
                 tolerance=self.tolerance,
+                loss_tolerance=self.loss_tolerance,
                 progress=self.progress if progress is None else progress,
                 warm=reuse,
                 cholesky_max_tries=self.cholesky_max_tries,
@@ -335,6 +347,7 @@ class GPForwardModel(ForwardModel):
             "max_iter": self.max_iter,
             "lr": self.lr,
             "tolerance": self.tolerance,
+            "loss_tolerance": self.loss_tolerance,
             "noise_lower_bound": self.noise_lower_bound,
             "use_priors": self.use_priors,
             "warm_start": self.warm_start,

@@ -256,6 +256,24 @@ def test_refit_on_growing_data_warm_starts(smooth_data):
     assert model.train_X.shape == (40, 3)
 
 
+def test_loss_tolerance_stops_early_at_the_same_optimum():
+    """The default loss tolerance (1e-6 per point) ends the fit in fewer evaluations than a
+    near-zero one, at a likelihood within 1e-5 per point and with the same predictions to
+    well inside their predictive standard deviation."""
+    g = torch.Generator().manual_seed(0)
+    X = random_states(300, g)
+    Y = puck_step(X, g)
+    Xs = random_states(50, g)
+    loose, tight = GPForwardModel(), GPForwardModel(loss_tolerance=1e-12)
+    fast, slow = loose.fit(X, Y), tight.fit(X, Y)
+    assert fast.converged and slow.converged
+    assert fast.evaluations < slow.evaluations
+    assert fast.neg_mll == pytest.approx(slow.neg_mll, abs=1e-5)
+    (m1, v1), (m2, _) = loose.predict(Xs), tight.predict(Xs)
+    assert float(((m1 - m2).abs() / v1.sqrt()).max()) < 0.01
+    assert loose.config()["loss_tolerance"] == 1e-6
+
+
 def test_adam_and_progress_options(smooth_data):
     X, Y, Xs = smooth_data
     model = GPForwardModel(optimizer="adam", max_iter=150, lr=0.1, progress=True)
@@ -277,7 +295,8 @@ def test_max_iter_reached_warns(smooth_data):
 
 def test_hyperparameters_from_subset_condition_on_all_data(smooth_data):
     X, Y, Xs = smooth_data
-    model = GPForwardModel(max_fit_points=25, subset_seed=3)
+    # to the gradient tolerance, so that the stationarity check below is sharp
+    model = GPForwardModel(max_fit_points=25, subset_seed=3, loss_tolerance=0.0)
     model.fit(X, Y)
     assert model.gp.train_targets.shape == (2, 40)  # the posterior uses all 40 points
     mean_ref, _, noisy_ref = closed_form_posterior(model, X, Y, Xs)
@@ -441,6 +460,7 @@ def test_bad_prediction_input_and_unfitted(fitted):
         ({"noise_lower_bound": 0.0}, "noise_lower_bound"),
         ({"min_points": 1}, "min_points"),
         ({"max_iter": -1}, "max_iter"),
+        ({"loss_tolerance": -1e-6}, "loss_tolerance"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, match):
