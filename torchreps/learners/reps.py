@@ -17,6 +17,7 @@ from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
 from ..timing import phase
 from .base import ContextBlind, Learner, SampleBuffer
+from .step_size import STEP_SIZE_CONTROLS, cumulate_path, whitened_mean_step
 
 __all__ = ["REPS", "ContextualREPS", "reps_update"]
 
@@ -30,26 +31,44 @@ def reps_update(
     epsilon: float,
     ridge: float = 0.0,
     project: bool = False,
+    path: torch.Tensor | None = None,
+    recent: int | None = None,
 ) -> dict[str, float]:
     """One contextual REPS step on samples (s_i, ω_i, R_i): solve the dual for the weights p_i,
     then refit ``policy`` in place by weighted ML and, with ``project``, move the fit back onto
     the trust region E_s KL(π_new ‖ π_old) ≤ ε, E_s over the contexts weighted by p_i
-    (:func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`). Returns ``kl``,
-    ``eta``, ``converged``, ``iterations`` (of the dual), ``entropy`` (new policy) and
-    ``policy_kl`` (KL(new ‖ old), mean over the contexts); with ``project`` also ``fit_kl``
-    (the fit's KL before the projection) and ``projection_t`` (t of the geometric mixture,
-    1 where the fit was inside)."""
+    (:func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`); with ``path``
+    (the evolution path p, `d_ω`, updated in place) the covariance is then scaled by the
+    cumulative step-size adaptation of :mod:`~torchreps.learners.step_size`, from the whitened
+    mean step of the last ``recent`` samples (those drawn from ``policy``; all if ``None``).
+    Returns ``kl``, ``eta``, ``converged``, ``iterations`` (of the dual), ``entropy`` (new
+    policy) and ``policy_kl`` (KL(new ‖ old), mean over the contexts); with ``project`` also
+    ``fit_kl`` (the fit's KL before the projection) and ``projection_t`` (t of the geometric
+    mixture, 1 where the fit was inside); with ``path`` also ``path_ratio`` (‖p‖ / E‖N(0, I)‖)
+    and ``step_size_factor`` (the factor on the covariance)."""
     with phase("features"):
         phi = features.fit(contexts)(contexts)
     with phase("dual"):
         result = solve_creps(returns, phi, epsilon, ridge=ridge)
     old = copy.deepcopy(policy)
     with phase("fit"):
-        policy.fit(contexts, params, result.weights)
         extra = {}
+        if path is not None:
+            rows = slice(-int(recent) if recent else 0, None)
+            own_contexts = contexts[rows] if isinstance(contexts, torch.Tensor) else contexts
+            own_weights = result.weights[rows]
+            if not float(own_weights.sum()) > 0:  # all weight on older samples: no step seen
+                own_weights = torch.ones_like(own_weights)
+            z, ess = whitened_mean_step(old.mean(own_contexts), old.cov, params[rows], own_weights)
+        policy.fit(contexts, params, result.weights)
         if project:
             t, fit_kl = policy.project_onto_trust_region_(old, contexts, epsilon, result.weights)
             extra = {"fit_kl": fit_kl, "projection_t": t}
+        if path is not None:
+            new_path, factor, ratio = cumulate_path(path, z, ess)
+            path.copy_(new_path)
+            policy.scale_covariance_(factor)
+            extra |= {"path_ratio": ratio, "step_size_factor": factor}
     with phase("diagnostics"):
         return extra | {
             "kl": float(result.kl),
@@ -120,11 +139,17 @@ class ContextualREPS(Learner):
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
         project_onto_trust_region: bool = False,
+        step_size_control: str = "none",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
         if not float(epsilon) > 0:
             raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if not isinstance(step_size_control, str) or step_size_control not in STEP_SIZE_CONTROLS:
+            raise ValueError(
+                f"step_size_control must be one of {STEP_SIZE_CONTROLS}, got {step_size_control!r}"
+            )
+        self.step_size_control = step_size_control
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)
         self.epsilon = float(epsilon)
         self.features = make_features(features)
@@ -146,6 +171,8 @@ class ContextualREPS(Learner):
         )
         self.buffer = SampleBuffer(history)
         self.iteration = 0
+        #: the evolution path p of the step-size control (``"path"``), `d_ω`
+        self.path = self.policy.a.new_zeros(self.param_dim)
 
     @property
     def device(self) -> torch.device:
@@ -165,7 +192,18 @@ class ContextualREPS(Learner):
             self.epsilon,
             self.dual_ridge,
             project=self.project_onto_trust_region,
+            path=self.path if self.step_size_control == "path" else None,
+            recent=batch[0].shape[0],
         )
+
+    def state_dict(self) -> dict:
+        """The learner's state (:meth:`Learner.state_dict`) and the evolution path."""
+        return super().state_dict() | {"path": self.path.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        if "path" in state:  # states saved before the step-size control have none
+            self.path = state["path"].to(self.policy.a).clone()
 
 
 class REPS(ContextBlind, ContextualREPS):
@@ -188,6 +226,7 @@ class REPS(ContextBlind, ContextualREPS):
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
         project_onto_trust_region: bool = False,
+        step_size_control: str = "none",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -204,6 +243,7 @@ class REPS(ContextBlind, ContextualREPS):
             covariance_estimate=covariance_estimate,
             entropy_loss_bound=entropy_loss_bound,
             project_onto_trust_region=project_onto_trust_region,
+            step_size_control=step_size_control,
             dtype=dtype,
             device=device,
         )

@@ -569,6 +569,16 @@ class LinearGaussianPolicy(nn.Module):
             self.scale_tril.copy_(chol)
         return t, kl_fit
 
+    def scale_covariance_(self, factor: float) -> LinearGaussianPolicy:
+        """Σ ← factor · Σ in place (eigenvalues floored at ``min_eigenvalue``), the mean kept:
+        the step-size control of :mod:`torchreps.learners.step_size`."""
+        if not (float(factor) > 0 and math.isfinite(float(factor))):
+            raise ValueError(f"factor must be finite and > 0, got {factor}")
+        cov, chol = _floored_cholesky(self.cov * float(factor), self.min_eigenvalue)
+        self.cov.copy_(cov)
+        self.scale_tril.copy_(chol)
+        return self
+
     # -- weighted maximum likelihood ----------------------------------------------------------
     def fit(
         self, contexts: torch.Tensor | int, params: torch.Tensor, weights: torch.Tensor
