@@ -3,6 +3,7 @@
     python scripts/bench/bench_reps_collapse.py --task lq --seeds 0 1 2
     python scripts/bench/bench_reps_collapse.py --task hockey --seeds 0 --estimate guarded
     python scripts/bench/bench_reps_collapse.py --task hockey --seeds 0 --project
+    python scripts/bench/bench_reps_collapse.py --task lq --seeds 2 --step-size-control none
 
 Tasks: ``lq`` is the 6-D ω, 2-D context linear-quadratic objective of the learners' collapse
 test (120 updates of 60 samples by default), ``hockey`` the hockey task with the CLI's
@@ -49,6 +50,8 @@ class Args:
     entropy_loss_bound: float | None = None
     project: bool = False
     """project the fit onto the dual's trust region"""
+    step_size_control: str = "path"
+    """step_size_control of the learner ("none": the seed paper's update)"""
 
 
 def build(args: Args, seed: int):
@@ -56,6 +59,7 @@ def build(args: Args, seed: int):
         "covariance_estimate": args.estimate,
         "entropy_loss_bound": args.entropy_loss_bound,
         "project_onto_trust_region": args.project,
+        "step_size_control": args.step_size_control,
     }
     if args.task == "lq":
         task = envs.make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)

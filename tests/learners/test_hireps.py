@@ -386,7 +386,10 @@ def test_one_option_with_fixed_marginal_is_contextual_reps(entropy_loss_bound):
         init_std=1.0,
         entropy_loss_bound=entropy_loss_bound,
     )
-    creps = ContextualREPS(1, 2, init_std=1.0, entropy_loss_bound=entropy_loss_bound)
+    # HiREPS's options take the seed paper's M-step: no step-size control on either
+    creps = ContextualREPS(
+        1, 2, init_std=1.0, entropy_loss_bound=entropy_loss_bound, step_size_control="none"
+    )
     for it in range(3):
         g = torch.Generator().manual_seed(it)
         s = task.sample_contexts(50, g)

@@ -29,40 +29,41 @@ def test_contextual_reps_reaches_optimum_on_linear_quadratic(seed):
     assert _regret(task, learner) <= 0.01 * initial
 
 
-def _lq6_relative_regrets(
-    seeds, iterations=120, samples=60, history=1, estimate="guarded", entropy_loss_bound=None
-):
-    """Contextual REPS on a 6-D ω, 2-D context linear-quadratic task: regret of the mean policy
-    after ``iterations`` updates, relative to the initial regret."""
+def _lq6_relative_regrets(seeds, iterations=120, samples=60, **options):
+    """Contextual REPS (ε = 0.5, the learner's defaults updated by ``options``) on a 6-D ω,
+    2-D context linear-quadratic task: regret of the mean policy after ``iterations`` updates,
+    relative to the initial regret."""
     out = []
     for seed in seeds:
         task = make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
-        learner = torchreps.ContextualREPS(
-            2,
-            6,
-            epsilon=0.5,
-            history=history,
-            covariance_estimate=estimate,
-            entropy_loss_bound=entropy_loss_bound,
-        )
+        learner = torchreps.ContextualREPS(2, 6, epsilon=0.5, **options)
         initial = _regret(task, learner)
         learner.optimize(task, iterations, samples, generator=torch.Generator().manual_seed(seed))
         out.append(_regret(task, learner) / initial)
     return out
 
 
-def test_contextual_reps_does_not_collapse_early_on_a_6d_linear_quadratic():
-    """120 updates of 60 samples, ε = 0.5, the entropy-guarded covariance: 10 of 10 seeds within
-    1 % of the initial regret (the default, the seed paper's normalisation: 7 of 10)."""
+def test_contextual_reps_with_default_settings_does_not_collapse_early_on_a_6d_lq():
+    """120 updates of 60 samples, ε = 0.5, every other setting the default (the evolution-path
+    step-size control): 10 of 10 seeds within 1 % of the initial regret (measured: seeds 0–19
+    all ≤ 0.14 %; the seed paper's update, ``step_size_control="none"``, 7 of 10 on seeds 0–9
+    and 5 of 10 on seeds 10–19)."""
     rel = _lq6_relative_regrets(range(10))
     assert all(r <= 0.01 for r in rel), rel
 
 
+def test_seed_papers_update_collapses_early_on_a_6d_lq_in_some_seeds():
+    """The failure the default guards against is real: with ``step_size_control="none"``
+    seeds 2 and 6 of the test above stall above 1 % (3.6 % and 8.8 % measured)."""
+    rel = _lq6_relative_regrets((2, 6), step_size_control="none")
+    assert all(r > 0.01 for r in rel), rel
+
+
 def test_entropy_loss_bound_prevents_the_early_collapse_on_a_6d_linear_quadratic():
-    """The seed paper's covariance with the entropy loss per update bounded by γ = ε = 0.5 nats:
+    """The seed paper's update with the entropy loss per update bounded by γ = ε = 0.5 nats:
     within 1 % of the initial regret in every seed (measured: seeds 0–19 all ≤ 1e-9; without
     the bound 7 of 10 on seeds 0–9)."""
-    rel = _lq6_relative_regrets(range(5), estimate="reliability", entropy_loss_bound=0.5)
+    rel = _lq6_relative_regrets(range(5), step_size_control="none", entropy_loss_bound=0.5)
     assert all(r <= 0.01 for r in rel), rel
 
 
@@ -70,7 +71,11 @@ def test_entropy_loss_bound_prevents_the_early_collapse_on_a_6d_linear_quadratic
 def test_contextual_reps_6d_linear_quadratic_more_seeds_and_history():
     rel = _lq6_relative_regrets(range(10, 30)) + _lq6_relative_regrets(range(5), history=3)
     assert all(r <= 0.01 for r in rel), rel
-    bounded = _lq6_relative_regrets(range(20), estimate="reliability", entropy_loss_bound=0.5)
+    guarded = _lq6_relative_regrets(
+        range(10), covariance_estimate="guarded", step_size_control="none"
+    )
+    assert all(r <= 0.01 for r in guarded), guarded
+    bounded = _lq6_relative_regrets(range(20), step_size_control="none", entropy_loss_bound=0.5)
     assert all(r <= 0.01 for r in bounded), bounded
 
 

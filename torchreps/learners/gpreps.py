@@ -118,6 +118,7 @@ class GPREPS(ContextualREPS):
             dual_ridge=dual_ridge,
             min_eigenvalue=min_eigenvalue,
             covariance_estimate=covariance_estimate,
+            step_size_control="none",  # the update runs on artificial samples (below)
             dtype=dtype,
             device=device,
         )

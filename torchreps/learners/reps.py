@@ -38,9 +38,10 @@ def reps_update(
     then refit ``policy`` in place by weighted ML and, with ``project``, move the fit back onto
     the trust region E_s KL(π_new ‖ π_old) ≤ ε, E_s over the contexts weighted by p_i
     (:func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`); with ``path``
-    (the evolution path p, `d_ω`, updated in place) the covariance is then scaled by the
-    cumulative step-size adaptation of :mod:`~torchreps.learners.step_size`, from the whitened
-    mean step of the last ``recent`` samples (those drawn from ``policy``; all if ``None``).
+    (the evolution path p, `d_ω`, updated in place) the fit's covariance is scaled, before any
+    projection, by the cumulative step-size adaptation of :mod:`~torchreps.learners.step_size`
+    from the whitened mean step of the last ``recent`` samples (those drawn from ``policy``;
+    all if ``None``).
     Returns ``kl``, ``eta``, ``converged``, ``iterations`` (of the dual), ``entropy`` (new
     policy) and ``policy_kl`` (KL(new ‖ old), mean over the contexts); with ``project`` also
     ``fit_kl`` (the fit's KL before the projection) and ``projection_t`` (t of the geometric
@@ -61,14 +62,14 @@ def reps_update(
                 own_weights = torch.ones_like(own_weights)
             z, ess = whitened_mean_step(old.mean(own_contexts), old.cov, params[rows], own_weights)
         policy.fit(contexts, params, result.weights)
-        if project:
-            t, fit_kl = policy.project_onto_trust_region_(old, contexts, epsilon, result.weights)
-            extra = {"fit_kl": fit_kl, "projection_t": t}
         if path is not None:
             new_path, factor, ratio = cumulate_path(path, z, ess)
             path.copy_(new_path)
             policy.scale_covariance_(factor)
-            extra |= {"path_ratio": ratio, "step_size_factor": factor}
+            extra = {"path_ratio": ratio, "step_size_factor": factor}
+        if project:
+            t, fit_kl = policy.project_onto_trust_region_(old, contexts, epsilon, result.weights)
+            extra |= {"fit_kl": fit_kl, "projection_t": t}
     with phase("diagnostics"):
         return extra | {
             "kl": float(result.kl),
@@ -119,6 +120,25 @@ class ContextualREPS(Learner):
             0–2) ends at a greedy median miss of 18, 19, 12 cm against 7.6, 6.5, 9.3 cm
             (:class:`~torchreps.policies.LinearGaussianPolicy`). Off by default (the seed
             paper's update).
+        step_size_control: ``"path"`` (default): after the weighted ML fit (before the projection,
+            which keeps its bound), multiply the covariance by the cumulative step-size adaptation
+            of CMA-ES on the whitened steps of the mean (:mod:`~torchreps.learners.step_size`,
+            computed from this update's own samples): the search widens while the mean travels in
+            one direction and is left to the fit where the mean's steps are as long as the
+            exploration noise makes them, with CMA-ES's constants (no per-task tuning). ``"none"``:
+            the seed paper's update. Why: the fit loses d(d + 1)/(4ν) nats per update to sampling
+            noise (:class:`~torchreps.policies.LinearGaussianPolicy`); harmful where it outruns the
+            mean (the 6-D linear-quadratic test, seeds 0–9: the path is 1.1–1.9 times its expected
+            length over updates 5–15, and by update 25 the failing seeds' mean is 17–92 standard
+            deviations of the shrunk search from the optimum), needed where the mean has no
+            consistent direction (hockey, seeds 0–4: the path is 0.88–1.04 times its expected
+            length from the first update on, so the factor stays near 1 and the fit's shrinkage
+            converges as before). Measured with ε = 0.5: the 6-D linear-quadratic test (120 × 60)
+            reaches ≤ 1 % of the initial regret in 20 of seeds 0–19 (worst 0.14 %; ``"none"``: 12
+            of 20); hockey after 25 × 50 episodes, seeds 0–4, greedy mean return −0.042 (``"none"``
+            −0.054), median miss 7.8 cm (7.8), contact 93 % (90 %). After 2,000 episodes (40 × 50),
+            seeds 0–2: −0.041 (−0.052), 7.0 cm (7.6), 93 % (90 %). Not applied to the options of
+            :class:`~torchreps.learners.HiREPS` nor to GPREPS's updates on artificial samples.
         dtype, device: of the policy and of all computations.
     """
 
@@ -139,7 +159,7 @@ class ContextualREPS(Learner):
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
         project_onto_trust_region: bool = False,
-        step_size_control: str = "none",
+        step_size_control: str = "path",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -226,7 +246,7 @@ class REPS(ContextBlind, ContextualREPS):
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
         project_onto_trust_region: bool = False,
-        step_size_control: str = "none",
+        step_size_control: str = "path",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:

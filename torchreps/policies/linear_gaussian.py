@@ -372,7 +372,12 @@ class LinearGaussianPolicy(nn.Module):
     −0.45 / 58 cm, −0.57 / 76 cm, −0.21 / 32 cm (linear-quadratic: 10 of 10, one at 0.96 %).
     On hockey seed 1 (one seed measured) the guarded estimate is slower, not stuck: it
     reaches −0.028 / 7.9 cm after 50–60 updates (entropy −86 nats, still exploring), where the
-    default stays at −0.02 / 5.9 cm from update 20 on (entropy −141).
+    default stays at −0.02 / 5.9 cm from update 20 on (entropy −141). The learners
+    (:class:`~torchreps.learners.ContextualREPS`, :class:`~torchreps.learners.REPS`) keep this
+    covariance and, by default, scale it after the fit by the evolution-path step-size control
+    of :mod:`torchreps.learners.step_size`, which tells the two cases apart: it widens the
+    search while the mean still travels (linear-quadratic: 20 of seeds 0–19 within 1 %) and
+    stays near 1 where the mean's steps look like noise (hockey: as fast as the fit alone).
     """
 
     def __init__(
