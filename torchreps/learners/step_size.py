@@ -26,6 +26,11 @@ covariance, so the fit carries the scale forward and nothing else needs to be re
 p). The constants are CMA-ES's defaults with μ_eff = ESS, c = (ESS + 2) / (d + ESS + 5) and
 d_σ = 1 + 2 max(0, sqrt((ESS − 1) / (d + 1)) − 1) + c, and the change of log σ per update is
 capped at 1 (pycma's cap), so nothing is tuned per task.
+
+Limits: the control can only widen the search while the weights still move the mean. Where the
+fit's loss per update exceeds what a path of about twice its expected length asks for (episodic
+REPS on a 10-D bowl with 30 samples per update, ESS ≈ 15) it slows the collapse without
+stopping it (relative regret after 80 updates, seeds 0–4: 0.03–0.27 against 0.06–0.30 without).
 """
 
 from __future__ import annotations
