@@ -137,7 +137,7 @@ class ContextualREPS(Learner):
             reaches ≤ 1 % of the initial regret in 20 of seeds 0–19 (worst 0.14 %; ``"none"``: 12
             of 20); hockey after 25 × 50 episodes, seeds 0–4, greedy mean return −0.042 (``"none"``
             −0.054), median miss 7.8 cm (7.8), contact 93 % (90 %). After 2,000 episodes (40 × 50),
-            seeds 0–2: −0.041 (−0.052), 7.0 cm (7.6), 93 % (90 %). The same test at ε = 0.2: 10 of
+            seeds 0–4: −0.040 (−0.054), 6.9 cm (7.7), 94 % (90 %). The same test at ε = 0.2: 10 of
             seeds 0–9 (``"none"``: 5); at ε = 1: 7 (4), since there the signal fades before the
             mean arrives (seed 2: the path is 0.9 of its expected length over updates 10–30, the
             regret still 4 % of the initial one). Not applied to the options of
