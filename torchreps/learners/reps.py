@@ -136,12 +136,16 @@ class ContextualREPS(Learner):
             converges as before). Measured with ε = 0.5: the 6-D linear-quadratic test (120 × 60)
             reaches ≤ 1 % of the initial regret in 20 of seeds 0–19 (worst 0.14 %; ``"none"``: 12
             of 20); hockey after 25 × 50 episodes, seeds 0–4, greedy mean return −0.042 (``"none"``
-            −0.054), median miss 7.8 cm (7.8), contact 93 % (90 %). After 2,000 episodes (40 × 50),
-            seeds 0–4: −0.040 (−0.054), 6.9 cm (7.7), 94 % (90 %). The same test at ε = 0.2: 10 of
-            seeds 0–9 (``"none"``: 5); at ε = 1: 7 (4), since there the signal fades before the
-            mean arrives (seed 2: the path is 0.9 of its expected length over updates 10–30, the
-            regret still 4 % of the initial one). Not applied to the options of
-            :class:`~torchreps.learners.HiREPS` nor to GPREPS's updates on artificial samples.
+            −0.054), median miss 7.8 cm (7.8), contact 93 % (90 %). Seeds 5–9, harder for both:
+            −0.25 (−0.35), 17.7 cm (15.0), 86 % (82 %) (means over seeds of the greedy return,
+            median miss and contact rate). After 2,000 episodes (40 × 50), seeds 0–4: −0.040
+            (−0.054), 6.9 cm (7.7), 94 % (90 %). Episodic REPS on sequential hockey (42-D, 60 × 25
+            episodes, history 4), seeds 2–6: 0.80 ± 0.30 (0.77 ± 0.41). The 6-D linear-quadratic
+            test at ε = 0.2: 10 of seeds 0–9 (``"none"``: 5); at ε = 1: 7 (4), since there the
+            signal fades before the mean arrives (seed 2: the path is 0.9 of its expected length
+            over updates 10–30, the regret still 4 % of the initial one). Not applied to the
+            options of :class:`~torchreps.learners.HiREPS` nor to GPREPS's updates on artificial
+            samples.
         dtype, device: of the policy and of all computations.
     """
 
