@@ -236,3 +236,23 @@ def test_videos_every_k_updates(tmp_path, capsys):
     assert (run / "videos" / "episode_0001.gif").stat().st_size > 1000
     assert not (run / "videos" / "episode_0002.gif").exists()  # the last one is episode.gif
     assert (run / "episode.gif").is_file()
+
+
+def test_step_size_control_reaches_the_learner_and_old_runs_resume_without_it(tmp_path, capsys):
+    run = tmp_path / "run"
+    code, out = _run([*FAST, "--step-size-control", "none", "--run-dir", run], capsys)
+    assert code == 0, out.err
+    assert json.loads((run / "config.json").read_text())["step_size_control"] == "none"
+    args = cli.Args(algo="reps", step_size_control="none")
+    task = torchreps.envs.make("linear-quadratic")
+    assert cli.make_learner(args, task).step_size_control == "none"
+    assert cli.make_learner(cli.Args(), task).step_size_control == "path"
+    # a run saved before the setting existed was trained with the seed paper's update
+    config = json.loads((run / "config.json").read_text())
+    del config["step_size_control"]
+    (run / "config.json").write_text(json.dumps(config))
+    resumed, _, resuming = cli.resolve_run(cli.Args(resume=str(run)), ["--resume", str(run)])
+    assert resuming and resumed.step_size_control == "none"
+    argv = ["--resume", str(run), "--step-size-control", "path"]
+    given = cli.Args(resume=str(run), step_size_control="path")
+    assert cli.resolve_run(given, argv)[0].step_size_control == "path"

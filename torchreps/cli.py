@@ -102,6 +102,10 @@ class Args:
     """value-function features: constant, linear, quadratic, rbf"""
     history: int = 1
     """number of past iterations whose samples are reused"""
+    step_size_control: Literal["path", "none"] = "path"
+    """creps and reps: scale the fitted covariance by CMA-ES's cumulative step-size adaptation
+    of the mean's steps ("path"), or keep the seed paper's update ("none"). Runs saved before
+    this setting existed resume with "none", the update they were trained with"""
     init_std: float = 1.0
     """initial exploration scale: the covariance is init_std² × the task's exploration_cov()
     (CMA-ES takes its diagonal)"""
@@ -196,6 +200,7 @@ def learner_config(args: Args, task: Any) -> dict[str, Any]:
     """Constructor arguments of ``args.algo`` for ``task`` from the command line."""
     cov = args.init_std**2 * task.exploration_cov()
     reps = {"epsilon": args.epsilon, "history": args.history}
+    control = {"step_size_control": args.step_size_control}
     options = {
         "num_options": args.hireps.num_options,
         "entropy_fraction": args.hireps.entropy_fraction,
@@ -214,8 +219,8 @@ def learner_config(args: Args, task: Any) -> dict[str, Any]:
         "seed": args.seed,
     }
     config = {
-        "creps": reps | {"features": args.features, "init_cov": cov},
-        "reps": reps | {"init_cov": cov},
+        "creps": reps | control | {"features": args.features, "init_cov": cov},
+        "reps": reps | control | {"init_cov": cov},
         "hireps": reps | options | {"features": args.features},
         "sequential-hireps": reps | options | {"rbf_centers": args.hireps.rbf_centers},
         "gpreps": model_based,
@@ -379,6 +384,9 @@ def resolve_run(args: Args, argv: list[str]) -> tuple[Args, Path, bool]:
         detail = ", ".join(f"--{k.replace('_', '-')} (run: {saved[k]!r})" for k in clash)
         raise UserError(f"--resume {run_dir}: settings contradict the saved run: {detail}")
     merged = dict(saved)
+    if "step_size_control" not in saved:  # saved before the setting (and its default) existed
+        given_control = "step_size_control" in given
+        merged["step_size_control"] = current["step_size_control"] if given_control else "none"
     for key in RUN_CONTROL:
         if key in given or key not in merged:
             merged[key] = current[key]
