@@ -230,9 +230,24 @@ class HockeyForwardModels(ReturnModel):
         return (x, y) if x.shape[0] >= 3 else None
 
     def fit(self) -> None:
-        """Refit each GP that has at least 3 training pairs (warm-started from its last fit);
-        the contact GP on the residuals from :meth:`contact_prior`. A GP whose training set is
-        the one it was last fitted on (no new contact, say) is left as it is."""
+        """Refit each GP that has at least 3 training pairs; the contact GP on the residuals
+        from :meth:`contact_prior`. A GP whose training set is the one it was last fitted on
+        (no new contact, say) is left as it is.
+
+        Every refit runs twice, warm-started from the last fit and from the default
+        hyperparameters, and keeps the lower negative log marginal likelihood (with the log
+        priors). Warm starts alone got stuck: a GP whose noise had reached its lower bound
+        (10⁻⁵, standardised) on the first 20 episodes kept it there, its refits stopping after
+        0–1 iterations, so the stick GP interpolated the simulator's launch scatter and the
+        contact GP its impact-phase noise (lengthscales of 0.04, standardised). In 40-episode
+        GPREPS runs (seeds 0, 2, 4, 9) a fresh fit on the same data was more likely for the
+        stick GP on all four (negative log likelihood per point −0.43 → −0.74, 0.83 → −0.03,
+        −0.26 → −0.29, 0.15 → −0.37) and for the contact GP on three; refitted afresh, the
+        stick GPs of seeds 0–9 missed the launch speed of 100 samples of the current policy
+        by a median 0.68 % instead of 0.93 % (mean over the seeds; the simulator's launch
+        scatter is 0.6 %), and the model chain's median d_T error on contacts fell from 4.0
+        to 3.0 cm.
+        """
 
         for name in _NAMES:
             data = self._training_set(name)
@@ -247,9 +262,7 @@ class HockeyForwardModels(ReturnModel):
                 data = (data[0], data[1] - prior(data[0]))
             if name == "slide":
                 data = (data[0], data[1][:, _ALONG])
-            if name not in self.gps:
-                self.gps[name] = GPForwardModel(**self.gp_options)
-            self.gps[name].fit(*data)
+            self.gps[name] = _best_fit(self.gps.get(name), self.gp_options, data)
             if name == "slide":
                 self._tabulate_slide()
 
@@ -439,6 +452,21 @@ class HockeyForwardModels(ReturnModel):
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
         self._fitted_on = {}  # the next fit refits every GP
         self._tabulate_slide()
+
+
+def _best_fit(
+    last: GPForwardModel | None, options: dict[str, Any], data: tuple[torch.Tensor, torch.Tensor]
+) -> GPForwardModel:
+    """A GP fitted on ``data`` from the default hyperparameters and, if there is one, ``last``
+    refitted from its own: whichever has the lower negative log marginal likelihood."""
+    fresh = GPForwardModel(**options)
+    result = fresh.fit(*data)
+    if last is None:
+        return fresh
+    warm = last.fit(*data)
+    if result is None or warm is None:  # not optimised (max_iter = 0): keep the refitted one
+        return last
+    return fresh if result.neg_mll < warm.neg_mll else last
 
 
 def _same(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> bool:

@@ -217,6 +217,30 @@ def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
     assert heading > 0.04, heading
 
 
+def test_refits_keep_the_better_of_warm_and_fresh_hyperparameters(task):
+    """Fitted as GPREPS fits them (the first 20 shots of the initial policy, then refitted on
+    40), each GP is at least as likely as one fitted afresh on the 40, and the stick model
+    predicts 60 held-out launches to a median ≤ 1.3 % of speed. Warm-started refits alone
+    kept the stick GP's launch-speed noise at its lower bound (10⁻⁵, standardised; negative log
+    likelihood per point 0.47 against 0.17 afresh) and missed the speed by 1.71 % (1.01 % now;
+    seed 3)."""
+    s, w = _shots(task, 100, seed=3)
+    info = task.rollout(s, w)
+    model = _fit(task, s[:20], w[:20], _rows(info, torch.arange(20)))
+    model.add(s[20:40], w[20:40], info["return"][20:40], _rows(info, torch.arange(20, 40)))
+    model.fit()
+    fresh = _fit(task, s[:40], w[:40], _rows(info, torch.arange(40)))
+    for name in ("stick", "contact", "slide"):
+        kept, new = model.gps[name].last_fit.neg_mll, fresh.gps[name].last_fit.neg_mll
+        assert kept <= new + 1e-9, (name, kept, new)
+    held_out = HockeyForwardModels(task)  # the real launches, no fit needed
+    held_out.add(s[40:], w[40:], info["return"][40:], _rows(info, torch.arange(40, 100)))
+    x, real = held_out.data["stick"][0]
+    predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+    speed = predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1
+    assert speed.abs().median() < 0.013, speed.abs().median()
+
+
 def test_travel_from_real_states_matches_the_simulator(task, fitted, contact_data):
     """With the real control puck state substituted, the sliding and contact models predict
     d_T of held-out contact shots: from shortly (50 ms) before the contact to within a median
