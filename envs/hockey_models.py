@@ -53,6 +53,7 @@ learning it, and only valid episodes are learned from.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -499,7 +500,11 @@ def _best_fit(
     warm = last.fit(*data)
     if result is None or warm is None:  # not optimised (max_iter = 0): keep the refitted one
         return last
-    return fresh if result.neg_mll < warm.neg_mll else last
+
+    def loss(fit: Any) -> float:  # a fit whose final likelihood failed loses
+        return fit.neg_mll if math.isfinite(fit.neg_mll) else math.inf
+
+    return fresh if loss(result) < loss(warm) else last
 
 
 def _coulomb_slide(
