@@ -46,6 +46,19 @@ the predictive distributions at every prediction step, all M · L advanced toget
    measured on every segment and d_T where the target puck stops (the trajectory runs for
    ``horizon`` seconds; a puck still moving then is advanced to its Coulomb rest point).
 
+Where the models' remaining error is (GPREPS at 40 real episodes, 100 samples of the current
+policy, 2 ms time step). The simulator's impact noise does not limit the agreement: the same
+100 ω with τ perturbed by 0.01 % give returns that correlate 0.98–1.0 with the first ones, and
+a smoothed real return (a quadratic trend over ±0.3 % of τ, 12 runs per ω) 0.97–1.0 (seeds 0,
+1, 2, 4, 9). With the real post-hit state in place of the stick model's, the sliding and
+contact models' expected returns correlate 0.98–1.0 with the real ones on every seed (0–9);
+from the real states 40 ms after the contact, 1.0. So the stick model's launch decides it: its
+median errors, 0.63–0.90 % of speed and 0.9–3.6 mrad of heading (seeds 0–11), are near the
+simulator's launch scatter (0.6 %), but a few launches 4–10 mrad off (a centimetre sideways at
+the target, another angle of incidence) carry most of the error among returns whose standard
+deviation is only 0.016–0.09: correlation 0.69–0.98 (below 0.8 on seeds 0, 9 and 11), |bias|
+≤ 0.009.
+
 Parameters that leave the joint limits are not simulated by the task and get its penalty; their
 ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
 learning it, and only valid episodes are learned from.
