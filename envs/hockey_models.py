@@ -24,9 +24,9 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
     → both pucks' velocities ``release`` seconds after the touch and how far each moved in
     that time, in the contact frame (along n and across it) and in units of the incoming speed
     (the target puck rests until hit). The GP learns the residual from a prior mean, the
-    frictionless impact of equal masses with the task's restitution e, the table's Coulomb
-    friction slowing both pucks over that time (:meth:`HockeyForwardModels.contact_prior`), so
-    it predicts from the first contact on (with fewer than 3 contacts the prior alone).
+    frictionless impact of equal masses with the task's restitution e
+    (:meth:`HockeyForwardModels.contact_prior`), so it predicts from the first contact on (with
+    fewer than 3 contacts the prior alone).
 
 The frames encode symmetries: the table's (no rails, pucks do not spin) in (b) and (c), and in
 (c) also that an impact's outcome scales with the incoming speed (the contacts' spring-damper
@@ -210,7 +210,7 @@ class HockeyForwardModels(ReturnModel):
                 ],
                 -1,
             )
-            self.data["contact"].append((torch.cat([x, speed], -1), y / speed))
+            self.data["contact"].append((x, y / speed))
 
         # Free slides: the control puck from its release to shortly before the contact, the
         # target puck from the end of the contact on (both on the grid of the step).
@@ -271,13 +271,11 @@ class HockeyForwardModels(ReturnModel):
             if name in self.gps and last is not None and _same(last, data):
                 continue
             self._fitted_on[name] = data
-            # the GPs learn the residuals from the prior means
-            if name == "contact":  # inputs: the sine of the incidence (and the incoming speed)
-                x, y = data
-                speed = x[:, 1:] if x.shape[1] > 1 else None  # older checkpoints: sine only
-                data = (x[:, :1], y - self.contact_prior(x[:, :1], speed))
-            elif name == "slide":
-                data = (data[0], (data[1] - self.slide_prior(data[0]))[:, _ALONG])
+            prior = {"contact": self.contact_prior, "slide": self.slide_prior}.get(name)
+            if prior is not None:  # the GP learns the residual from the prior mean
+                data = (data[0], data[1] - prior(data[0]))
+            if name == "slide":
+                data = (data[0], data[1][:, _ALONG])
             self.gps[name] = _best_fit(self.gps.get(name), self.gp_options, data)
             if name == "slide":
                 self._tabulate_slide()
@@ -311,64 +309,33 @@ class HockeyForwardModels(ReturnModel):
         zero = torch.zeros_like(v)
         return torch.stack([v * t - 0.5 * decel * t.square(), zero, -decel * t, zero], -1)
 
-    def contact_prior(self, sine: torch.Tensor, speed: torch.Tensor | None = None) -> torch.Tensor:
-        """The contact model's prior mean: an impact of equal masses on the table, `n x 8`.
+    def contact_prior(self, sine: torch.Tensor) -> torch.Tensor:
+        """The contact model's prior mean: a frictionless impact of equal masses, `n x 8`.
 
-        For the sine of the angle of incidence θ (`n x 1`), per unit incoming speed u
-        (``speed``, `n x 1`), in the contact frame (along the normal n, across it): both pucks'
-        velocities and displacements ``release`` s after the touch. The impulse acts at the
-        middle of an impact of ``contact_time`` s; until then the control puck slides on at its
-        incoming velocity, afterwards each puck at its outgoing one, the frictionless impact's
-        ``u' ((1 − e)/2 cos θ, sin θ)`` (control) and ``u' ((1 + e)/2 cos θ, 0)`` (target), u'
-        the incoming speed at the impulse. All the while the table's Coulomb friction slows
-        every moving puck by μ g (:func:`_coulomb_slide`): over the 30 ms between the impulse
-        and ``release`` that is 0.015 m/s, a fixed speed, not a fixed fraction of u, so the
-        outcome per unit speed is not the same at every u. Learned per unit speed from the sine
-        alone, as without it, the residual's speed trend was left to the GP, which cannot see
-        it: in the real contacts of 100 samples of the 40-episode policies (seeds 0–9, 981
-        contacts) the target's speed along n fell short of the frictionless law by
-        0.072 / 0.032 / 0.025 / 0.022 / 0.019 of u at u = 0.1–0.3 / 0.3–0.5 / 0.5–0.7 /
-        0.7–0.9 / 0.9–1.1 m/s (with 0.094 sin² θ taken out; the friction: 0.075 / 0.035 /
-        0.024 / 0.018 / 0.015), and the model, averaging over them, sent the fast head-on shots
-        that make d_T > 0.7 m 0.4–2.4 cm short from the real state 50 ms before the touch
-        (seeds 0, 1, 6, 8; with friction in the prior −1.1 … +0.01 cm). Above about 0.9 m/s a
-        second, smaller loss grows with u (in the test's contact shots, 0.024 / 0.028 / 0.033
-        of u at 1.0 / 1.25 / 1.6 m/s against the friction's 0.015 / 0.012 / 0.009); it is left
-        to the GP.
-
-        Without ``speed`` the prior is the frictionless one (u → ∞).
+        For the sine of the angle of incidence θ (`n x 1`) and unit incoming speed, in the
+        contact frame (along the normal n, across it): the velocities after the impact, the
+        control puck's ``((1 − e)/2 cos θ, sin θ)`` and the target's ``((1 + e)/2 cos θ, 0)``,
+        then their displacements ``release`` s after the touch, with the impulse acting at the
+        middle of an impact of ``contact_time`` s: the control puck moves at its incoming
+        velocity until then, both at their outgoing ones afterwards.
         """
         sine = sine[:, 0]
         cosine = (1.0 - sine.square()).clamp(min=0.0).sqrt()
         e, half = self.restitution, 0.5 * self.contact_time
-        after = self.release - half
-        if speed is None:
-            u, decel_c, decel_t = torch.ones_like(sine), 0.0, 0.0
-        else:
-            u = speed[:, 0]
-            decel_c, decel_t = (mu * hc.GRAVITY for mu in self.friction)
         zero = torch.zeros_like(sine)
-        incoming = torch.stack([cosine, sine], -1) * u[:, None]
-        v_in, moved_in = _coulomb_slide(incoming, half, decel_c)  # up to the impulse
-        u_in = v_in.norm(dim=-1, keepdim=True)
-        v_c, moved_c = _coulomb_slide(
-            u_in * torch.stack([0.5 * (1 - e) * cosine, sine], -1), after, decel_c
-        )
-        v_t, moved_t = _coulomb_slide(
-            u_in * torch.stack([0.5 * (1 + e) * cosine, zero], -1), after, decel_t
-        )
-        return torch.cat([v_c, v_t, moved_in + moved_c, moved_t], -1) / u[:, None]
+        v_c = torch.stack([0.5 * (1 - e) * cosine, sine], -1)
+        v_t = torch.stack([0.5 * (1 + e) * cosine, zero], -1)
+        incoming = torch.stack([cosine, sine], -1)
+        moved_c = half * incoming + (self.release - half) * v_c
+        moved_t = (self.release - half) * v_t
+        return torch.cat([v_c, v_t, moved_c, moved_t], -1)
 
     def contact_outcome(
-        self,
-        sine: torch.Tensor,
-        generator: torch.Generator | None = None,
-        speed: torch.Tensor | None = None,
+        self, sine: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
         """Prior mean plus the residual GP (its mean without ``generator``, a draw with it);
-        `n x 8` per unit incoming ``speed`` (`n x 1`; without it, the frictionless prior) in
-        the layout of :meth:`contact_prior`."""
-        out = self.contact_prior(sine, speed)
+        `n x 8` in the layout of :meth:`contact_prior`."""
+        out = self.contact_prior(sine)
         if "contact" in self.gps:
             gp = self.gps["contact"]
             out = out + (
@@ -444,7 +411,7 @@ class HockeyForwardModels(ReturnModel):
                 normal = _unit(b[idx] - at[:, :2])
                 speed = at[:, 2:].norm(dim=-1, keepdim=True)
                 sine = _to_frame(at[:, 2:], normal)[:, 1:] / speed
-                out = speed * self.contact_outcome(sine, generator, speed)  # `release` s later
+                out = speed * self.contact_outcome(sine, generator)  # `release` s later
                 new_ctrl[idx] = torch.cat(
                     [at[:, :2] + _from_frame(out[:, 4:6], normal), _from_frame(out[:, :2], normal)],
                     -1,
@@ -518,19 +485,6 @@ def _best_fit(
         return fit.neg_mll if math.isfinite(fit.neg_mll) else math.inf
 
     return fresh if loss(result) < loss(warm) else last
-
-
-def _coulomb_slide(
-    velocity: torch.Tensor, duration: float, decel: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Velocity after and displacement during ``duration`` s of Coulomb friction (deceleration
-    ``decel``, m/s²; a puck stops where its speed runs out), `n x 2` each."""
-    if decel == 0.0:
-        return velocity, duration * velocity
-    speed = velocity.norm(dim=-1, keepdim=True)
-    heading = velocity / speed.clamp(min=1e-300)
-    t = (speed / decel).clamp(max=duration)
-    return heading * (speed - decel * t), heading * (speed * t - 0.5 * decel * t.square())
 
 
 def _same(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> bool:

@@ -182,25 +182,6 @@ def test_contact_model_predicts_from_the_first_contact(task):
     assert_close(out[:, 3], torch.zeros(2, dtype=torch.float64))
 
 
-def test_contact_prior_slows_both_pucks_by_the_tables_friction(task):
-    """Per unit incoming speed u, the prior's outcome is the frictionless law less what the
-    table's friction takes in the time it acts: μ g (release − contact_time / 2) from the
-    target's speed, a fixed speed (0.015 m/s), so slow impacts lose a larger fraction."""
-    model = HockeyForwardModels(task)
-    e, a = task.shooter.restitution, task.shooter.target_puck.friction * hc.GRAVITY
-    half, after = 0.5 * model.contact_time, model.release - 0.5 * model.contact_time
-    sine = torch.zeros(3, 1, dtype=torch.float64)  # head-on
-    u = torch.tensor([[0.3], [1.0], [1e6]], dtype=torch.float64)
-    out = model.contact_prior(sine, u)
-    target = ((1 + e) / 2 * (u[:, 0] - a * half) - a * after) / u[:, 0]
-    assert_close(out[:, 2], target)
-    assert_close(out[:, 6], target * after + 0.5 * a * after**2 / u[:, 0])
-    assert_close(out[2], model.contact_prior(sine[:1])[0], rtol=0, atol=1e-7)  # u → ∞
-    assert float(out[0, 2]) < float(out[1, 2]) - 0.03  # 0.3 m/s loses 0.05 of u, 1 m/s 0.015
-    slow = model.contact_prior(torch.tensor([[0.9]], dtype=torch.float64), u[:1] / 30)
-    assert torch.isfinite(slow).all() and float(slow[0, 2]) == 0.0  # stopped within the window
-
-
 def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
     """Trained on 40 / 80 shots of the initial policy, the stick model predicts 60 held-out
     launches to ≤ 15 / 10 mrad of heading and ≤ 3 / 2 % of speed (median; measured on seeds
