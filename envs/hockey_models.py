@@ -318,6 +318,22 @@ class HockeyForwardModels(ReturnModel):
         then their displacements ``release`` s after the touch, with the impulse acting at the
         middle of an impact of ``contact_time`` s: the control puck moves at its incoming
         velocity until then, both at their outgoing ones afterwards.
+
+        The outcome per unit speed is not quite the same at every incoming speed u, and the GP,
+        whose input is the sine alone, averages over u. The table's friction takes a fixed
+        speed over the window (μ g · 30 ms = 0.015 m/s from the target), and above about 0.9 m/s
+        a second loss grows with u: in the real contacts of 100 samples of 40-episode GPREPS
+        policies (seeds 0–9, 981 contacts) the target's speed along n fell short of the
+        frictionless law by 0.072 / 0.032 / 0.025 / 0.022 / 0.019 of u at u = 0.1–0.3 /
+        0.3–0.5 / 0.5–0.7 / 0.7–0.9 / 0.9–1.1 m/s (with 0.094 sin² θ taken out; the friction
+        alone: 0.075 / 0.035 / 0.024 / 0.018 / 0.015), in the test's contact shots by 0.024 /
+        0.028 / 0.033 at 1.0 / 1.25 / 1.6 m/s (friction 0.015 / 0.012 / 0.009). So fast
+        head-on shots (d_T > 0.7 m) come out short, from the real state 50 ms before the touch
+        by 0.2–3.5 cm (mean 1.5 cm, seeds 0–9). The friction in this prior mean (both pucks
+        slowed by μ g from the touch) overcorrected them: +2.5 to +3.3 cm on the four seeds run
+        with it (GPREPS seeds 0, 2, 10, 11), the high-speed loss then left to a GP that cannot
+        see u, and a worse median miss than without it on three; the incoming speed as a
+        second GP input would let the GP learn both (not tried).
         """
         sine = sine[:, 0]
         cosine = (1.0 - sine.square()).clamp(min=0.0).sqrt()
