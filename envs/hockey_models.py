@@ -46,6 +46,19 @@ the predictive distributions at every prediction step, all M · L advanced toget
    measured on every segment and d_T where the target puck stops (the trajectory runs for
    ``horizon`` seconds; a puck still moving then is advanced to its Coulomb rest point).
 
+Where the models' remaining error is (GPREPS at 40 real episodes, 100 samples of the current
+policy, 2 ms time step). The simulator's impact noise does not limit the agreement: the same
+100 ω with τ perturbed by 0.01 % give returns that correlate 0.98–1.0 with the first ones, and
+a smoothed real return (a quadratic trend over ±0.3 % of τ, 12 runs per ω) 0.97–1.0 (seeds 0,
+1, 2, 4, 9). With the real post-hit state in place of the stick model's, the sliding and
+contact models' expected returns correlate 0.98–1.0 with the real ones on every seed (0–9);
+from the real states 40 ms after the contact, 1.0. So the stick model's launch decides it: its
+median errors, 0.63–0.90 % of speed and 0.9–3.6 mrad of heading (seeds 0–11), are near the
+simulator's launch scatter (0.6 %), but a few launches 4–10 mrad off (a centimetre sideways at
+the target, another angle of incidence) carry most of the error among returns whose standard
+deviation is only 0.016–0.09: correlation 0.69–0.98 (below 0.8 on seeds 0, 9 and 11), |bias|
+≤ 0.009.
+
 Parameters that leave the joint limits are not simulated by the task and get its penalty; their
 ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
 learning it, and only valid episodes are learned from.
@@ -53,6 +66,7 @@ learning it, and only valid episodes are learned from.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -230,9 +244,24 @@ class HockeyForwardModels(ReturnModel):
         return (x, y) if x.shape[0] >= 3 else None
 
     def fit(self) -> None:
-        """Refit each GP that has at least 3 training pairs (warm-started from its last fit);
-        the contact GP on the residuals from :meth:`contact_prior`. A GP whose training set is
-        the one it was last fitted on (no new contact, say) is left as it is."""
+        """Refit each GP that has at least 3 training pairs; the contact GP on the residuals
+        from :meth:`contact_prior`. A GP whose training set is the one it was last fitted on
+        (no new contact, say) is left as it is.
+
+        Every refit runs twice, warm-started from the last fit and from the default
+        hyperparameters, and keeps the lower negative log marginal likelihood (with the log
+        priors). Warm starts alone got stuck: a GP whose noise had reached its lower bound
+        (10⁻⁵, standardised) on the first 20 episodes kept it there, its refits stopping after
+        0–1 iterations, so the stick GP interpolated the simulator's launch scatter and the
+        contact GP its impact-phase noise (lengthscales of 0.04, standardised). In 40-episode
+        GPREPS runs (seeds 0, 2, 4, 9) a fresh fit on the same data was more likely for the
+        stick GP on all four (negative log likelihood per point −0.43 → −0.74, 0.83 → −0.03,
+        −0.26 → −0.29, 0.15 → −0.37) and for the contact GP on three; refitted afresh, the
+        stick GPs of seeds 0–9 missed the launch speed of 100 samples of the current policy
+        by a median 0.68 % instead of 0.93 % (mean over the seeds; the simulator's launch
+        scatter is 0.6 %), and the model chain's median d_T error on contacts fell from 4.0
+        to 3.0 cm.
+        """
 
         for name in _NAMES:
             data = self._training_set(name)
@@ -247,9 +276,7 @@ class HockeyForwardModels(ReturnModel):
                 data = (data[0], data[1] - prior(data[0]))
             if name == "slide":
                 data = (data[0], data[1][:, _ALONG])
-            if name not in self.gps:
-                self.gps[name] = GPForwardModel(**self.gp_options)
-            self.gps[name].fit(*data)
+            self.gps[name] = _best_fit(self.gps.get(name), self.gp_options, data)
             if name == "slide":
                 self._tabulate_slide()
 
@@ -291,6 +318,22 @@ class HockeyForwardModels(ReturnModel):
         then their displacements ``release`` s after the touch, with the impulse acting at the
         middle of an impact of ``contact_time`` s: the control puck moves at its incoming
         velocity until then, both at their outgoing ones afterwards.
+
+        The outcome per unit speed is not quite the same at every incoming speed u, and the GP,
+        whose input is the sine alone, averages over u. The table's friction takes a fixed
+        speed over the window (μ g · 30 ms = 0.015 m/s from the target), and above about 0.9 m/s
+        a second loss grows with u: in the real contacts of 100 samples of 40-episode GPREPS
+        policies (seeds 0–9, 981 contacts) the target's speed along n fell short of the
+        frictionless law by 0.072 / 0.032 / 0.025 / 0.022 / 0.019 of u at u = 0.1–0.3 /
+        0.3–0.5 / 0.5–0.7 / 0.7–0.9 / 0.9–1.1 m/s (with 0.094 sin² θ taken out; the friction
+        alone: 0.075 / 0.035 / 0.024 / 0.018 / 0.015), in the test's contact shots by 0.024 /
+        0.028 / 0.033 at 1.0 / 1.25 / 1.6 m/s (friction 0.015 / 0.012 / 0.009). So fast
+        head-on shots (d_T > 0.7 m) come out short, from the real state 50 ms before the touch
+        by 0.2–3.5 cm (mean 1.5 cm, seeds 0–9). The friction in this prior mean (both pucks
+        slowed by μ g from the touch) overcorrected them: +2.5 to +3.3 cm on the four seeds run
+        with it (GPREPS seeds 0, 2, 10, 11), the high-speed loss then left to a GP that cannot
+        see u, and a worse median miss than without it on three; the incoming speed as a
+        second GP input would let the GP learn both (not tried).
         """
         sine = sine[:, 0]
         cosine = (1.0 - sine.square()).clamp(min=0.0).sqrt()
@@ -439,6 +482,25 @@ class HockeyForwardModels(ReturnModel):
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
         self._fitted_on = {}  # the next fit refits every GP
         self._tabulate_slide()
+
+
+def _best_fit(
+    last: GPForwardModel | None, options: dict[str, Any], data: tuple[torch.Tensor, torch.Tensor]
+) -> GPForwardModel:
+    """A GP fitted on ``data`` from the default hyperparameters and, if there is one, ``last``
+    refitted from its own: whichever has the lower negative log marginal likelihood."""
+    fresh = GPForwardModel(**options)
+    result = fresh.fit(*data)
+    if last is None:
+        return fresh
+    warm = last.fit(*data)
+    if result is None or warm is None:  # not optimised (max_iter = 0): keep the refitted one
+        return last
+
+    def loss(fit: Any) -> float:  # a fit whose final likelihood failed loses
+        return fit.neg_mll if math.isfinite(fit.neg_mll) else math.inf
+
+    return fresh if loss(result) < loss(warm) else last
 
 
 def _same(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> bool:
