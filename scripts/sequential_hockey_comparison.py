@@ -103,7 +103,7 @@ import torchreps
 from torchreps import envs
 from torchreps.envs.wrappers import OpenLoopTask
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
-from torchreps.policies.linear_gaussian import COVARIANCE_ESTIMATES
+from torchreps.policies.weighted_fit import COVARIANCE_ESTIMATES
 from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"

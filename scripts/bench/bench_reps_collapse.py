@@ -14,7 +14,7 @@ the old policy, E_s KL(π_fit ‖ π_old) over the batch's contexts, split into 
 covariance parts (before the trust-region projection where ``--project``), the entropy change,
 the effective sample size 1/Σ w̃², the Satterthwaite degrees of freedom ν of the
 leverage-corrected scatter and the entropy the sampling noise alone takes per update,
-d(d + 1)/(4ν) to second order (:func:`torchreps.policies.linear_gaussian.weighted_residual_
+d(d + 1)/(4ν) to second order (:func:`torchreps.policies.weighted_fit.weighted_residual_
 covariance`). After the run: the regret of the mean relative to the initial one (``lq``) or
 the greedy policy's metrics on the CLI's 100 held-out contexts (``hockey``). Prints per seed
 the averages over the first 5 updates and over the rest, then one JSON line (the same per seed).
@@ -33,7 +33,7 @@ import tyro
 import torchreps
 from torchreps import envs, learners
 from torchreps.cli import evaluate
-from torchreps.policies.linear_gaussian import weighted_residual_covariance
+from torchreps.policies.weighted_fit import weighted_residual_covariance
 
 
 @dataclass

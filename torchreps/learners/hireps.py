@@ -217,7 +217,7 @@ class HiREPS(OptionsLearner):
             :class:`~torchreps.policies.LinearGaussianPolicy`).
         entropy_loss_bound: γ, the most entropy (nats) one weighted ML fit may remove from an
             option (every EM iteration fits once; see
-            :func:`~torchreps.policies.linear_gaussian.bound_entropy_loss`); ``None``
+            :func:`~torchreps.policies.weighted_fit.bound_entropy_loss`); ``None``
             (default): no bound.
         dtype, device: of the policy and of all computations.
     """

@@ -37,7 +37,7 @@ def reps_update(
     """One contextual REPS step on samples (s_i, ω_i, R_i): solve the dual for the weights p_i,
     then refit ``policy`` in place by weighted ML and, with ``project``, move the fit back onto
     the trust region E_s KL(π_new ‖ π_old) ≤ ε, E_s over the contexts weighted by p_i
-    (:func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`); with ``path``
+    (:func:`~torchreps.policies.weighted_fit.project_onto_trust_region`); with ``path``
     (the evolution path p, `d_ω`, updated in place) the fit's covariance is scaled, before any
     projection, by the cumulative step-size adaptation of :mod:`~torchreps.learners.step_size`
     from the whitened mean step of the last ``recent`` samples (those drawn from ``policy``;
@@ -105,13 +105,13 @@ class ContextualREPS(Learner):
             entropy lost to sampling noise; see
             :class:`~torchreps.policies.LinearGaussianPolicy`).
         entropy_loss_bound: γ, the most entropy (nats) one update may remove from the policy
-            (:func:`~torchreps.policies.linear_gaussian.bound_entropy_loss`); ``None``
+            (:func:`~torchreps.policies.weighted_fit.bound_entropy_loss`); ``None``
             (default): no bound. γ = ε prevents the premature collapse of the 6-D
             linear-quadratic test but slows hockey (README). Opt-in.
         project_onto_trust_region: after the weighted ML fit, take the policy closest to it
             with E_s KL(π_new ‖ π_old) ≤ ε, the dual's own bound (a geometric mixture of the
             fit and the old policy,
-            :func:`~torchreps.policies.linear_gaussian.project_onto_trust_region`). With many
+            :func:`~torchreps.policies.weighted_fit.project_onto_trust_region`). With many
             samples the fit is inside and nothing changes; with few it overshoots (measured
             KL of the fit, ε = 0.5: ≈ 0.9 on the 6-D linear-quadratic test, 3–4.5 on hockey
             with 50 samples). Projected, the 6-D linear-quadratic test reaches ≤ 1 % of the

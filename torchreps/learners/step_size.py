@@ -3,7 +3,7 @@
 2016, Eq. 43–44) on the whitened steps of the weighted-ML mean.
 
 The weighted ML fit of the seed paper's Eq. 6 loses about d(d + 1)/(4ν) nats of entropy per
-update to sampling noise alone (:func:`~torchreps.policies.linear_gaussian.
+update to sampling noise alone (:func:`~torchreps.policies.weighted_fit.
 weighted_residual_covariance`). Whether that loss is harmful depends on whether the mean has
 arrived: a covariance that shrinks while the mean still travels in one direction stalls the
 search short of the optimum, one that shrinks while the mean's steps look like noise is
