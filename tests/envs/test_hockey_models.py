@@ -345,10 +345,10 @@ def test_gpreps_learns_target_shooting_from_few_real_episodes(task):
 def test_gpreps_places_the_target_within_5_cm_in_100_real_episodes(task):
     """The seed paper's headline on seed 0 (the seed this test has always run): after 20 + 80
     real episodes, median |d_T − d*| ≤ 5 cm, mean return ≥ −0.03 and contact on ≥ 90 % of the
-    test contexts (measured −0.009, 2.1 cm, 100 %; −0.019, 3.6 cm, 98 % before the models'
-    refits kept the more likely of a warm and a fresh fit). Of seeds 0–11 (README) all but
-    seed 6 meet it (−0.032: the ten test contexts near b_y = 1 with d* > 0.55 average −0.23
-    there, the other 90 −0.010)."""
+    test contexts (measured −0.011, 2.5 cm, 100 %; −0.019, 3.6 cm, 98 % before the models'
+    refits kept the more likely of a warm and a fresh fit). All of seeds 0–11 meet it (README;
+    an earlier draw had seed 6 at −0.032: the ten test contexts near b_y = 1 with d* > 0.55
+    averaged −0.23 there, the other 90 −0.010)."""
     learner = _gpreps(task, seed=0)
     learner.optimize(task, 81, 1, generator=torch.Generator().manual_seed(0))
     assert len(learner.buffer) == 100
