@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 from dataclasses import dataclass, field
 
 import torch
@@ -34,6 +33,7 @@ import tyro
 import torchreps
 from torchreps import envs, learners
 from torchreps.cli import evaluate
+from torchreps.learners.step_size import whitened_mean_step
 
 
 @dataclass
@@ -65,11 +65,11 @@ def _sym_inv_sqrt(m: torch.Tensor) -> torch.Tensor:
 
 def whitened_steps(old, contexts, params, weights):
     """(z, Z, ESS) of one update from the old policy and the REPS weights."""
+    mean = old.mean(contexts)
+    z, ess = whitened_mean_step(mean, old.cov, params, weights)  # what the learner uses
     w = weights / weights.sum()
-    ess = float(1.0 / (w @ w))
-    r = params - old.mean(contexts)
+    r = params - mean
     root = _sym_inv_sqrt(old.cov)
-    z = math.sqrt(ess) * (root @ (w @ r))
     psi = old._contexts(contexts)
     X = torch.cat([torch.ones_like(w)[:, None], psi - w @ psi], 1)
     G = (X.T * w) @ X
