@@ -83,6 +83,11 @@ def test_resume_uses_the_saved_settings_refuses_contradictions_and_extends(tmp_p
         (["--algo", "cmaes", "--samples", "2"], "popsize must be >= 3"),
         (["--algo", "gpreps"], "has none (pass model=..., or use 'gpdirect')"),
         (["--algo", "sequential-hireps"], "needs a sequential task"),
+        (
+            ["--task", "sequential-toy", "--algo", "sequential-hireps", "--features", "quadratic"],
+            "does not use value-function features (it uses RBF features at sample points",
+        ),
+        (["--algo", "cmaes", "--features", "rbf"], "--algo cmaes does not use value-function"),
     ],
 )
 def test_user_errors_are_one_line_and_leave_nothing_behind(tmp_path, capsys, argv, message):

@@ -99,7 +99,8 @@ class Args:
     epsilon: float = 0.5
     """KL bound per update (REPS family)"""
     features: str = "linear"
-    """value-function features: constant, linear, quadratic, rbf"""
+    """value-function features of creps, hireps, gpreps and gpdirect: constant, linear,
+    quadratic, rbf (sequential-hireps: RBF at sample points, see --hireps.rbf-centers)"""
     history: int = 1
     """number of past iterations whose samples are reused"""
     step_size_control: Literal["path", "none"] = "path"
@@ -241,6 +242,21 @@ def make_learner(args: Args, task: Any) -> Any:
         return learners.make(args.algo, task, **learner_config(args, task))
     except (ValueError, TypeError) as err:
         raise UserError(f"--algo {args.algo}: {err}") from None
+
+
+#: The learners whose value function takes ``--features``.
+FEATURE_ALGOS = ("creps", "hireps", "gpreps", "gpdirect")
+
+
+def check_features_apply(args: Args, argv: list[str]) -> None:
+    """Refuse ``--features`` for a learner that would ignore it."""
+    if "features" in _given(argv) and args.algo not in FEATURE_ALGOS:
+        hint = " (it uses RBF features at sample points: --hireps.rbf-centers N)"
+        raise UserError(
+            f"--features {args.features}: --algo {args.algo} does not use value-function "
+            f"features{hint if args.algo == 'sequential-hireps' else ''}; they apply to "
+            f"{', '.join(FEATURE_ALGOS)}"
+        )
 
 
 def check_batch_size(args: Args, task: Any, learner: Any) -> None:
@@ -476,6 +492,7 @@ def run(args: Args, argv: list[str]) -> dict[str, Any]:
     from tqdm import tqdm
 
     args, run_dir, resuming = resolve_run(args, argv)
+    check_features_apply(args, argv)
     if args.iterations < 1 or args.samples < 1:
         raise UserError("--iterations and --samples must be >= 1")
     if args.eval_every < 0 or args.video_every < 0:
