@@ -46,3 +46,16 @@ def test_bench_models_runs_the_gpytorch_recipe_against_the_fit(capsys, load_scri
     record = out.strip().splitlines()[-1]
     assert '"speedup"' in record and '"rmse"' in record
     pytest.importorskip("json").loads(record)
+
+
+def test_bench_execution_splits_the_project_path_around_its_rollout(load_script):
+    """The three paths simulate the same physics (the script asserts it), and the in-call split
+    of (a) accounts for time outside the rollout: positive overhead, a ratio above 1."""
+    bench = load_script("bench/bench_execution.py")
+    figures = bench.main(
+        bench.Args(episodes=3, steps=40, repeats=2, dmp_batch=2, dmp_steps=20, fk_configs=10)
+    )
+    for scene in ("arm", "hockey_like"):
+        assert figures[f"{scene}_ok"] == 3
+        assert figures[f"{scene}_a_overhead_s"] > 0
+        assert figures[f"{scene}_a_over_its_rollout"] > 1

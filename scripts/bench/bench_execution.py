@@ -8,6 +8,9 @@ Same model, same batch and same controls for all three execution paths:
 (c) a per-episode Python ``mj_step`` loop recording what rollout returns (full physics state
     and sensordata) after every step.
 
+(a) is also split, in the same calls, into the time inside ``mujoco.rollout`` and the rest; their
+ratio is the overhead figure that the rollout threads' scheduling noise does not blur.
+
 Also (b1): the same raw rollout on the calling thread only. ``c / b1`` is the cost of the Python
 loop per physics step relative to MuJoCo's own loop, ``b1 / b`` the speed-up of two threads on
 this machine; their product bounds ``c / a`` (since ``a >= b``).
@@ -134,6 +137,31 @@ def bench_scene(args: Args, model: mujoco.MjModel) -> dict:
     result = project_path()
     n_ok = int(result.ok.sum())
 
+    # (a) split in the same calls: the time spent inside mujoco.rollout and the rest (DMP,
+    # limit checks, controls, divergence checks, tensors). Robust where (a) / (b) is not: it
+    # compares within one call, so the rollout threads' scheduling noise cancels.
+    inner = executor._rollout.rollout  # the executor's own pool (private; bench only)
+    inside: list[float] = []
+
+    def timed_rollout(*a, **k):
+        t0 = time.perf_counter()
+        out = inner(*a, **k)
+        inside.append(time.perf_counter() - t0)
+        return out
+
+    executor._rollout.rollout = timed_rollout
+    split_total = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        project_path()
+        split_total.append(time.perf_counter() - t0)
+    executor._rollout.rollout = inner
+    overhead = np.asarray(split_total) - np.asarray(inside)
+    split = {
+        "overhead": float(np.median(overhead)),
+        "overhead_ratio": float(np.median(np.asarray(split_total) / np.asarray(inside))),
+    }
+
     # Precomputed inputs for (b) and (c): the same controls and initial states as in (a).
     p = layout.split(omega)
     pos, vel, _ = dmp.trajectory(HOME, torch.zeros(7), p["goal"], p["goal_vel"], p["tau"])
@@ -182,7 +210,7 @@ def bench_scene(args: Args, model: mujoco.MjModel) -> dict:
     )
     executor.close()
     pool.close()
-    return {**times, "ok": n_ok, "steps": int(ctrl.shape[1])}
+    return {**times, **split, "ok": n_ok, "steps": int(ctrl.shape[1])}
 
 
 def main(args: Args) -> dict:
@@ -240,6 +268,8 @@ def main(args: Args) -> dict:
                 f"{name}_a_over_b": round(r["a"] / r["b"], 3),
                 f"{name}_c_over_a": round(r["c"] / r["a"], 2),
                 f"{name}_a_over_b_min": round(r["a_min"] / r["b_min"], 3),
+                f"{name}_a_overhead_s": round(r["overhead"], 4),
+                f"{name}_a_over_its_rollout": round(r["overhead_ratio"], 3),
                 f"{name}_c_over_a_min": round(r["c_min"] / r["a_min"], 2),
                 f"{name}_c_over_b1": round(r["c"] / r["b1"], 2),
                 f"{name}_b1_over_b": round(r["b1"] / r["b"], 2),
@@ -273,6 +303,10 @@ def main(args: Args) -> dict:
         ]
         for path, key, rel in rows:
             print(f"{name:12s} {path:32s} {r[key]:9.4f} {r[key + '_min']:8.4f}   {rel}")
+        print(
+            f"{'':12s} (a) outside its rollout call: {1e3 * r['overhead']:.1f} ms, "
+            f"(a) / its rollout {r['overhead_ratio']:.3f}"
+        )
         print(f"{'':12s} ({r['ok']} of {args.episodes} episodes within limits)")
     print(f"{'':12s} {f'DMP {args.dmp_batch} x {dmp_big.n_steps} x 7':32s} {t_dmp:9.4f}   {dev}")
     print(f"{'':12s} {f'FK {args.fk_configs} configurations':32s} {t_fk:9.4f}   {dev}")
