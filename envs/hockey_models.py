@@ -66,7 +66,6 @@ learning it, and only valid episodes are learned from.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -101,7 +100,8 @@ class HockeyForwardModels(ReturnModel):
         horizon: simulated time of an artificial trajectory after the hit (s).
         rest_speed: a puck slower than this (m/s) has stopped.
         max_slide_points: at most this many sliding transitions train (b) (evenly spread).
-        gp_options: keyword arguments of every :class:`~torchreps.models.GPForwardModel`.
+        gp_options: keyword arguments of every :class:`~torchreps.models.GPForwardModel`
+            (``fresh_restart`` defaults to ``True`` here, see :meth:`fit`).
     """
 
     needs_info = True
@@ -250,7 +250,8 @@ class HockeyForwardModels(ReturnModel):
 
         Every refit runs twice, warm-started from the last fit and from the default
         hyperparameters, and keeps the lower negative log marginal likelihood (with the log
-        priors). Warm starts alone got stuck: a GP whose noise had reached its lower bound
+        priors): the GPs' ``fresh_restart``, on unless ``gp_options`` turns it off. Warm
+        starts alone got stuck: a GP whose noise had reached its lower bound
         (10⁻⁵, standardised) on the first 20 episodes kept it there, its refits stopping after
         0–1 iterations, so the stick GP interpolated the simulator's launch scatter and the
         contact GP its impact-phase noise (lengthscales of 0.04, standardised). In 40-episode
@@ -276,7 +277,10 @@ class HockeyForwardModels(ReturnModel):
                 data = (data[0], data[1] - prior(data[0]))
             if name == "slide":
                 data = (data[0], data[1][:, _ALONG])
-            self.gps[name] = _best_fit(self.gps.get(name), self.gp_options, data)
+            gp = self.gps.get(name)
+            if gp is None:
+                gp = self.gps[name] = GPForwardModel(**({"fresh_restart": True} | self.gp_options))
+            gp.fit(*data)
             if name == "slide":
                 self._tabulate_slide()
 
@@ -480,27 +484,11 @@ class HockeyForwardModels(ReturnModel):
 
         self.data = {k: [tuple(p) for p in v] for k, v in state["data"].items()}
         self.gps = {k: GPForwardModel.from_checkpoint(b) for k, b in state["gps"].items()}
+        for name, blob in state["gps"].items():  # saved before the option existed: it was on
+            if "fresh_restart" not in blob["config"]:
+                self.gps[name].fresh_restart = True
         self._fitted_on = {}  # the next fit refits every GP
         self._tabulate_slide()
-
-
-def _best_fit(
-    last: GPForwardModel | None, options: dict[str, Any], data: tuple[torch.Tensor, torch.Tensor]
-) -> GPForwardModel:
-    """A GP fitted on ``data`` from the default hyperparameters and, if there is one, ``last``
-    refitted from its own: whichever has the lower negative log marginal likelihood."""
-    fresh = GPForwardModel(**options)
-    result = fresh.fit(*data)
-    if last is None:
-        return fresh
-    warm = last.fit(*data)
-    if result is None or warm is None:  # not optimised (max_iter = 0): keep the refitted one
-        return last
-
-    def loss(fit: Any) -> float:  # a fit whose final likelihood failed loses
-        return fit.neg_mll if math.isfinite(fit.neg_mll) else math.inf
-
-    return fresh if loss(result) < loss(warm) else last
 
 
 def _same(a: tuple[torch.Tensor, ...], b: tuple[torch.Tensor, ...]) -> bool:

@@ -3,6 +3,7 @@ one independent output per dimension."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
@@ -56,6 +57,12 @@ class GPForwardModel(ForwardModel):
             interpolating noise-free data with a singular kernel matrix).
         use_priors: Put log-normal priors on lengthscales and signal variances.
         warm_start: Start refits from the last hyperparameters when the dimensions match.
+        fresh_restart: On a warm-started refit, also fit from the default hyperparameters and
+            keep whichever fit has the lower negative log marginal likelihood (a fit whose
+            final likelihood is not finite loses). A warm start alone can stay in the basin of
+            the data it was last fitted on: a noise that reached ``noise_lower_bound`` on a few
+            points keeps the GP interpolating later, noisier data (its refits stop after 0–1
+            iterations). Costs a second fit per refit.
         min_points: Fewest training points accepted.
         max_fit_points: If set and N exceeds it, θ is fitted on a random subset of this many
             points (O(n³) per evaluation instead of O(N³)); the posterior then conditions
@@ -81,6 +88,7 @@ class GPForwardModel(ForwardModel):
         noise_lower_bound: float = 1e-5,
         use_priors: bool = True,
         warm_start: bool = True,
+        fresh_restart: bool = False,
         min_points: int = 3,
         max_fit_points: int | None = None,
         subset_seed: int = 0,
@@ -117,6 +125,7 @@ class GPForwardModel(ForwardModel):
         self.noise_lower_bound = float(noise_lower_bound)
         self.use_priors = bool(use_priors)
         self.warm_start = bool(warm_start)
+        self.fresh_restart = bool(fresh_restart)
         self.min_points = int(min_points)
         self.max_fit_points = None if max_fit_points is None else int(max_fit_points)
         self.subset_seed = int(subset_seed)
@@ -256,7 +265,29 @@ class GPForwardModel(ForwardModel):
             if subset is not None:
                 self.gp.set_train_data(train_x, train_y, strict=False)
             self.last_fit = result
+            if reuse and self.fresh_restart:
+                result = self._keep_fresh_if_better(X, Y, result, progress)
         self.eval()
+        return result
+
+    def _keep_fresh_if_better(
+        self, X: Tensor, Y: Tensor, warm: FitResult, progress: bool | None
+    ) -> FitResult:
+        """Fits a copy from the default hyperparameters and adopts it if it is more likely."""
+        options = self.config() | {"fresh_restart": False, "warm_start": False}
+        options.pop("dtype")
+        fresh = type(self)(**options, dtype=self.dtype, device=self.device)
+        result = fresh.fit(X, Y, progress=progress)
+
+        def loss(fit: FitResult) -> float:
+            return fit.neg_mll if math.isfinite(fit.neg_mll) else math.inf
+
+        if not loss(result) < loss(warm):
+            return warm
+        self.input_standardizer = fresh.input_standardizer
+        self.output_standardizer = fresh.output_standardizer
+        self.gp = fresh.gp
+        self.last_fit = result
         return result
 
     def _columns(self, num_inputs: int, num_outputs: int) -> list[int]:
@@ -351,6 +382,7 @@ class GPForwardModel(ForwardModel):
             "noise_lower_bound": self.noise_lower_bound,
             "use_priors": self.use_priors,
             "warm_start": self.warm_start,
+            "fresh_restart": self.fresh_restart,
             "min_points": self.min_points,
             "max_fit_points": self.max_fit_points,
             "subset_seed": self.subset_seed,

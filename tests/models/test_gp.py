@@ -274,6 +274,38 @@ def test_loss_tolerance_stops_early_at_the_same_optimum():
     assert loose.config()["loss_tolerance"] == 1e-6
 
 
+def test_fresh_restart_keeps_the_more_likely_of_the_warm_and_fresh_refit(tmp_path):
+    """Fitted first on 20 noise-free points of a linear map (the noise reaches its lower bound),
+    then refitted on 60 noisy ones: a warm refit stays near the bound (negative log likelihood
+    0.13–0.36 per point on these draws, against −0.48 to −0.70 from the defaults).
+    ``fresh_restart`` ends at the lower of the warm and the fresh likelihood, with the winner's
+    predictions, and the setting survives a save and load."""
+    for seed in range(4):
+        g = torch.Generator().manual_seed(seed)
+        w = torch.tensor([[1.0], [2.0], [-1.0]], dtype=torch.float64)
+        x1 = torch.rand(20, 3, generator=g, dtype=torch.float64)
+        x2 = torch.rand(60, 3, generator=g, dtype=torch.float64)
+        y2 = x2 @ w + 0.05 * torch.randn(60, 1, generator=g, dtype=torch.float64)
+        fits = {}
+        for name, restart in (("warm", False), ("both", True)):
+            model = GPForwardModel(fresh_restart=restart)
+            model.fit(x1, x1 @ w)
+            assert float(model.hyperparameters()["noise"]) < 1.01e-5
+            fits[name] = (model, model.fit(x2, y2))
+        fresh = GPForwardModel()
+        fits["fresh"] = (fresh, fresh.fit(x2, y2))
+        model, result = fits["both"]
+        best = min(("warm", "fresh"), key=lambda k: fits[k][1].neg_mll)
+        assert fits["warm"][1].neg_mll > fits["fresh"][1].neg_mll + 0.5  # the warm one is stuck
+        assert result.neg_mll == fits[best][1].neg_mll
+        assert result.warm_start == (best == "warm") and model.last_fit is result
+        probe = torch.rand(10, 3, generator=g, dtype=torch.float64)
+        for got, want in zip(model.predict(probe), fits[best][0].predict(probe), strict=True):
+            assert_close(got, want, rtol=0, atol=0)
+    model.save(tmp_path / "gp.pt")
+    assert GPForwardModel.load(tmp_path / "gp.pt").fresh_restart
+
+
 def test_adam_and_progress_options(smooth_data):
     X, Y, Xs = smooth_data
     model = GPForwardModel(optimizer="adam", max_iter=150, lr=0.1, progress=True)
