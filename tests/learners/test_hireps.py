@@ -1,4 +1,5 @@
-"""HiREPS learner: ask/tell contract and the multimodal learning properties of issue 3."""
+"""HiREPS learner: ask/tell contract and its multimodal learning properties (several solutions
+of one task, Eq. 7–11 of the seed paper)."""
 
 from __future__ import annotations
 
@@ -212,7 +213,7 @@ def test_infeasible_entropy_bound_is_dropped_and_reported():
     assert not dropped and result.converged
 
 
-# -- issue 12: the bound on the marginal over options ------------------------------------------
+# -- the bound on the marginal over options (option_epsilon) -------------------------------------
 UNEQUAL = Bimodal(context_dim=1, param_dim=4, widths=(1.0, 0.4), seed=1)  # optimum 1 is narrow
 
 
