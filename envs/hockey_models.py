@@ -337,7 +337,10 @@ class HockeyForwardModels(ReturnModel):
         slowed by μ g from the touch) overcorrected them: +2.5 to +3.3 cm on the four seeds run
         with it (GPREPS seeds 0, 2, 10, 11), the high-speed loss then left to a GP that cannot
         see u, and a worse median miss than without it on three; the incoming speed as a
-        second GP input would let the GP learn both (not tried).
+        second GP input did not do better: on 60 held-out contact shots after 40 training ones
+        (seeds 0–2) the median d_T error from the real pre-contact state went 1.04 / 0.89 /
+        0.61 → 0.77 / 0.71 / 0.73 cm, but on the long shots (d_T > 0.7 m) 1.64 / 1.32 / 1.45 →
+        1.99 / 1.65 / 1.60 cm.
         """
         sine = sine[:, 0]
         cosine = (1.0 - sine.square()).clamp(min=0.0).sqrt()
