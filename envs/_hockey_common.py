@@ -271,6 +271,13 @@ def build_hockey_model(
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     table = add_table(spec)
     mallet = add_mallet(spec)
+    for name, kind in (
+        ("mallet_pos", mujoco.mjtSensor.mjSENS_FRAMEPOS),
+        ("mallet_linvel", mujoco.mjtSensor.mjSENS_FRAMELINVEL),
+    ):  # the mallet head's centre in the world frame, for the executed stroke
+        spec.add_sensor(
+            name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="mallet_center"
+        )
     for puck in pucks:
         add_puck(spec, puck, (0.0, 0.0))
         add_contact_pair(spec, table, support_geom(puck.name), friction=puck.friction)

@@ -85,6 +85,8 @@ __all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
 
 #: Start of the control puck on the table (m).
 CTRL_START = (0.0, 0.7)
+#: Where :meth:`HockeyShooter.stroke` puts the two pucks: on the table, out of the arm's reach.
+_OFF_PATH = ((2.4, -0.8), (2.4, 0.8))
 
 
 class HockeyShooter:
@@ -150,6 +152,7 @@ class HockeyShooter:
         self.dmp.weights.copy_(self.dmp.imitate(torch.from_numpy(self.demo.positions)))
         self.q_rest = torch.from_numpy(self.demo.q_rest)
         self.executor = Executor(self.model, n_threads=2 if n_threads is None else n_threads)
+        self._stroke_dmps: dict[int, DMP] = {}  # stroke(): DMPs on shorter grids, by length
 
     def trajectories(
         self, goal: torch.Tensor, goal_vel: torch.Tensor, tau: torch.Tensor
@@ -169,6 +172,45 @@ class HockeyShooter:
             q = torch.cat([q, q[:, -1:].expand(n, hold, N_DOFS)], dim=1)
             qd = torch.cat([qd, torch.zeros(n, hold, N_DOFS, dtype=qd.dtype)], dim=1)
         return q, qd
+
+    def stroke(
+        self, goal: torch.Tensor, goal_vel: torch.Tensor, tau: torch.Tensor, horizon: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mallet's executed stroke with both pucks off its path: the position and velocity
+        of the mallet head's centre in the world, `n x T x 3` each, at the first ``horizon`` s
+        of the physics steps (the same arm, servos, table and time step as a shot; nothing
+        before the first contact with a puck differs from the shot itself)."""
+        n = goal.shape[0]
+        frames = min(self.n_steps + 1, round(horizon / self.dt) + 1)
+        dmp = self._stroke_dmps.get(frames)
+        if dmp is None:
+            dmp = DMP(
+                N_DOFS,
+                self.dmp.n_basis,
+                self.movement_duration,
+                self.dt,
+                horizon=(frames - 1) * self.dt,
+            )
+            dmp.weights.copy_(self.dmp.weights)
+            self._stroke_dmps[frames] = dmp
+        q, qd, _ = dmp.trajectory(
+            self.q_rest.expand(n, N_DOFS),
+            torch.zeros(n, N_DOFS, dtype=torch.float64),
+            goal,
+            goal_vel,
+            tau,
+            acceleration=False,
+        )
+        away = torch.tensor(_OFF_PATH, dtype=torch.float64)
+        names = (self.ctrl_puck.name, self.target_puck.name)
+        qpos = {
+            f"{name}_{axis}": away[k, i].expand(n, 1)
+            for k, name in enumerate(names)
+            for i, axis in enumerate("xy")
+        }
+        state = self.executor.initial_state(self.q_rest.expand(n, N_DOFS), qpos=qpos)
+        res = self.executor.run(q, qd, initial_state=state)
+        return self.executor.sensor(res, "mallet_pos"), self.executor.sensor(res, "mallet_linvel")
 
     def initial_states(self, target_xy: torch.Tensor) -> torch.Tensor:
         """Full-physics start states `n x nstate` for target positions `n x 2`."""
@@ -443,6 +485,46 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
             (jac[:, 3:] @ gd[..., None])[..., 0], arm
         )
         return torch.cat([pos[:, :2], vel[:, :2], parts["tau"]], -1)
+
+    def mallet_contact(self, params: torch.Tensor) -> torch.Tensor:
+        """``[α, v_n, v_t]``: how the executed stroke meets the control puck, `n x 3`.
+
+        The arm executes ω with the pucks off its path (:meth:`HockeyShooter.stroke`; the
+        arm's dynamics and servos are the robot's own, known model). Where the mallet head's
+        centre first comes within hitting distance r_m + r_p of the control puck's centre c
+        (linear interpolation between physics steps): α, the direction of the line of centres
+        n = (c − p)/|c − p|, along which a frictionless hit launches the puck, and the mallet's
+        velocity along n and across it. A stroke that never gets that close gives its state at
+        the closest approach; one outside the joint limits is not simulated (NaN). Unlike
+        :meth:`mallet_plan` this sees how the servos track the
+        plan: on glancing strokes they put the mallet 7–16 mm beside its planned path at the
+        hit, where one millimetre sideways turns the launch by about 13 mrad.
+        """
+        parts = self.layout.split(torch.as_tensor(params).to("cpu", torch.float64))
+        tau = parts["tau"][:, 0]
+        sh = self.shooter
+        # The strokes meet the puck within a few steps of the movement's end (at most τ T).
+        horizon = float(tau.max()) * sh.movement_duration + 0.06
+        pos, vel = sh.stroke(parts["goal"], parts["goal_vel"], tau, horizon)
+        pos, vel = pos[..., :2], vel[..., :2]
+        centre = torch.tensor(CTRL_START, dtype=torch.float64)
+        reach = sh.ctrl_puck.radius + float(sh.model.geom(hc.MALLET_GEOM).size[0])
+        dist = (pos - centre).norm(dim=-1)  # n x T
+        n = dist.shape[0]
+        within = dist <= reach
+        closest = dist.argmin(1)
+        first = torch.where(within.any(1), within.to(torch.int8).argmax(1), closest).clamp(min=1)
+        rows = torch.arange(n)
+        d0, d1 = dist[rows, first - 1], dist[rows, first]
+        frac = torch.where(
+            within.any(1), ((d0 - reach) / (d0 - d1)).clamp(0.0, 1.0), torch.ones_like(d0)
+        )[:, None]
+        p = pos[rows, first - 1] + frac * (pos[rows, first] - pos[rows, first - 1])
+        v = vel[rows, first - 1] + frac * (vel[rows, first] - vel[rows, first - 1])
+        normal = (centre - p) / (centre - p).norm(dim=-1, keepdim=True)
+        v_n = (v * normal).sum(-1)
+        v_t = normal[:, 0] * v[:, 1] - normal[:, 1] * v[:, 0]
+        return torch.stack([torch.atan2(normal[:, 1], normal[:, 0]), v_n, v_t], -1)
 
     def exploration_cov(
         self,

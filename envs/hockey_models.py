@@ -97,6 +97,11 @@ class HockeyForwardModels(ReturnModel):
             post-impact states are taken (s); longer than the 20 ms impacts.
         contact_time: duration of a puck–puck impact (s) in the contact model's prior mean
             (the task's contacts last 20 ms).
+        stick_inputs: what the stick GP sees of ω: ``"plan"``, the mallet's planned end state
+            (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`), or ``"stroke"``, that
+            plus how the executed stroke meets the puck
+            (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`: the arm's own
+            dynamics, simulated without the pucks; see :meth:`stick_features`).
         horizon: simulated time of an artificial trajectory after the hit (s).
         rest_speed: a puck slower than this (m/s) has stopped.
         max_slide_points: at most this many sliding transitions train (b) (evenly spread).
@@ -116,6 +121,7 @@ class HockeyForwardModels(ReturnModel):
         rest_speed: float = 0.01,
         max_slide_points: int = 100,
         contact_time: float = 0.02,
+        stick_inputs: str = "plan",
         gp_options: dict[str, Any] | None = None,
     ) -> None:
         if not isinstance(task, HockeyTargetShooting):
@@ -132,6 +138,9 @@ class HockeyForwardModels(ReturnModel):
         if not 0 < contact_time < self.release:
             raise ValueError(f"contact_time must be in (0, release), got {contact_time}")
         self.contact_time = float(contact_time)
+        if stick_inputs not in ("plan", "stroke"):
+            raise ValueError(f"stick_inputs must be 'plan' or 'stroke', got {stick_inputs!r}")
+        self.stick_inputs = stick_inputs
         self.restitution = task.shooter.restitution
         self.n_steps = round(horizon / self.step)
         self.rest_speed = float(rest_speed)
@@ -146,8 +155,25 @@ class HockeyForwardModels(ReturnModel):
 
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
         """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`
-        (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`)."""
-        return self.task.mallet_plan(params)
+        (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); with ``stick_inputs=
+        "stroke"`` also ``[α, v_n, v_t]``, where and how the executed stroke meets the puck,
+        `n x 8` (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`).
+
+        The plan alone leaves the servos' tracking to the GP, which it learns poorly where it
+        matters most: on glancing strokes the mallet passes 7–16 mm beside its planned path
+        at the hit. Measured on 140 shots of the initial policy (40 to train, 100 held out,
+        seeds 3 / 5), the held-out launch heading error is 2.7 / 3.2 mrad (median) and 26 / 13
+        mrad (90th percentile) from the plan, 0.43 / 0.42 and 2.0 / 1.3 mrad with the stroke,
+        the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity alone predicts
+        the launch speed poorly (5 %: the servos keep pushing through the 20 ms impact), so
+        the plan stays in.
+        """
+        plan = self.task.mallet_plan(params)
+        if self.stick_inputs == "plan":
+            return plan
+        # Strokes outside the joint limits are not simulated (NaN); their return is the
+        # task's penalty whatever the GP says, so any finite input does.
+        return torch.cat([plan, self.task.mallet_contact(params).nan_to_num(0.0)], -1)
 
     # ------------------------------------------------------------------ learning
 

@@ -67,6 +67,9 @@ class Args:
     """V(s) of GPREPS's REPS dual: linear in s, or linear in 50 RBFs of the context (the hard
     corner of the box gets its share of the weights; README: better mean return, larger
     median miss)"""
+    stick_inputs: Literal["plan", "stroke"] = "plan"
+    """what GPREPS's stick model sees of ω: the mallet's planned end state, or also how the
+    executed stroke meets the puck (the arm simulated without the pucks; README)"""
     epsilon: float = 0.5
     """KL bound of the REPS updates"""
     test_contexts: int = 100
@@ -160,7 +163,7 @@ def learners(task, args: Args, seed: int) -> dict:
             torchreps.GPREPS(
                 d_s,
                 d_w,
-                HockeyForwardModels(task),
+                HockeyForwardModels(task, stick_inputs=args.stick_inputs),
                 epsilon=args.epsilon,
                 initial_samples=args.initial_samples,
                 seed=seed,

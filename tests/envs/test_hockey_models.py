@@ -217,6 +217,57 @@ def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
     assert heading > 0.04, heading
 
 
+def test_the_stroke_is_the_shots_own_mallet_path_until_the_hit(task):
+    """The arm simulated without the pucks moves the mallet exactly as in the shot itself up to
+    the first contact (same physics, the pucks elsewhere), so its contact features are what the
+    shot's arm did, known before the shot."""
+    s, w = _shots(task, 8, seed=4)
+    p = task.layout.split(w)
+    sh = task.shooter
+    stroke, _ = sh.stroke(p["goal"], p["goal_vel"], p["tau"][:, 0], horizon=1.0)
+    shot = sh.execute(s[:, :2], p["goal"], p["goal_vel"], p["tau"][:, 0])
+    path = sh.executor.sensor(shot, "mallet_pos")[:, : stroke.shape[1]]
+    ctrl = shot.qvel[..., sh._c : sh._c + 2].norm(dim=-1)
+    hit = int((ctrl > 1e-6).to(torch.int8).argmax(1).min())  # the first puck to move, any shot
+    assert hit > 100 and shot.ok.all()
+    torch.testing.assert_close(stroke[:, : hit - 1], path[:, : hit - 1], rtol=0, atol=0)
+    assert (stroke[:, hit + 20 :] - path[:, hit + 20 :]).abs().max() > 1e-4  # the hit shows
+    features = task.mallet_contact(w)
+    assert features.shape == (8, 3) and features.isfinite().all()
+    assert (features[:, 1] > 0.3).all()  # every stroke meets the puck moving towards it
+
+
+def test_stroke_inputs_learn_the_launch_better_than_the_plan(task):
+    """Trained on 40 shots of the initial policy, tested on 60 others (seed 1): with the stroke's
+    contact state the stick model's median heading error is 1.15 mrad against 4.28 from the
+    plan alone (90th percentile 5.9 against 16.8), its speed error 0.59 % against 1.22 %
+    (seed 2: 0.61 against 2.30 mrad, 0.74 against 1.11 %)."""
+    s, w = _shots(task, 100, seed=1)
+    info = task.rollout(s, w)
+    train, rest = torch.arange(40), torch.arange(40, 100)
+    errors = {}
+    for inputs in ("plan", "stroke"):
+        model = HockeyForwardModels(task, stick_inputs=inputs)
+        model.add(s[train], w[train], info["return"][train], _rows(info, train))
+        model.fit()
+        held_out = HockeyForwardModels(task, stick_inputs=inputs)
+        held_out.add(s[rest], w[rest], info["return"][rest], _rows(info, rest))
+        x, real = held_out.data["stick"][0]
+        predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+        turn = torch.atan2(predicted[:, 3], predicted[:, 2]) - torch.atan2(real[:, 3], real[:, 2])
+        heading = ((turn + torch.pi) % (2 * torch.pi) - torch.pi).abs()
+        speed = (predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1).abs()
+        errors[inputs] = (float(heading.median()), float(speed.median()))
+    (plan_heading, plan_speed), (heading, speed) = errors["plan"], errors["stroke"]
+    assert heading < 0.002 and heading < 0.4 * plan_heading, errors
+    assert speed < 0.01 and speed <= plan_speed, errors
+
+
+def test_stick_inputs_are_checked(task):
+    with pytest.raises(ValueError, match="stick_inputs"):
+        HockeyForwardModels(task, stick_inputs="executed")
+
+
 def test_refits_keep_the_better_of_warm_and_fresh_hyperparameters(task):
     """Fitted as GPREPS fits them (the first 20 shots of the initial policy, then refitted on
     40), each GP is at least as likely as one fitted afresh on the 40, and the stick model
