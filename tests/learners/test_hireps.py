@@ -429,3 +429,79 @@ def test_fixed_option_marginal_keeps_a_contextual_gating_and_moves_the_options()
 def test_option_epsilon_is_validated():
     with pytest.raises(ValueError, match="option_epsilon"):
         HiREPS(1, 2, option_epsilon=-1.0)
+
+
+# -- split and merge of options (split-and-merge EM on the HiREPS weights) -----------------------
+def _held_wide(policy: HierarchicalPolicy, task: Bimodal = UNEQUAL) -> list[bool]:
+    """For each optimum, whether an option with prior > 0.02 stays within 0.3 of it at every
+    context in [−1, 1] (j = 0: wide, j = 1: narrow)."""
+    s = torch.linspace(-1, 1, 11, dtype=F64)[:, None]
+    dist = (policy.option_means(s)[None] - task.optimal_params(s)[:, :, None]).norm(dim=-1)
+    held = (dist.amax(1) < 0.3) & (policy.gating.prior > 0.02)  # `2 x O`
+    return held.any(1).tolist()
+
+
+def _unequal_4d_run(seed: int, split_merge: bool, iterations: int = 40):
+    learner = HiREPS(
+        1,
+        4,
+        num_options=15,
+        init_spread=2.0,
+        init_std=1.0,
+        epsilon=0.5,
+        history=2,
+        option_epsilon=0.0,
+        split_merge=split_merge,
+        seed=seed,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an infeasible entropy bound is dropped (and reported)
+        history = learner.optimize(
+            UNEQUAL, iterations, 200, generator=torch.Generator().manual_seed(seed)
+        )
+    return learner, history
+
+
+def test_split_merge_never_exceeds_the_initial_option_count():
+    learner, history = _unequal_4d_run(3, True, iterations=12)
+    assert all(h["active_options"] <= 15 for h in history)
+    assert sum(h["options_merged"] for h in history) >= 1
+    assert learner.policy.num_options <= 15
+    torch.testing.assert_close(learner.policy.gating.prior.sum(), torch.tensor(1.0, dtype=F64))
+
+
+def test_split_merge_holds_the_wide_optimum_where_the_options_alone_collapse():
+    """4-D ω, widths 1 and 0.4, 15 options, ε_o = 0, 40 × 200 samples: without the moves every
+    option learns from ~13 samples per update and collapses 0.7–4 away from both optima in
+    seeds 0 and 1; merging the options whose weighted samples one Gaussian explains gives the
+    rest more samples, and an option reaches the wide optimum (measured on seeds 0–9: 10 of 10
+    against 4 of 10; the narrow one is held in 2 of 10 either way, see the README)."""
+    for seed in (0, 1):
+        learner, _ = _unequal_4d_run(seed, True)
+        assert _held_wide(learner.policy)[0], seed
+        learner, _ = _unequal_4d_run(seed, False)
+        assert not any(_held_wide(learner.policy)), seed
+
+
+@pytest.mark.slow
+def test_split_merge_holds_the_wide_optimum_in_9_of_10_seeds():
+    held = [_held_wide(_unequal_4d_run(seed, True)[0].policy)[0] for seed in range(10)]
+    assert sum(held) >= 9, held
+
+
+def test_one_option_with_split_merge_is_contextual_reps():
+    task = LinearQuadratic(context_dim=1, param_dim=2)
+    hireps = HiREPS(
+        1, 2, num_options=1, option_epsilon=0.0, em_iterations=1, init_spread=0.0, split_merge=True
+    )
+    creps = ContextualREPS(1, 2, init_std=1.0, step_size_control="none")
+    for it in range(3):
+        g = torch.Generator().manual_seed(it)
+        s = task.sample_contexts(50, g)
+        omega = creps.ask(s, g)
+        r = task.evaluate(s, omega)
+        info = hireps.tell(s, omega, r)
+        creps.tell(s, omega, r)
+        assert info["options_split"] == 0 and info["options_merged"] == 0
+    torch.testing.assert_close(hireps.policy.options[0].a, creps.policy.a)
+    torch.testing.assert_close(hireps.policy.options[0].cov, creps.policy.cov)

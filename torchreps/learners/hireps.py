@@ -25,6 +25,7 @@ import torch
 from ..duals import responsibility_entropy, solve_hireps
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
+from ..policies.split_merge import split_and_merge
 from ..timing import phase
 from ..warnings import ConvergenceWarning
 from .base import Learner, SampleBuffer
@@ -210,6 +211,21 @@ class HiREPS(OptionsLearner):
             (mixture mean return on ``bimodal`` after 30 × 200 samples −0.1 to −1.0, against
             ≈ 0 with the paper's M-step), so choose between options by evaluating them.
             ``True``: refit (the behaviour before, for comparison).
+        split_merge: after every update, merge options whose weighted samples one Gaussian
+            explains as well as two and split options whose weighted samples two Gaussians
+            explain better than one (split-and-merge EM, Ueda et al. 2000, on the weights
+            p(s_i, ω_i, o) of Eq. 11; BIC-penalised 1-D tests, see
+            :mod:`torchreps.policies.split_merge`); the number of options never exceeds its
+            initial value. With ``option_epsilon=0`` a merged option keeps one option's share
+            of the held marginal (the larger of the two priors, then renormalised), so freed
+            shares go to the remaining options and each learns from more samples. Default
+            ``False`` (the seed paper). Measured on ``Bimodal(1, 4, widths=(1, 0.4), seed=1)``
+            (15 options, ε = 0.5, history 2, 40 × 200 samples, ε_o = 0, seeds 0–9): the wide
+            optimum is held in 10 of 10 (4 of 10 without), both optima in 2 of 10 (1 of 10
+            without); with ``entropy_loss_bound=0.25`` both in 4 of 10 (5 of 10 with the bound
+            alone). Merges give the surviving options more samples, but while all options
+            still explore broadly (the first updates) an option in the narrow optimum's basin
+            is merged into a neighbour in the wide one, and the options end on 1–3 solutions.
         seed: seed of the random initialisation.
         covariance_estimate: how the weighted ML fit estimates the covariance:
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
@@ -245,6 +261,7 @@ class HiREPS(OptionsLearner):
         covariance_estimate: str = "reliability",
         entropy_loss_bound: float | None = None,
         fit_gating: bool | None = None,
+        split_merge: bool = False,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -273,6 +290,8 @@ class HiREPS(OptionsLearner):
                 device=device,
             )
         self.policy = self._check_policy(policy)
+        self.split_merge = bool(split_merge)
+        self.max_options = self.policy.num_options
 
     def _update(self, batch, info=None) -> dict[str, float]:
         """One HiREPS update (EM on the sample set, :func:`em_update`).
@@ -317,8 +336,21 @@ class HiREPS(OptionsLearner):
             self.em_iterations,
             fit_gating=self.fit_gating,
         )
+        merges = splits = 0
+        if self.split_merge and em.result.weights.shape[1] == self.policy.num_options:
+            with phase("split_merge"):
+                merges, splits = split_and_merge(
+                    self.policy,
+                    s,
+                    omega,
+                    em.result.weights,
+                    self.max_options,
+                    share_per_solution=self.option_epsilon == 0.0,
+                )
         g = torch.Generator().manual_seed(self.iteration + 1)
         return {
+            "options_merged": float(merges),
+            "options_split": float(splits),
             "kl": float(em.result.kl),
             "eta": float(em.result.eta),
             "xi": float(em.result.xi),
