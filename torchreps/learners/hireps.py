@@ -223,9 +223,11 @@ class HiREPS(OptionsLearner):
             (15 options, ε = 0.5, history 2, 40 × 200 samples, ε_o = 0, seeds 0–9): the wide
             optimum is held in 10 of 10 (4 of 10 without), both optima in 2 of 10 (1 of 10
             without); with ``entropy_loss_bound=0.25`` both in 4 of 10 (5 of 10 with the bound
-            alone). Merges give the surviving options more samples, but while all options
-            still explore broadly (the first updates) an option in the narrow optimum's basin
-            is merged into a neighbour in the wide one, and the options end on 1–3 solutions.
+            alone); with ``em_iterations=1``, ``entropy_loss_bound=0.25`` and
+            ``features="quadratic"`` both in 7 of 10, as without the moves (other seeds fail).
+            Merges give the surviving options more samples, but while all options still
+            explore broadly (the first updates) an option in the narrow optimum's basin is
+            merged into a neighbour in the wide one, and the options end on 1–4 solutions.
         seed: seed of the random initialisation.
         covariance_estimate: how the weighted ML fit estimates the covariance:
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
