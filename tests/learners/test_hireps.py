@@ -475,7 +475,7 @@ def test_split_merge_holds_the_wide_optimum_where_the_options_alone_collapse():
     option learns from ~13 samples per update and collapses 0.7–4 away from both optima in
     seeds 0 and 1; merging the options whose weighted samples one Gaussian explains gives the
     rest more samples, and an option reaches the wide optimum (measured on seeds 0–9: 10 of 10
-    against 4 of 10; the narrow one is held in 2 of 10 either way, see the README)."""
+    against 4 of 10; both optima in 3 of 10 against 1 of 10)."""
     for seed in (0, 1):
         learner, _ = _unequal_4d_run(seed, True)
         assert _held_wide(learner.policy)[0], seed

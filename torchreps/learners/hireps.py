@@ -221,7 +221,7 @@ class HiREPS(OptionsLearner):
             shares go to the remaining options and each learns from more samples. Default
             ``False`` (the seed paper). Measured on ``Bimodal(1, 4, widths=(1, 0.4), seed=1)``
             (15 options, ε = 0.5, history 2, 40 × 200 samples, ε_o = 0, seeds 0–9): the wide
-            optimum is held in 10 of 10 (4 of 10 without), both optima in 2 of 10 (1 of 10
+            optimum is held in 10 of 10 (4 of 10 without), both optima in 3 of 10 (1 of 10
             without); with ``entropy_loss_bound=0.25`` both in 4 of 10 (5 of 10 with the bound
             alone); with ``em_iterations=1``, ``entropy_loss_bound=0.25`` and
             ``features="quadratic"`` both in 7 of 10, as without the moves (other seeds fail).
