@@ -6,11 +6,12 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
 (a) **stick → control puck**: ω → the control puck's state ``[x, y, v_x, v_y]`` at ``release``
     seconds after it first moved (the mallet contact has ended by then; a swing that misses
     leaves it at rest where it was). The GP's inputs are not the 15 raw numbers of ω but what
-    they plan for the mallet (:meth:`HockeyForwardModels.stick_features`): the horizontal
+    they do with the mallet (:meth:`HockeyForwardModels.stick_features`): the horizontal
     position and velocity of the mallet's centre at the end of the movement, where the DMP
-    reaches (g, ġ), by forward kinematics of the arm, plus τ. That map is known exactly; with
-    it, 20 episodes suffice where a GP on the raw ω (15 inputs) takes most of the variation
-    for noise;
+    reaches (g, ġ), by forward kinematics of the arm, plus τ, and where and how the executed
+    stroke meets the puck (the arm's own dynamics and servos, simulated without the pucks).
+    Both maps are the robot's own, known models; with them, 20 episodes suffice where a GP on
+    the raw ω (15 inputs) takes most of the variation for noise;
 (b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
     seconds, along and across its direction of motion (the table has no rails and the pucks do
     not spin, so the slide depends neither on where the puck is nor on its heading, and by the
@@ -97,11 +98,12 @@ class HockeyForwardModels(ReturnModel):
             post-impact states are taken (s); longer than the 20 ms impacts.
         contact_time: duration of a puck–puck impact (s) in the contact model's prior mean
             (the task's contacts last 20 ms).
-        stick_inputs: what the stick GP sees of ω: ``"plan"``, the mallet's planned end state
-            (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`), or ``"stroke"``, that
-            plus how the executed stroke meets the puck
+        stick_inputs: what the stick GP sees of ω: ``"stroke"`` (default), the mallet's
+            planned end state and how the executed stroke meets the puck
             (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`: the arm's own
-            dynamics, simulated without the pucks; see :meth:`stick_features`).
+            dynamics, simulated without the pucks), or ``"plan"``, the planned end state alone
+            (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); see
+            :meth:`stick_features`.
         horizon: simulated time of an artificial trajectory after the hit (s).
         rest_speed: a puck slower than this (m/s) has stopped.
         max_slide_points: at most this many sliding transitions train (b) (evenly spread).
@@ -121,7 +123,7 @@ class HockeyForwardModels(ReturnModel):
         rest_speed: float = 0.01,
         max_slide_points: int = 100,
         contact_time: float = 0.02,
-        stick_inputs: str = "plan",
+        stick_inputs: str = "stroke",
         gp_options: dict[str, Any] | None = None,
     ) -> None:
         if not isinstance(task, HockeyTargetShooting):

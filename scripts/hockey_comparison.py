@@ -67,9 +67,9 @@ class Args:
     """V(s) of GPREPS's REPS dual: linear in s, or linear in 50 RBFs of the context (the hard
     corner of the box gets its share of the weights; README: better mean return, larger
     median miss)"""
-    stick_inputs: Literal["plan", "stroke"] = "plan"
-    """what GPREPS's stick model sees of ω: the mallet's planned end state, or also how the
-    executed stroke meets the puck (the arm simulated without the pucks; README)"""
+    stick_inputs: Literal["plan", "stroke"] = "stroke"
+    """what GPREPS's stick model sees of ω: the mallet's planned end state and how the executed
+    stroke meets the puck (the arm simulated without the pucks), or the plan alone (README)"""
     epsilon: float = 0.5
     """KL bound of the REPS updates"""
     test_contexts: int = 100

@@ -61,8 +61,8 @@ def _rows(info, rows):
     }
 
 
-def _fit(task, s, w, info):
-    model = HockeyForwardModels(task)
+def _fit(task, s, w, info, stick_inputs="stroke"):
+    model = HockeyForwardModels(task, stick_inputs=stick_inputs)
     model.add(s, w, info["return"], info)
     model.fit()
     return model
@@ -112,7 +112,7 @@ def test_stick_features_are_the_mallets_planned_state(task):
     import mujoco
     import numpy as np
 
-    model = HockeyForwardModels(task)
+    model = HockeyForwardModels(task, stick_inputs="plan")
     g = torch.Generator().manual_seed(5)
     w = task.initial_params() + task.exploration_std() * torch.randn(
         6, 15, generator=g, dtype=torch.float64
@@ -184,23 +184,24 @@ def test_contact_model_predicts_from_the_first_contact(task):
 
 def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
     """Trained on 40 / 80 shots of the initial policy, the stick model predicts 60 held-out
-    launches to ≤ 15 / 10 mrad of heading and ≤ 3 / 2 % of speed (median; measured on seeds
-    1–3 3.2–4.6 / 1.9–2.7 mrad and 0.95–1.08 / 0.54–0.97 %: the speed error is near the
-    simulator's 0.6 % launch scatter at 2 ms); with the diagonal exploration_std() 40 shots
-    give 80–140 mrad, as most of the exploration goes into directions that change the shot in
-    ways the model sees as noise."""
+    launches to ≤ 15 / 10 mrad of heading and ≤ 3 / 2 % of speed (median; measured with the
+    plan alone on seeds 1–3 3.2–4.6 / 1.9–2.7 mrad and 0.95–1.08 / 0.54–0.97 %: the speed
+    error is near the simulator's 0.6 % launch scatter at 2 ms). With the diagonal
+    exploration_std() and the plan alone 40 shots give 80–140 mrad, as most of the exploration
+    goes into directions that change the shot in ways the plan does not see; the executed
+    stroke sees them (8.4 mrad on seed 1)."""
 
-    def errors(cov, sizes):  # trained on the first n of each size, tested on the next 60
-        total = max(sizes) + 60
+    def errors(cov, sizes, inputs="stroke"):  # trained on the first n of each size, tested on
+        total = max(sizes) + 60  # the next 60
         s, w = _shots(task, total, seed=1, cov=cov)
         info = task.rollout(s, w)
         rest = torch.arange(total - 60, total)
-        held_out = _fit(task, s[rest], w[rest], _rows(info, rest))
+        held_out = _fit(task, s[rest], w[rest], _rows(info, rest), inputs)
         x, real = held_out.data["stick"][0]
         launched = real[:, 2:].norm(dim=-1) > 0.05
         result = []
         for n in sizes:
-            model = _fit(task, s[:n], w[:n], _rows(info, torch.arange(n)))
+            model = _fit(task, s[:n], w[:n], _rows(info, torch.arange(n)), inputs)
             predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
             turn = torch.atan2(predicted[:, 3], predicted[:, 2])
             turn = turn - torch.atan2(real[:, 3], real[:, 2])
@@ -213,8 +214,10 @@ def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
     assert launched.all()  # every swing of the shaped exploration hits the puck
     assert at_40[0] < 0.015 and at_40[1] < 0.03, at_40
     assert at_80[0] < 0.010 and at_80[1] < 0.02, at_80
-    ((heading, _),), _ = errors(torch.diag(task.exploration_std() ** 2), (40,))
+    ((heading, _),), _ = errors(torch.diag(task.exploration_std() ** 2), (40,), "plan")
     assert heading > 0.04, heading
+    ((heading, _),), _ = errors(torch.diag(task.exploration_std() ** 2), (40,), "stroke")
+    assert heading < 0.015, heading
 
 
 def test_the_stroke_is_the_shots_own_mallet_path_until_the_hit(task):
