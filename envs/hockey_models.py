@@ -53,12 +53,16 @@ policy, 2 ms time step). The simulator's impact noise does not limit the agreeme
 a smoothed real return (a quadratic trend over ±0.3 % of τ, 12 runs per ω) 0.97–1.0 (seeds 0,
 1, 2, 4, 9). With the real post-hit state in place of the stick model's, the sliding and
 contact models' expected returns correlate 0.98–1.0 with the real ones on every seed (0–9);
-from the real states 40 ms after the contact, 1.0. So the stick model's launch decides it: its
-median errors, 0.63–0.90 % of speed and 0.9–3.6 mrad of heading (seeds 0–11), are near the
-simulator's launch scatter (0.6 %), but a few launches 4–10 mrad off (a centimetre sideways at
-the target, another angle of incidence) carry most of the error among returns whose standard
-deviation is only 0.016–0.09: correlation 0.69–0.98 (below 0.8 on seeds 0, 9 and 11), |bias|
-≤ 0.009.
+from the real states 40 ms after the contact, 1.0. So the stick model's launch decides it. From
+the planned mallet state alone its median errors, 0.63–0.90 % of speed and 0.9–3.6 mrad of
+heading (seeds 0–11), are near the simulator's launch scatter (0.6 %), but a few launches 4–10
+mrad off (glancing strokes, which the servos track millimetres beside their plan) carry most of
+the error among returns whose standard deviation is only 0.016–0.09: correlation 0.69–0.98
+(below 0.8 on seeds 0, 9 and 11), |bias| ≤ 0.009. With the executed stroke (the default
+``stick_inputs``) the heading errors fall to 0.45–0.55 mrad and the correlation is 0.68–0.99 on
+seeds 0, 1, 9, 11, 12 (0.42–0.99 from the plan in the same runs): on the two below 0.8 the real
+returns vary by only 0.010–0.011 (standard deviation), a 1–2 % launch-speed error's worth of
+d_T.
 
 Parameters that leave the joint limits are not simulated by the task and get its penalty; their
 ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
