@@ -66,6 +66,7 @@ same slide law and phase-averaged restitution (tests/envs/test_hockey.py); the d
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import mujoco
@@ -81,7 +82,13 @@ from .base import ContextualTask, MujocoTask, check_batch
 from .sim.arm import N_DOFS, POSITION_LIMITS, TOOL_SITE, VELOCITY_LIMITS, Kinematics
 from .sim.execution import Execution, Executor
 
-__all__ = ["CTRL_START", "HockeyTargetShooting", "hit_demonstration"]
+__all__ = [
+    "CTRL_START",
+    "HockeyTargetShooting",
+    "hit_demonstration",
+    "mallet_end_state",
+    "plan_shaped_covariance",
+]
 
 #: Start of the control puck on the table (m).
 CTRL_START = (0.0, 0.7)
@@ -246,6 +253,54 @@ class HockeyShooter:
             "contact_time": _first_time(gap < 1e-3, times),
             "unresolved": tail_gap < self.ctrl_puck.radius + self.target_puck.radius,
         }
+
+
+def mallet_end_state(
+    kinematics: Kinematics, mallet_offset: torch.Tensor, goal: torch.Tensor, goal_vel: torch.Tensor
+) -> torch.Tensor:
+    """``[x, y, v_x, v_y]`` of the mallet's centre at joint positions ``goal`` and velocities
+    ``goal_vel`` (`n x 7` each), `n x 4`: forward kinematics, ``p = p_tool + R o``,
+    ``v = J_p ġ + (J_r ġ) × R o`` with o the mallet's centre in the tool frame."""
+    pose = kinematics.forward(goal)
+    jac = kinematics.jacobian(goal)
+    arm = pose[:, :3, :3] @ mallet_offset  # R o, n x 3
+    pos = pose[:, :3, 3] + arm
+    vel = (jac[:, :3] @ goal_vel[..., None])[..., 0] + torch.linalg.cross(
+        (jac[:, 3:] @ goal_vel[..., None])[..., 0], arm
+    )
+    return torch.cat([pos[:, :2], vel[:, :2]], -1)
+
+
+def plan_shaped_covariance(
+    plan: Callable[[torch.Tensor], torch.Tensor],
+    w0: torch.Tensor,
+    std: torch.Tensor,
+    plan_std: tuple[float, ...],
+    isotropic: float,
+) -> torch.Tensor:
+    """A covariance of ω chosen in the mallet's terms, `d_ω x d_ω`.
+
+    ``plan(ω)`` starts with the mallet's ``[x, y, v_x, v_y]`` (then, optionally, further
+    coordinates such as τ); ``plan_std`` are the stds of its position along and across the
+    demonstration's stroke, of its velocity along and across, and of the further coordinates.
+    Mapped into ω with the pseudo-inverse J⁺ = D Jᵀ (J D Jᵀ)⁻¹ of J = ∂plan/∂ω at ``w0``
+    (central differences), D = diag(``std``²), plus ``isotropic``² D:
+    Σ = J⁺ Σ_plan J⁺ᵀ + isotropic² D.
+    """
+    d = torch.diag(std**2)
+    step = 1e-6
+    e = step * torch.eye(w0.shape[0], dtype=torch.float64)
+    jac = ((plan(w0 + e) - plan(w0 - e)) / (2 * step)).mT  # P x d_ω
+    along = plan(w0[None])[0, 2:4]
+    along = along / along.norm()
+    frame = torch.stack([along, torch.stack([-along[1], along[0]])])  # rows: along, across
+    extra = jac.shape[0] - 4
+    rot = torch.block_diag(frame.mT, frame.mT, torch.eye(extra, dtype=torch.float64))
+    sd = torch.tensor(plan_std, dtype=torch.float64)
+    cov_plan = rot @ torch.diag(sd**2) @ rot.mT  # in table coordinates
+    pinv = d @ jac.mT @ torch.linalg.inv(jac @ d @ jac.mT)  # d_ω x P
+    cov = pinv @ cov_plan @ pinv.mT + isotropic**2 * d
+    return 0.5 * (cov + cov.mT)
 
 
 def _mallet_offset(model: mujoco.MjModel) -> torch.Tensor:
@@ -429,20 +484,14 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         """``[x, y, v_x, v_y, τ]``: what ω plans for the mallet's centre, `n x 5`.
 
         The horizontal position and velocity of the mallet's centre where the DMP reaches
-        (g, ġ) at the end of the movement (forward kinematics of the arm; the demonstration
-        meets the puck there), and τ: ``p = p_tool + R o``, ``v = J_p ġ + (J_r ġ) × R o`` with
-        o the mallet's centre in the tool frame.
+        (g, ġ) at the end of the movement (:func:`mallet_end_state`; the demonstration meets
+        the puck there), and τ.
         """
         parts = self.layout.split(torch.as_tensor(params).to("cpu", torch.float64))
-        g, gd = parts["goal"], parts["goal_vel"]
-        pose = self._kinematics.forward(g)
-        jac = self._kinematics.jacobian(g)
-        arm = pose[:, :3, :3] @ self._mallet_offset  # R o, n x 3
-        pos = pose[:, :3, 3] + arm
-        vel = (jac[:, :3] @ gd[..., None])[..., 0] + torch.linalg.cross(
-            (jac[:, 3:] @ gd[..., None])[..., 0], arm
+        end = mallet_end_state(
+            self._kinematics, self._mallet_offset, parts["goal"], parts["goal_vel"]
         )
-        return torch.cat([pos[:, :2], vel[:, :2], parts["tau"]], -1)
+        return torch.cat([end, parts["tau"]], -1)
 
     def exploration_cov(
         self,
@@ -490,20 +539,9 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
                 "exploration_cov: stroke_std, velocity_std (2 each), tau_std must be > 0 and "
                 f"isotropic >= 0, got {stroke_std}, {velocity_std}, {tau_std}, {isotropic}"
             )
-        w0 = self.initial_params()
-        d = torch.diag(self.exploration_std() ** 2)
-        step = 1e-6
-        e = step * torch.eye(self.param_dim, dtype=torch.float64)
-        jac = ((self.mallet_plan(w0 + e) - self.mallet_plan(w0 - e)) / (2 * step)).mT  # 5 x 15
-        along = self.mallet_plan(w0[None])[0, 2:4]
-        along = along / along.norm()
-        frame = torch.stack([along, torch.stack([-along[1], along[0]])])  # rows: along, across
-        rot = torch.block_diag(frame.mT, frame.mT, torch.ones(1, 1, dtype=torch.float64))
-        std = torch.tensor(values, dtype=torch.float64)
-        cov_plan = rot @ torch.diag(std**2) @ rot.mT  # in table coordinates
-        pinv = d @ jac.mT @ torch.linalg.inv(jac @ d @ jac.mT)  # 15 x 5
-        cov = pinv @ cov_plan @ pinv.mT + isotropic**2 * d
-        return 0.5 * (cov + cov.mT)
+        return plan_shaped_covariance(
+            self.mallet_plan, self.initial_params(), self.exploration_std(), values, isotropic
+        )
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """Uniform contexts in the box ``context_low`` – ``context_high``; `n x 3`."""

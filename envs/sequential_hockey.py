@@ -63,8 +63,15 @@ from torchreps.primitives import ParamLayout
 
 from . import _hockey_common as hc
 from .base import MujocoTask, SequentialTask
-from .hockey import CTRL_START, HockeyShooter, hit_demonstration
-from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS
+from .hockey import (
+    CTRL_START,
+    HockeyShooter,
+    _mallet_offset,
+    hit_demonstration,
+    mallet_end_state,
+    plan_shaped_covariance,
+)
+from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS, Kinematics
 from .wrappers import OpenLoopTask
 
 __all__ = ["ZONES", "EpisodicSequentialHockey", "SequentialHockey", "zone_reward"]
@@ -149,6 +156,8 @@ class SequentialHockey(SequentialTask, MujocoTask):
         )
         self.model = self.shooter.model
         self.tau = self.shooter.demo_tau
+        self._kinematics = Kinematics()
+        self._mallet_offset = _mallet_offset(self.model)  # the mallet's centre, tool frame
         self._target: torch.Tensor | None = None
         self._step = 0
         self.last_info: dict[str, torch.Tensor] | None = None
@@ -175,6 +184,50 @@ class SequentialHockey(SequentialTask, MujocoTask):
                 torch.full((N_DOFS,), 0.02, dtype=torch.float64),
                 torch.full((N_DOFS,), 0.07, dtype=torch.float64),
             ]
+        )
+
+    def mallet_plan(self, params: torch.Tensor) -> torch.Tensor:
+        """``[x, y, v_x, v_y]``: where and how fast one shot's ω (`n x 14`) plans the mallet's
+        centre to meet the puck (the end of the movement), `n x 4`
+        (:func:`~.hockey.mallet_end_state`)."""
+        parts = self.layout.split(torch.as_tensor(params).to("cpu", torch.float64))
+        return mallet_end_state(
+            self._kinematics, self._mallet_offset, parts["goal"], parts["goal_vel"]
+        )
+
+    def exploration_cov(
+        self,
+        stroke_std: tuple[float, float] = (0.005, 0.002),
+        velocity_std: tuple[float, float] = (0.2, 0.05),
+        isotropic: float = 0.003,
+    ) -> torch.Tensor:
+        """Initial exploration covariance of one shot's ω, `14 x 14`, shaped by what decides
+        the shot (as :meth:`.hockey.HockeyTargetShooting.exploration_cov`, without τ).
+
+        Chosen in the mallet's terms (:meth:`mallet_plan`) in the frame of the
+        demonstration's stroke (along, across): its end position ``stroke_std``, its end
+        velocity ``velocity_std`` (the along part is the shot's strength, the across parts its
+        heading), mapped into ω with the D-weighted pseudo-inverse of ∂plan/∂ω at the
+        demonstration, D = diag(:meth:`exploration_std`²), plus ``isotropic``² D
+        (:func:`~.hockey.plan_shaped_covariance`).
+
+        Why not diag(:meth:`exploration_std`²): at the demonstration that spreads the mallet's
+        end position by 2.1 cm along and 1.6 cm across the stroke but its speed by only
+        0.075 m/s along (0.077 across). The control puck leaves along the line of centres, so
+        1 cm across turns it by ~0.13 rad, 12 cm at a target 0.9 m away: of 200 such shots at
+        a target at the start box's centre 70 % miss it (moved < 1 mm), and the shots' strength,
+        which decides how far the target goes, is hardly explored. With the defaults here
+        (2 mm across, 0.2 m/s of speed) 2 % miss, and the target's displacement spreads over
+        0.08–0.28 m (10–90 %) around the demonstration's 0.23 m.
+        """
+        values = (*stroke_std, *velocity_std)
+        if len(values) != 4 or not all(float(v) > 0 for v in values) or not isotropic >= 0:
+            raise ValueError(
+                "exploration_cov: stroke_std, velocity_std (2 each) must be > 0 and "
+                f"isotropic >= 0, got {stroke_std}, {velocity_std}, {isotropic}"
+            )
+        return plan_shaped_covariance(
+            self.mallet_plan, self.initial_params(), self.exploration_std(), values, isotropic
         )
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -150,6 +150,39 @@ def test_invalid_shot_is_penalised_and_leaves_the_target(task):
     torch.testing.assert_close(nxt, contexts)
 
 
+def test_exploration_cov_spreads_the_shot_in_strength_and_heading(task):
+    """The shaped covariance moves the mallet's planned state by the requested spreads (stroke
+    frame), is symmetric positive definite, and its exploring shots from the start box's centre
+    hit the target (≥ 90 %) where the isotropic diag(exploration_std²) misses most of them (a
+    centimetre across the stroke turns the control puck by 0.13 rad)."""
+    cov = task.exploration_cov()
+    assert cov.shape == (14, 14)
+    torch.testing.assert_close(cov, cov.mT, rtol=0, atol=0)
+    assert torch.linalg.eigvalsh(cov).min() > 0
+    w0 = task.initial_params()
+    g = torch.Generator().manual_seed(0)
+    noise = torch.randn(4000, 14, generator=g, dtype=torch.float64)
+    plan = task.mallet_plan(w0 + noise @ torch.linalg.cholesky(cov).mT)
+    along = task.mallet_plan(w0[None])[0, 2:4]
+    along = along / along.norm()
+    across = torch.stack([-along[1], along[0]])
+    pos, vel = plan[:, :2], plan[:, 2:4]
+    spread = torch.stack([pos @ along, pos @ across, vel @ along, vel @ across]).std(1)
+    requested = torch.tensor([0.005, 0.002, 0.2, 0.05], dtype=torch.float64)
+    torch.testing.assert_close(spread, requested, rtol=0.1, atol=0.0)
+    n = 200
+    centre = torch.tensor([[0.9, 0.7]], dtype=torch.float64).expand(n, 2)
+    hit = {}
+    for name, c in (("shaped", cov), ("isotropic", torch.diag(task.exploration_std() ** 2))):
+        omega = w0 + noise[:n] @ torch.linalg.cholesky(c).mT
+        task.reset_to(centre.clone())
+        _, nxt = task.step(omega)
+        hit[name] = float(((nxt - centre).norm(dim=-1) > 1e-3).double().mean())
+    assert hit["shaped"] >= 0.9 and hit["isotropic"] <= 0.5, hit
+    with pytest.raises(ValueError, match="exploration_cov"):
+        task.exploration_cov(velocity_std=(0.2, 0.0))
+
+
 def _farthest_one_shot(task, start, generations, popsize=16):
     """CMA-ES (the project's CMAES) maximising the target's distance from the robot after one
     shot from ``start``: two runs of ``generations`` × ``popsize`` shots, one started at the
