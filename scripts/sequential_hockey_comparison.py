@@ -3,7 +3,9 @@
 Time-indexed HiREPS learns one gated policy per shot (context: where the target puck is now);
 episodic REPS learns one 42-dimensional parameter vector for all three shots from the target's
 start position (:class:`~torchreps.envs.OpenLoopTask`). Both
-start from the demonstration shot with the task's exploration noise; after every update the
+start from the demonstration shot with the same initial exploration (``--exploration``: by
+default the task's shaped ``exploration_cov()`` per shot, block diagonal over the three shots
+for episodic REPS); after every update the
 greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: zone 0–3 plus
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
 generator (seeded by the run's seed), so one learner's samples never depend on the other's.
@@ -41,7 +43,9 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
   the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
 
-Measured on the present task (μ_T = 0.18), time-indexed HiREPS alone, same schedule:
+Measured on the present task (μ_T = 0.18) with the isotropic exploration
+(``--exploration isotropic --hireps-covariance reliability``, the earlier defaults),
+time-indexed HiREPS alone, same schedule:
 
 * Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
   centres): the effective sample size stays at 40–58 of 100 in every step and update (no
@@ -79,13 +83,53 @@ Measured on the present task (μ_T = 0.18), time-indexed HiREPS alone, same sche
   2 / 4, the shots learn slower); ε = 1 (guarded, quadratic): 1.40 (seed 4); two options per
   shot started at the demonstration and at a 2.5 m/s shot at the start box's centre (diverse
   shot strengths for the options to choose from; guarded, quadratic): 2.70 / 1.17 on seeds
-  2 / 4, 1.36 / 1.76 / 0.75 / 1.00 / 1.86 on seeds 7–11 (mean 1.35). The defaults
-  therefore stay at the RBF features and the "reliability" estimate; time-indexed HiREPS's
-  ≥ 2.5 on unseen seeds is not reached with 1,500 episodes by any setting measured here.
+  2 / 4, 1.36 / 1.76 / 0.75 / 1.00 / 1.86 on seeds 7–11 (mean 1.35). With the
+  isotropic exploration the defaults therefore stayed at the RBF features and the
+  "reliability" estimate, and no setting measured reached ≥ 2.5 on unseen seeds.
 
-Episodic REPS gets the same ε, history and schedule, and keeps the default ("reliability")
-covariance estimate: with "guarded" it ends at 0.07 (see
-:class:`~torchreps.policies.LinearGaussianPolicy`).
+Shaped exploration (the defaults now: ``--exploration shaped --hireps-covariance guarded``).
+The isotropic exploration std above spreads the mallet at the demonstration by 2.1 × 1.6 cm
+(along × across the stroke) but its speed by only 0.075 m/s: 70 % of exploring shots at a
+target at the start box's centre miss it (a centimetre across turns the control puck by
+0.13 rad), and the shots' strength, which decides how far the target goes, is hardly explored.
+:meth:`~torchreps.envs.SequentialHockey.exploration_cov` explores in the mallet's terms
+instead (2 mm across, 0.2 m/s of speed along, 0.05 m/s across): 2 % miss. Screened on new
+seeds 12–18 (time-indexed HiREPS alone, same schedule, greedy return):
+
+* shaped, "reliability": 1.35 / 1.76 (seeds 12 / 13). Every test episode still ends in zone 2
+  and no exploring episode reaches zone 3 in any update; the greedy shot 1 keeps the
+  demonstration's planned mallet speed (2.17–2.2 m/s, 0.22–0.24 m of displacement), shots 2
+  and 3 reach 2.5–2.6 m/s. The exploration of the shots' speed falls from 0.2 to 0.02–0.05 m/s
+  by update 60 (entropy −84 → −118 … −121 nats): the "reliability" fit loses about
+  d(d + 1)/(4 ν) ≈ 1.2 nats per update to sampling noise (d = 14, ν ≈ 45), spread over all
+  directions, also over the strength that is still to be learned.
+* + the evolution-path step-size control per option (as episodic REPS has it): 1.37 / 1.61;
+  its path stays at 0.6–1.3 times its expected length (10 of the 14 whitened directions carry
+  sampling noise only), so it does not widen the search. + "quadratic" value features:
+  1.69 / 1.67; value features [1, ρ, ρ²] (ρ = ‖s‖): 1.40 / 1.17; 0.3 m/s of speed: 1.80 (13).
+* shaped, "guarded" (no entropy lost to sampling noise): 2.41 / 2.77 / 2.46 / 1.70 / 2.81 /
+  2.15 (seeds 12–17); the speed's exploration keeps 0.04–0.09 m/s at update 60 (entropy
+  −84 → −104 … −108 nats), exploring episodes cross into zone 3 from update 40 on and the
+  greedy shots grow to 0.3–0.65 m. Where it stops short a shot's aim has drifted: its hits
+  graze the target (seed 15: shot 1 touches in 89 % of the test episodes but moves the
+  target only 0.13 m at 2.25 m/s, the demonstration's 0.23 m; seed 17: shot 2, 0.25 m at
+  2.59 m/s). Inside the contact window the shot's own reward (−min distance ≈ −0.08 m for
+  any touch) does not tell a centred hit from a grazing one; only V_{k+1} does.
+  With it, "quadratic": 2.08 (13); 0.3 m/s of speed: 2.35 / 2.36 / 2.06 (12–14); ε = 0.75:
+  2.72 / 1.89 (12 / 14; on 14 the third shot learns to miss the target, whose next zone
+  boundary, 2.6 m, lies a strong shot away).
+
+Validated on seeds 2–6 (not used for any choice; both learners, ``--seeds 5 --first-seed
+2``): time-indexed HiREPS 2.80 / 1.68 / 2.27 / 1.77 / 2.79 (2.26 ± 0.54; with the earlier
+isotropic exploration and "reliability" 1.78 / 1.57 / 1.73 / 2.75 / 1.65, 1.90 ± 0.48), above
+episodic REPS in every seed (0.79 / 0.69 / 0.34 / 0.47 / 0.10, 0.48 ± 0.27; 0.80 ± 0.30 with
+the isotropic exploration). Seeds 3 and 5 end in zone 2 (94 / 98 % of the test episodes) with
+a weak third shot (0.10 / 0.15 m), seed 4 overshoots zone 3 in 19 %; seeds 2 and 6 end in
+zone 3 in 99 %.
+
+Episodic REPS gets the same ε, history, schedule and initial exploration, and keeps the default
+("reliability") covariance estimate and step-size control: with "guarded" (and the isotropic
+exploration) it ended at 0.07 (see :class:`~torchreps.policies.LinearGaussianPolicy`).
 """
 
 from __future__ import annotations
@@ -108,6 +152,7 @@ from torchreps.sweep import sweep
 
 HIREPS, REPS = "time-indexed HiREPS", "episodic REPS (42 parameters)"
 VALUE_FEATURES = ("rbf", "quadratic", "linear")
+EXPLORATIONS = ("shaped", "isotropic")
 
 
 @dataclasses.dataclass
@@ -126,7 +171,11 @@ class Args:
     """value-function features φ_k(s) of time-indexed HiREPS: "rbf" (``rbf_centers`` Gaussians
     at sample points, the median bandwidth), "quadratic" (constant, linear and quadratic terms
     of the target's position) or "linear"; see the module docstring"""
-    hireps_covariance: str = "reliability"
+    exploration: str = "shaped"
+    """initial exploration of both learners: "shaped" (the task's ``exploration_cov()``, chosen in
+    the mallet's strength and heading) or "isotropic" (diag(``exploration_std()``²), the
+    earlier default); see the module docstring"""
+    hireps_covariance: str = "guarded"
     """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
     :class:`~torchreps.policies.LinearGaussianPolicy`: "reliability", "guarded" or "leverage");
     episodic REPS keeps "reliability"; see the module docstring"""
@@ -152,18 +201,30 @@ class Args:
     out: str = "results/sequential_hockey"
 
 
+def initial_cov(task, exploration: str) -> torch.Tensor:
+    """One shot's initial exploration covariance: the task's ``exploration_cov()`` ("shaped")
+    or diag(``exploration_std()``²) ("isotropic")."""
+    if exploration not in EXPLORATIONS:
+        raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
+    if exploration == "shaped":
+        return task.exploration_cov()
+    return torch.diag(task.exploration_std() ** 2)
+
+
 def shot_policies(
     task,
     options: int,
     seed: int,
     entropy_loss_bound: float | None = None,
     covariance_estimate: str = "reliability",
+    exploration: str = "shaped",
 ) -> list[HierarchicalPolicy]:
     """Per shot: options around the demonstration (one at it, the others spread by one
-    exploration std), each with the task's exploration std, gating Gaussians of 1 m over the
-    table."""
+    exploration std), each with the initial exploration covariance of :func:`initial_cov`,
+    gating Gaussians of 1 m over the table."""
     g = torch.Generator().manual_seed(seed)
     std = task.exploration_std()
+    cov = initial_cov(task, exploration)
     lo, hi = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high))
     policies = []
     for _ in range(task.horizon):
@@ -176,6 +237,7 @@ def shot_policies(
                 task.param_dim,
                 m,
                 std,
+                cov=cov,
                 entropy_loss_bound=entropy_loss_bound,
                 covariance_estimate=covariance_estimate,
             )
@@ -186,13 +248,12 @@ def shot_policies(
     return policies
 
 
-def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, list[float]]:
-    """Learning curves of both learners for one seed (greedy test return every
-    ``eval_every`` updates)."""
-    torch.set_num_threads(1)
-    task = envs.make("sequential-hockey", shot_duration=args.shot_duration, n_threads=n_threads)
-    episodic_task = OpenLoopTask(task)
-    test_g = 12345
+def make_learners(
+    args: Args, task, seed: int
+) -> tuple[torchreps.SequentialHiREPS, torchreps.ContextualREPS]:
+    """Time-indexed HiREPS (:func:`shot_policies`) and episodic REPS on
+    ``OpenLoopTask(task)``, both from the demonstration with the initial exploration of
+    :func:`initial_cov` (block diagonal over the shots for the 42-dimensional vector)."""
     seq = torchreps.SequentialHiREPS(
         2,
         task.param_dim,
@@ -202,18 +263,48 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
         features=None if args.value_features == "rbf" else args.value_features,
         rbf_centers=args.rbf_centers,
         policies=shot_policies(
-            task, args.options, seed, args.entropy_loss_bound, args.hireps_covariance
+            task,
+            args.options,
+            seed,
+            args.entropy_loss_bound,
+            args.hireps_covariance,
+            args.exploration,
         ),
     )
     epi = torchreps.ContextualREPS(
         2,
-        episodic_task.param_dim,
+        task.horizon * task.param_dim,
         epsilon=args.epsilon,
         history=args.history,
-        init_mean=episodic_task.initial_params(),
-        init_std=episodic_task.exploration_std(),
+        init_mean=task.initial_params().repeat(task.horizon),
+        init_cov=torch.block_diag(*[initial_cov(task, args.exploration)] * task.horizon),
         entropy_loss_bound=args.entropy_loss_bound,
     )
+    return seq, epi
+
+
+def final_shots(seq, task, n: int, seed: int) -> dict[str, list[float]]:
+    """Per shot of time-indexed HiREPS's greedy policy on the ``n`` test episodes: the target's
+    mean displacement (m) and the option's entropy (nats); and the fraction of the episodes
+    ending in each zone (0: none, then 1–3)."""
+    out = seq.run_episodes(task, n, torch.Generator().manual_seed(seed), explore=False)
+    moved = (out["next_contexts"] - out["contexts"]).norm(dim=-1).mean(1)
+    zones = torch.bincount(out["final_rewards"].round().long(), minlength=4).double() / n
+    return {
+        "displacement": [round(float(d), 3) for d in moved],
+        "entropy": [round(float(p.options[0].entropy()), 1) for p in seq.policy],
+        "zone_rates": [round(float(z), 2) for z in zones],
+    }
+
+
+def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, list[float]]:
+    """Learning curves of both learners for one seed (greedy test return every
+    ``eval_every`` updates)."""
+    torch.set_num_threads(1)
+    task = envs.make("sequential-hockey", shot_duration=args.shot_duration, n_threads=n_threads)
+    episodic_task = OpenLoopTask(task)
+    test_g = 12345
+    seq, epi = make_learners(args, task, seed)
     test_contexts = task.sample_contexts(args.test_episodes, torch.Generator().manual_seed(test_g))
 
     def seq_score(task=task) -> float:
@@ -238,6 +329,7 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
             curves["episodes"].append((it + 1) * args.episodes)
             curves[HIREPS].append(seq_score())
             curves[REPS].append(epi_score())
+    curves["final_shots"] = final_shots(seq, task, args.test_episodes, test_g)
     full = envs.make("sequential-hockey", n_threads=n_threads)  # the default 2.5 s window
     full_epi = OpenLoopTask(full)
     curves["final_default_window"] = {
@@ -252,6 +344,8 @@ def main(args: Args) -> dict:
         raise ValueError(
             f"value_features must be one of {VALUE_FEATURES}, got {args.value_features!r}"
         )
+    if args.exploration not in EXPLORATIONS:
+        raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {args.exploration!r}")
     if args.hireps_covariance not in COVARIANCE_ESTIMATES:
         raise ValueError(
             f"hireps_covariance must be one of {COVARIANCE_ESTIMATES}, "
@@ -274,7 +368,9 @@ def main(args: Args) -> dict:
         print(
             f"seed {seed}: after {c['episodes'][-1]} episodes (greedy, {args.test_episodes} "
             f"test episodes; optimum 3): time-indexed HiREPS {c[HIREPS][-1]:.3f}, episodic "
-            f"REPS {c[REPS][-1]:.3f} (initial {c[HIREPS][0]:.3f})"
+            f"REPS {c[REPS][-1]:.3f} (initial {c[HIREPS][0]:.3f}); HiREPS's greedy shots "
+            f"move the target {c['final_shots']['displacement']} m, zones 0-3 "
+            f"{c['final_shots']['zone_rates']}"
         )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

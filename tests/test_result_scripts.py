@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -104,3 +105,26 @@ def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
     assert all(len(curve[key]) == 4 for key in script.METRICS)
     with pytest.raises(ValueError, match="eval_every"):
         script.main(script.Args(eval_every=0))
+
+
+def test_sequential_hockey_learners_start_from_the_shaped_exploration(load_script):
+    """Both learners start from the task's shaped exploration (one block per shot for the
+    42-dimensional vector); "isotropic" gives the earlier diag(exploration_std²); time-indexed
+    HiREPS's options use the guarded covariance estimate by default."""
+    script = load_script("sequential_hockey_comparison.py")
+    from torchreps import envs
+
+    task = envs.make("sequential-hockey", shot_duration=0.1)
+    shaped = task.exploration_cov()
+    seq, epi = script.make_learners(script.Args(), task, seed=0)
+    for step in seq.policy:
+        (option,) = step.options
+        torch.testing.assert_close(option.cov, shaped)
+        assert option.covariance_estimate == "guarded"
+    torch.testing.assert_close(epi.policy.cov, torch.block_diag(shaped, shaped, shaped))
+    flat = torch.diag(task.exploration_std() ** 2)
+    seq, epi = script.make_learners(script.Args(exploration="isotropic"), task, seed=0)
+    torch.testing.assert_close(seq.policy[0].options[0].cov, flat)
+    torch.testing.assert_close(epi.policy.cov, torch.block_diag(flat, flat, flat))
+    with pytest.raises(ValueError, match="exploration"):
+        script.main(script.Args(exploration="wide"))
