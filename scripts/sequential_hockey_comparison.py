@@ -4,8 +4,8 @@ Time-indexed HiREPS learns one gated policy per shot (context: where the target 
 episodic REPS learns one 42-dimensional parameter vector for all three shots from the target's
 start position (:class:`~torchreps.envs.OpenLoopTask`). Both
 start from the demonstration shot with the same initial exploration (``--exploration``: by
-default the task's shaped ``exploration_cov()`` per shot, block diagonal over the three shots
-for episodic REPS); after every update the
+default diag(``exploration_std()``²) per shot, or the task's shaped ``exploration_cov()``;
+block diagonal over the three shots for episodic REPS); after every update the
 greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: zone 0–3 plus
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
 generator (seeded by the run's seed), so one learner's samples never depend on the other's.
@@ -44,7 +44,7 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
 
 Measured on the present task (μ_T = 0.18) with the isotropic exploration
-(``--exploration isotropic --hireps-covariance reliability``, the earlier defaults),
+(``--exploration isotropic --hireps-covariance reliability``, the defaults),
 time-indexed HiREPS alone, same schedule:
 
 * Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
@@ -84,17 +84,18 @@ time-indexed HiREPS alone, same schedule:
   shot started at the demonstration and at a 2.5 m/s shot at the start box's centre (diverse
   shot strengths for the options to choose from; guarded, quadratic): 2.70 / 1.17 on seeds
   2 / 4, 1.36 / 1.76 / 0.75 / 1.00 / 1.86 on seeds 7–11 (mean 1.35). With the
-  isotropic exploration the defaults therefore stayed at the RBF features and the
+  isotropic exploration the defaults therefore stay at the RBF features and the
   "reliability" estimate, and no setting measured reached ≥ 2.5 on unseen seeds.
 
-Shaped exploration (the defaults now: ``--exploration shaped --hireps-covariance guarded``).
+Shaped exploration (``--exploration shaped --hireps-covariance guarded``; not the default, see
+the end of this section).
 The isotropic exploration std above spreads the mallet at the demonstration by 2.1 × 1.6 cm
 (along × across the stroke) but its speed by only 0.075 m/s: 70 % of exploring shots at a
 target at the start box's centre miss it (a centimetre across turns the control puck by
 0.13 rad), and the shots' strength, which decides how far the target goes, is hardly explored.
 :meth:`~torchreps.envs.SequentialHockey.exploration_cov` explores in the mallet's terms
 instead (2 mm across, 0.2 m/s of speed along, 0.05 m/s across): 2 % miss. Screened on new
-seeds 12–18 (time-indexed HiREPS alone, same schedule, greedy return):
+seeds 12–17 (time-indexed HiREPS alone, same schedule, greedy return):
 
 * shaped, "reliability": 1.35 / 1.76 (seeds 12 / 13). Every test episode still ends in zone 2
   and no exploring episode reaches zone 3 in any update; the greedy shot 1 keeps the
@@ -119,13 +120,29 @@ seeds 12–18 (time-indexed HiREPS alone, same schedule, greedy return):
   2.72 / 1.89 (12 / 14; on 14 the third shot learns to miss the target, whose next zone
   boundary, 2.6 m, lies a strong shot away).
 
-Validated on seeds 2–6 (not used for any choice; both learners, ``--seeds 5 --first-seed
-2``): time-indexed HiREPS 2.80 / 1.68 / 2.27 / 1.77 / 2.79 (2.26 ± 0.54; with the earlier
-isotropic exploration and "reliability" 1.78 / 1.57 / 1.73 / 2.75 / 1.65, 1.90 ± 0.48), above
-episodic REPS in every seed (0.79 / 0.69 / 0.34 / 0.47 / 0.10, 0.48 ± 0.27; 0.80 ± 0.30 with
-the isotropic exploration). Seeds 3 and 5 end in zone 2 (94 / 98 % of the test episodes) with
-a weak third shot (0.10 / 0.15 m), seed 4 overshoots zone 3 in 19 %; seeds 2 and 6 end in
-zone 3 in 99 %.
+Validated with both learners on seeds 2–11, none used for any choice (``--seeds 5
+--first-seed 2`` and ``--first-seed 7``), against the defaults on the same seeds (rerun on
+the same code; seed 6 gives the same 1.719 / 0.840 with the code before this setting existed):
+
+========================  ==============================  ==============================
+learner, seeds            shaped, "guarded"               defaults
+========================  ==============================  ==============================
+time-indexed HiREPS, 2–6  2.80 1.68 2.27 1.77 2.79        1.81 1.82 1.44 2.73 1.72
+time-indexed HiREPS, 7–11 1.08 2.80 1.76 2.55 2.07        1.93 2.83 2.78 0.81 2.63
+episodic REPS, 2–6        0.79 0.69 0.34 0.47 0.10        0.82 1.06 1.00 0.29 0.84
+episodic REPS, 7–11       0.85 0.43 0.75 0.56 0.46        0.72 0.96 0.45 1.61 0.35
+========================  ==============================  ==============================
+
+Time-indexed HiREPS: 2.16 ± 0.59 over the 10 seeds against 2.05 ± 0.67 (paired difference +0.11
+± 0.99, better in 4 seeds of 10: no measurable gain), ≥ 2.5 in 4 of 10 seeds against 4 of 10,
+above episodic REPS in 10 of 10 against 9 of 10 (seed 10: all of the defaults' greedy test
+episodes end in zone 1, shots of 0.19 / 0.20 / 0.30 m); episodic REPS does worse with the
+shaped exploration (0.54 ± 0.23 against 0.81 ± 0.39). The shaped exploration moves the failure
+from the strength of the first shot to the last shot: where it stops short the third shot
+mostly learns to leave the target alone (seeds 3 / 5 / 7 / 9 / 11: 0.10 / 0.15 / 0.02 / 0.06 /
+0.13 m; seeds 3 and 5 end in zone 2 in 94 / 98 % of the test episodes, seed 7 in zone 1 in
+72 %), and seed 4 overshoots zone 3 in 19 %. So the defaults stay, and time-indexed HiREPS's
+≥ 2.5 on unseen seeds is not reached by either.
 
 Episodic REPS gets the same ε, history, schedule and initial exploration, and keeps the default
 ("reliability") covariance estimate and step-size control: with "guarded" (and the isotropic
@@ -171,11 +188,11 @@ class Args:
     """value-function features φ_k(s) of time-indexed HiREPS: "rbf" (``rbf_centers`` Gaussians
     at sample points, the median bandwidth), "quadratic" (constant, linear and quadratic terms
     of the target's position) or "linear"; see the module docstring"""
-    exploration: str = "shaped"
-    """initial exploration of both learners: "shaped" (the task's ``exploration_cov()``, chosen in
-    the mallet's strength and heading) or "isotropic" (diag(``exploration_std()``²), the
-    earlier default); see the module docstring"""
-    hireps_covariance: str = "guarded"
+    exploration: str = "isotropic"
+    """initial exploration of both learners: "isotropic" (diag(``exploration_std()``²)) or
+    "shaped" (the task's ``exploration_cov()``, chosen in the mallet's strength and heading;
+    measured with ``--hireps-covariance guarded``); see the module docstring"""
+    hireps_covariance: str = "reliability"
     """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
     :class:`~torchreps.policies.LinearGaussianPolicy`: "reliability", "guarded" or "leverage");
     episodic REPS keeps "reliability"; see the module docstring"""
@@ -217,7 +234,7 @@ def shot_policies(
     seed: int,
     entropy_loss_bound: float | None = None,
     covariance_estimate: str = "reliability",
-    exploration: str = "shaped",
+    exploration: str = "isotropic",
 ) -> list[HierarchicalPolicy]:
     """Per shot: options around the demonstration (one at it, the others spread by one
     exploration std), each with the initial exploration covariance of :func:`initial_cov`,

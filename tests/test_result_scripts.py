@@ -107,24 +107,25 @@ def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
         script.main(script.Args(eval_every=0))
 
 
-def test_sequential_hockey_learners_start_from_the_shaped_exploration(load_script):
-    """Both learners start from the task's shaped exploration (one block per shot for the
-    42-dimensional vector); "isotropic" gives the earlier diag(exploration_std²); time-indexed
-    HiREPS's options use the guarded covariance estimate by default."""
+def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
+    """Both learners start from the same exploration: diag(exploration_std²) by default, the
+    task's shaped exploration_cov() with "shaped" (one block per shot for the 42-dimensional
+    vector); the options take the chosen covariance estimate."""
     script = load_script("sequential_hockey_comparison.py")
     from torchreps import envs
 
     task = envs.make("sequential-hockey", shot_duration=0.1)
-    shaped = task.exploration_cov()
-    seq, epi = script.make_learners(script.Args(), task, seed=0)
-    for step in seq.policy:
-        (option,) = step.options
-        torch.testing.assert_close(option.cov, shaped)
-        assert option.covariance_estimate == "guarded"
-    torch.testing.assert_close(epi.policy.cov, torch.block_diag(shaped, shaped, shaped))
     flat = torch.diag(task.exploration_std() ** 2)
-    seq, epi = script.make_learners(script.Args(exploration="isotropic"), task, seed=0)
-    torch.testing.assert_close(seq.policy[0].options[0].cov, flat)
-    torch.testing.assert_close(epi.policy.cov, torch.block_diag(flat, flat, flat))
+    shaped = task.exploration_cov()
+    for args, cov, estimate in (
+        (script.Args(), flat, "reliability"),
+        (script.Args(exploration="shaped", hireps_covariance="guarded"), shaped, "guarded"),
+    ):
+        seq, epi = script.make_learners(args, task, seed=0)
+        for step in seq.policy:
+            (option,) = step.options
+            torch.testing.assert_close(option.cov, cov)
+            assert option.covariance_estimate == estimate
+        torch.testing.assert_close(epi.policy.cov, torch.block_diag(cov, cov, cov))
     with pytest.raises(ValueError, match="exploration"):
         script.main(script.Args(exploration="wide"))
