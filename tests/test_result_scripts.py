@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -104,3 +105,27 @@ def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
     assert all(len(curve[key]) == 4 for key in script.METRICS)
     with pytest.raises(ValueError, match="eval_every"):
         script.main(script.Args(eval_every=0))
+
+
+def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
+    """Both learners start from the same exploration: diag(exploration_std²) by default, the
+    task's shaped exploration_cov() with "shaped" (one block per shot for the 42-dimensional
+    vector); the options take the chosen covariance estimate."""
+    script = load_script("sequential_hockey_comparison.py")
+    from torchreps import envs
+
+    task = envs.make("sequential-hockey", shot_duration=0.1)
+    flat = torch.diag(task.exploration_std() ** 2)
+    shaped = task.exploration_cov()
+    for args, cov, estimate in (
+        (script.Args(), flat, "reliability"),
+        (script.Args(exploration="shaped", hireps_covariance="guarded"), shaped, "guarded"),
+    ):
+        seq, epi = script.make_learners(args, task, seed=0)
+        for step in seq.policy:
+            (option,) = step.options
+            torch.testing.assert_close(option.cov, cov)
+            assert option.covariance_estimate == estimate
+        torch.testing.assert_close(epi.policy.cov, torch.block_diag(cov, cov, cov))
+    with pytest.raises(ValueError, match="exploration"):
+        script.main(script.Args(exploration="wide"))
