@@ -195,14 +195,17 @@ class SequentialHockey(SequentialTask, MujocoTask):
             self._kinematics, self._mallet_offset, parts["goal"], parts["goal_vel"]
         )
 
-    def exploration_cov(
+    def shaped_exploration_cov(
         self,
         stroke_std: tuple[float, float] = (0.005, 0.002),
         velocity_std: tuple[float, float] = (0.2, 0.05),
         isotropic: float = 0.003,
     ) -> torch.Tensor:
-        """Initial exploration covariance of one shot's ω, `14 x 14`, shaped by what decides
-        the shot (as :meth:`.hockey.HockeyTargetShooting.exploration_cov`, without τ).
+        """An initial exploration covariance of one shot's ω, `14 x 14`, shaped by what decides
+        the shot (as :meth:`.hockey.HockeyTargetShooting.exploration_cov`, without τ). Not the
+        task's :meth:`exploration_cov` (diag(:meth:`exploration_std`²), which the learners get
+        by default): on this task it measured no better for time-indexed HiREPS and worse for
+        episodic REPS (``scripts/sequential_hockey_comparison.py --exploration shaped``).
 
         Chosen in the mallet's terms (:meth:`mallet_plan`) in the frame of the
         demonstration's stroke (along, across): its end position ``stroke_std``, its end
@@ -211,8 +214,8 @@ class SequentialHockey(SequentialTask, MujocoTask):
         demonstration, D = diag(:meth:`exploration_std`²), plus ``isotropic``² D
         (:func:`~.hockey.plan_shaped_covariance`).
 
-        Why not diag(:meth:`exploration_std`²): at the demonstration that spreads the mallet's
-        end position by 2.1 cm along and 1.6 cm across the stroke but its speed by only
+        What diag(:meth:`exploration_std`²) does instead: at the demonstration it spreads the
+        mallet's end position by 2.1 cm along and 1.6 cm across the stroke but its speed by only
         0.075 m/s along (0.077 across). The control puck leaves along the line of centres, so
         1 cm across turns it by ~0.13 rad, 12 cm at a target 0.9 m away: of 200 such shots at
         a target at the start box's centre 70 % miss it (moved < 1 mm), and the shots' strength,
@@ -223,7 +226,7 @@ class SequentialHockey(SequentialTask, MujocoTask):
         values = (*stroke_std, *velocity_std)
         if len(values) != 4 or not all(float(v) > 0 for v in values) or not isotropic >= 0:
             raise ValueError(
-                "exploration_cov: stroke_std, velocity_std (2 each) must be > 0 and "
+                "shaped_exploration_cov: stroke_std, velocity_std (2 each) must be > 0 and "
                 f"isotropic >= 0, got {stroke_std}, {velocity_std}, {isotropic}"
             )
         return plan_shaped_covariance(

@@ -4,7 +4,7 @@ Time-indexed HiREPS learns one gated policy per shot (context: where the target 
 episodic REPS learns one 42-dimensional parameter vector for all three shots from the target's
 start position (:class:`~torchreps.envs.OpenLoopTask`). Both
 start from the demonstration shot with the same initial exploration (``--exploration``: by
-default diag(``exploration_std()``²) per shot, or the task's shaped ``exploration_cov()``;
+default diag(``exploration_std()``²) per shot, or the task's ``shaped_exploration_cov()``;
 block diagonal over the three shots for episodic REPS); after every update the
 greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: zone 0–3 plus
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
@@ -93,7 +93,7 @@ The isotropic exploration std above spreads the mallet at the demonstration by 2
 (along × across the stroke) but its speed by only 0.075 m/s: 70 % of exploring shots at a
 target at the start box's centre miss it (a centimetre across turns the control puck by
 0.13 rad), and the shots' strength, which decides how far the target goes, is hardly explored.
-:meth:`~torchreps.envs.SequentialHockey.exploration_cov` explores in the mallet's terms
+:meth:`~torchreps.envs.SequentialHockey.shaped_exploration_cov` explores in the mallet's terms
 instead (2 mm across, 0.2 m/s of speed along, 0.05 m/s across): 2 % miss. Screened on new
 seeds 12–17 (time-indexed HiREPS alone, same schedule, greedy return):
 
@@ -190,7 +190,7 @@ class Args:
     of the target's position) or "linear"; see the module docstring"""
     exploration: str = "isotropic"
     """initial exploration of both learners: "isotropic" (diag(``exploration_std()``²)) or
-    "shaped" (the task's ``exploration_cov()``, chosen in the mallet's strength and heading;
+    "shaped" (the task's ``shaped_exploration_cov()``, chosen in the mallet's strength and heading;
     measured with ``--hireps-covariance guarded``); see the module docstring"""
     hireps_covariance: str = "reliability"
     """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
@@ -219,12 +219,12 @@ class Args:
 
 
 def initial_cov(task, exploration: str) -> torch.Tensor:
-    """One shot's initial exploration covariance: the task's ``exploration_cov()`` ("shaped")
+    """One shot's initial exploration covariance: the task's ``shaped_exploration_cov()`` ("shaped")
     or diag(``exploration_std()``²) ("isotropic")."""
     if exploration not in EXPLORATIONS:
         raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}")
     if exploration == "shaped":
-        return task.exploration_cov()
+        return task.shaped_exploration_cov()
     return torch.diag(task.exploration_std() ** 2)
 
 

@@ -109,14 +109,14 @@ def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
 
 def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
     """Both learners start from the same exploration: diag(exploration_std²) by default, the
-    task's shaped exploration_cov() with "shaped" (one block per shot for the 42-dimensional
+    task's shaped_exploration_cov() with "shaped" (one block per shot for the 42-dimensional
     vector); the options take the chosen covariance estimate."""
     script = load_script("sequential_hockey_comparison.py")
     from torchreps import envs
 
     task = envs.make("sequential-hockey", shot_duration=0.1)
     flat = torch.diag(task.exploration_std() ** 2)
-    shaped = task.exploration_cov()
+    shaped = task.shaped_exploration_cov()
     for args, cov, estimate in (
         (script.Args(), flat, "reliability"),
         (script.Args(exploration="shaped", hireps_covariance="guarded"), shaped, "guarded"),

@@ -150,12 +150,12 @@ def test_invalid_shot_is_penalised_and_leaves_the_target(task):
     torch.testing.assert_close(nxt, contexts)
 
 
-def test_exploration_cov_spreads_the_shot_in_strength_and_heading(task):
+def test_shaped_exploration_cov_spreads_the_shot_in_strength_and_heading(task):
     """The shaped covariance moves the mallet's planned state by the requested spreads (stroke
     frame), is symmetric positive definite, and its exploring shots from the start box's centre
     hit the target (≥ 90 %) where the isotropic diag(exploration_std²) misses most of them (a
     centimetre across the stroke turns the control puck by 0.13 rad)."""
-    cov = task.exploration_cov()
+    cov = task.shaped_exploration_cov()
     assert cov.shape == (14, 14)
     torch.testing.assert_close(cov, cov.mT, rtol=0, atol=0)
     assert torch.linalg.eigvalsh(cov).min() > 0
@@ -179,8 +179,8 @@ def test_exploration_cov_spreads_the_shot_in_strength_and_heading(task):
         _, nxt = task.step(omega)
         hit[name] = float(((nxt - centre).norm(dim=-1) > 1e-3).double().mean())
     assert hit["shaped"] >= 0.9 and hit["isotropic"] <= 0.5, hit
-    with pytest.raises(ValueError, match="exploration_cov"):
-        task.exploration_cov(velocity_std=(0.2, 0.0))
+    with pytest.raises(ValueError, match="shaped_exploration_cov"):
+        task.shaped_exploration_cov(velocity_std=(0.2, 0.0))
 
 
 def _farthest_one_shot(task, start, generations, popsize=16):
