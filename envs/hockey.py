@@ -159,12 +159,23 @@ class HockeyShooter:
         self.dmp.weights.copy_(self.dmp.imitate(torch.from_numpy(self.demo.positions)))
         self.q_rest = torch.from_numpy(self.demo.q_rest)
         self.executor = Executor(self.model, n_threads=2 if n_threads is None else n_threads)
-        self._stroke_dmps: dict[int, DMP] = {}  # stroke(): DMPs on shorter grids, by length
 
     def trajectories(
         self, goal: torch.Tensor, goal_vel: torch.Tensor, tau: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Desired joint positions and velocities `n x (n_steps + 1) x 7` from the rest pose."""
+        n = goal.shape[0]
+        q, qd = self._movement(goal, goal_vel, tau)
+        hold = self.n_steps + 1 - q.shape[1]
+        if hold > 0:
+            q = torch.cat([q, q[:, -1:].expand(n, hold, N_DOFS)], dim=1)
+            qd = torch.cat([qd, torch.zeros(n, hold, N_DOFS, dtype=qd.dtype)], dim=1)
+        return q, qd
+
+    def _movement(
+        self, goal: torch.Tensor, goal_vel: torch.Tensor, tau: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The DMP's desired positions and velocities on its own grid, `n x T_dmp x 7`."""
         n = goal.shape[0]
         q, qd, _ = self.dmp.trajectory(
             self.q_rest.expand(n, N_DOFS),
@@ -174,40 +185,18 @@ class HockeyShooter:
             tau,
             acceleration=False,
         )
-        hold = self.n_steps + 1 - q.shape[1]
-        if hold > 0:
-            q = torch.cat([q, q[:, -1:].expand(n, hold, N_DOFS)], dim=1)
-            qd = torch.cat([qd, torch.zeros(n, hold, N_DOFS, dtype=qd.dtype)], dim=1)
         return q, qd
 
     def stroke(
         self, goal: torch.Tensor, goal_vel: torch.Tensor, tau: torch.Tensor, horizon: float
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The mallet's executed stroke with both pucks off its path: the position and velocity
-        of the mallet head's centre in the world, `n x T x 3` each, at the first ``horizon`` s
-        of the physics steps (the same arm, servos, table and time step as a shot; nothing
-        before the first contact with a puck differs from the shot itself)."""
+        of the mallet head's centre in the world, `n x T x 3` each, over the first ``horizon``
+        s (at most the DMP's grid) of physics steps. Same arm, servos, table and time step as
+        a shot: nothing before the first contact with a puck differs from the shot itself."""
         n = goal.shape[0]
-        frames = min(self.n_steps + 1, round(horizon / self.dt) + 1)
-        dmp = self._stroke_dmps.get(frames)
-        if dmp is None:
-            dmp = DMP(
-                N_DOFS,
-                self.dmp.n_basis,
-                self.movement_duration,
-                self.dt,
-                horizon=(frames - 1) * self.dt,
-            )
-            dmp.weights.copy_(self.dmp.weights)
-            self._stroke_dmps[frames] = dmp
-        q, qd, _ = dmp.trajectory(
-            self.q_rest.expand(n, N_DOFS),
-            torch.zeros(n, N_DOFS, dtype=torch.float64),
-            goal,
-            goal_vel,
-            tau,
-            acceleration=False,
-        )
+        frames = min(self.dmp.n_steps, round(horizon / self.dt) + 1)
+        q, qd = (x[:, :frames] for x in self._movement(goal, goal_vel, tau))
         away = torch.tensor(_OFF_PATH, dtype=torch.float64)
         names = (self.ctrl_puck.name, self.target_puck.name)
         qpos = {
