@@ -77,7 +77,10 @@ def test_rollouts_on_workers_equal_the_in_process_ones(hockey):
 
 
 def test_workers_that_cannot_start_are_reported(hockey):
-    with pytest.raises(RuntimeError, match="only 0 of 9 Ray workers started"):
+    """The test cluster has 4 CPUs, 2 held by the module's evaluator: 9 workers cannot start.
+    Whether the 2 free ones start within the 3 s depends on the machine's speed (usually not;
+    both did once), so that count is not pinned."""
+    with pytest.raises(RuntimeError, match=r"only [0-2] of 9 Ray workers started"):
         RayEvaluator("linear-quadratic", num_workers=9, startup_timeout=3)
 
 
