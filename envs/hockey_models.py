@@ -59,8 +59,8 @@ heading (seeds 0–11), are near the simulator's launch scatter (0.6 %), but a f
 mrad off (glancing strokes, which the servos track millimetres beside their plan) carry most of
 the error among returns whose standard deviation is only 0.016–0.09: correlation 0.69–0.98
 (below 0.8 on seeds 0, 9 and 11), |bias| ≤ 0.009. With the executed stroke (the default
-``stick_inputs``) the heading errors fall to 0.45–0.55 mrad and the correlation is 0.68–0.99 on
-seeds 0, 1, 9, 11, 12 (0.42–0.99 from the plan in the same runs): on the two below 0.8 the real
+``stick_inputs``) the heading errors fall to 0.45–0.55 mrad and the correlation is 0.68–1.00 on
+seeds 0–4, 9, 11, 12 (0.42–0.99 from the plan in the same runs): on the two below 0.8 the real
 returns vary by only 0.010–0.011 (standard deviation), a 1–2 % launch-speed error's worth of
 d_T.
 
