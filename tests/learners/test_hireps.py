@@ -217,6 +217,21 @@ def test_infeasible_entropy_bound_is_dropped_and_reported():
 UNEQUAL = Bimodal(context_dim=1, param_dim=4, widths=(1.0, 0.4), seed=1)  # optimum 1 is narrow
 
 
+def _unequal_4d_learner(seed: int, **settings) -> HiREPS:
+    """HiREPS as the README runs it on ``UNEQUAL``: 15 options, ε = 0.5, history 2."""
+    return HiREPS(
+        1,
+        4,
+        num_options=15,
+        init_spread=2.0,
+        init_std=1.0,
+        epsilon=0.5,
+        history=2,
+        seed=seed,
+        **settings,
+    )
+
+
 def _narrow_side_prior(policy: HierarchicalPolicy) -> float:
     """Prior mass of the options whose mean (at s = 0) is nearer the narrow optimum."""
     s = torch.zeros(1, 1, dtype=F64)
@@ -274,17 +289,7 @@ def test_fixed_option_marginal_on_unequal_widths_contextual():
     kept, paper = [], []
     for seed in (0, 1, 2):
         for option_epsilon, out in ((0.0, kept), (None, paper)):
-            learner = HiREPS(
-                1,
-                4,
-                num_options=15,
-                init_spread=2.0,
-                init_std=1.0,
-                epsilon=0.5,
-                history=2,
-                option_epsilon=option_epsilon,
-                seed=seed,
-            )
+            learner = _unequal_4d_learner(seed, option_epsilon=option_epsilon)
             with warnings.catch_warnings():
                 warnings.simplefilter("error")
                 learner.optimize(UNEQUAL, 10, 200, generator=torch.Generator().manual_seed(seed))
@@ -443,18 +448,7 @@ def _held_wide(policy: HierarchicalPolicy, task: Bimodal = UNEQUAL) -> list[bool
 
 
 def _unequal_4d_run(seed: int, split_merge: bool, iterations: int = 40):
-    learner = HiREPS(
-        1,
-        4,
-        num_options=15,
-        init_spread=2.0,
-        init_std=1.0,
-        epsilon=0.5,
-        history=2,
-        option_epsilon=0.0,
-        split_merge=split_merge,
-        seed=seed,
-    )
+    learner = _unequal_4d_learner(seed, option_epsilon=0.0, split_merge=split_merge)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # an infeasible entropy bound is dropped (and reported)
         history = learner.optimize(
