@@ -319,3 +319,57 @@ def test_param_layout_hockey_and_tetherball():
         ParamLayout([("a", 0)])
     with pytest.raises(KeyError, match="nope"):
         hockey["nope"]
+
+
+def _uncached(dmp):
+    """The same trajectories from a fresh DMP with the same weights (nothing cached)."""
+    fresh = DMP(dmp.n_dofs, dmp.n_basis, dmp.duration, dmp.dt, horizon=dmp.horizon)
+    fresh.weights = dmp.weights.clone()
+    return fresh
+
+
+def test_cached_coefficients_follow_the_weights():
+    # The Hermite rows of the shared weights are reused between calls; any change of the
+    # weights (in place, reassigned) or a longer reach into the tables must show.
+    gen = torch.Generator().manual_seed(5)
+    dmp = DMP(3, 12, duration=0.5, dt=0.01, horizon=0.8)
+    dmp.weights = 200 * torch.randn(3, 12, generator=gen, dtype=torch.float64)
+    y0, yd0, g, gd = _random_state(gen, (4,), dofs=3)
+    tau = torch.tensor([1.0, 1.2, 0.8, 1.1], dtype=torch.float64)
+
+    def both(t):
+        return dmp.trajectory(y0, yd0, g, gd, t)[0], _uncached(dmp).trajectory(y0, yd0, g, gd, t)[0]
+
+    first, ref = both(tau)
+    assert_close(first, ref, rtol=0, atol=0)
+    assert_close(dmp.trajectory(y0, yd0, g, gd, tau)[0], first, rtol=0, atol=0)  # from the cache
+    dmp.weights.mul_(-0.5)  # in place
+    after_inplace, ref = both(tau)
+    assert_close(after_inplace, ref, rtol=0, atol=0)
+    assert not torch.allclose(after_inplace, first)
+    dmp.weights = 50 * torch.randn(3, 12, generator=gen, dtype=torch.float64)  # reassigned
+    after_new, ref = both(tau)
+    assert_close(after_new, ref, rtol=0, atol=0)
+    slow = tau / 4  # a longer reach into the tables than the cached rows cover
+    assert_close(*both(slow), rtol=0, atol=0)
+
+
+def test_cached_coefficients_keep_autograd_and_pickling():
+    import copy
+    import pickle
+
+    gen = torch.Generator().manual_seed(6)
+    dmp = DMP(2, 10, duration=0.5, dt=0.01)
+    y0, yd0, g, gd = _random_state(gen, (3,), dofs=2)
+    w = (30 * torch.randn(2, 10, generator=gen, dtype=torch.float64)).requires_grad_()
+    dmp.trajectory(y0, yd0, g, gd, 1.0, w.detach())  # fills the cache with equal values
+    (pos, _, _) = dmp.trajectory(y0, yd0, g, gd, 1.0, w)
+    (grad,) = torch.autograd.grad(pos.square().sum(), w)
+    (pos_ref, _, _) = _uncached(dmp).trajectory(y0, yd0, g, gd, 1.0, w)
+    (grad_ref,) = torch.autograd.grad(pos_ref.square().sum(), w)
+    assert_close(grad, grad_ref, rtol=0, atol=0)
+    assert grad.abs().sum() > 0
+    for clone in (copy.deepcopy(dmp), pickle.loads(pickle.dumps(dmp))):
+        assert_close(
+            clone.trajectory(y0, yd0, g, gd, 1.0)[0], dmp.trajectory(y0, yd0, g, gd, 1.0)[0]
+        )

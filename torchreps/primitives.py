@@ -51,6 +51,7 @@ fresh temporaries cost more in page faults than the arithmetic on them.
 from __future__ import annotations
 
 import math
+import weakref
 
 import torch
 from torch import Tensor, nn
@@ -164,7 +165,13 @@ class DMP(nn.Module):
             weights = self._check_weights(torch.as_tensor(weights, **kw), "weights")
         self.register_buffer("weights", weights)
         self._build_response_tables()
+        self._rows_cache = None  # see _hermite_rows
         self.register_buffer("unforced_map", self._unforced_map().to(**kw), persistent=False)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_rows_cache"] = None  # weak references do not pickle; rebuilt on first use
+        return state
 
     def extra_repr(self) -> str:
         return (
@@ -389,35 +396,66 @@ class DMP(nn.Module):
         monomial form: on ``[s_i, s_{i+1}]``, ``F(s_i + ρ Δs) = a0 + a1 ρ + a2 ρ² + a3 ρ³``
         with ``a0 = F_i``, ``a1 = Δs F'_i``, ``a2 = 3 (F_{i+1} − F_i) − Δs (2 F'_i + F'_{i+1})``,
         ``a3 = 2 (F_i − F_{i+1}) + Δs (F'_i + F'_{i+1})``. The coefficient rows of the knots
-        that ``s`` reaches are stacked into one `4 (S' − 1) x kC` table and every output is
+        are stacked into one `4 (S − 1) x kC` table (:meth:`_hermite_rows`) and every output is
         one weighted bag of four rows (``embedding_bag`` with weights ``ρ^m``): a single
         pass, no full-size temporaries. With shared weights v (`D x n_basis`) the responses
         are contracted with v first (C = D); without, C = n_basis.
         """
-        table = self.response  # 4 x S x n_basis
-        n_knots = table.shape[1]
+        n_knots = self.response.shape[1]
         pos = s / self._ds  # *S x T
         n_used = min(n_knots, math.ceil(float(pos.detach().max())) + 2)
+        rows, n_rows = self._hermite_rows(k, v, n_used)
+        i = torch.clamp(pos.detach().floor(), 0, n_used - 2).to(torch.int32)  # int32: faster
+        rho = pos - i
+        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
+            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
+        rho = rho.reshape(-1, 1)
+        step = torch.arange(4, dtype=torch.int32, device=s.device) * n_rows
+        bags = i.reshape(-1, 1) + step  # N x 4 rows: a0..a3 of knot i
+        rho2 = rho * rho
+        powers = torch.cat([torch.ones_like(rho), rho, rho2, rho2 * rho], dim=-1)
+        out = nn.functional.embedding_bag(bags, rows, per_sample_weights=powers, mode="sum")
+        return out.view(*s.shape, -1)
+
+    def _hermite_rows(self, k: int, v: Tensor | None, n_used: int) -> tuple[Tensor, int]:
+        """Hermite coefficient rows of :meth:`_interpolate_response` for the first ``n_used``
+        knots: ``(rows, n)``, rows `4 n x kC` with ``n ≥ n_used − 1`` intervals.
+
+        Row ``m n + i`` holds ``a_m`` of knot interval i for the orders 0..k−1. They depend
+        only on the tables, k and the shared weights, so the last ones are kept and reused
+        while those are the same tensors, unmodified (checked by identity and in-place
+        version counter) and cover the knots asked for; weights that take part in autograd
+        are never cached.
+        """
+        table = self.response  # 4 x S x n_basis
+        cacheable = v is None or not (v.requires_grad and torch.is_grad_enabled())
+        hit = self._rows_cache
+        if cacheable and hit is not None:
+            k_c, table_c, table_version, v_c, v_version, rows = hit
+            if (
+                k_c == k
+                and table_c() is table
+                and table_version == table._version
+                and (v_c is None if v is None else v_c is not None and v_c() is v)
+                and (v is None or v_version == v._version)
+                and rows.shape[0] // 4 >= n_used - 1
+            ):
+                return rows, rows.shape[0] // 4
         resp = table[: k + 1, :n_used]  # k+1 x S' x n_basis
         if v is not None:
-            resp = resp @ v.transpose(-1, -2)  # k+1 x S' x D
+            resp = resp @ v.transpose(-1, -2)  # k+1 x S x D
         f0, f1 = resp[:k, :-1], resp[:k, 1:]  # values of orders 0..k-1 at knots i, i+1
         d0, d1 = self._ds * resp[1:, :-1], self._ds * resp[1:, 1:]  # Δs x slopes
         diff = f1 - f0
         coeffs = torch.stack(
             [f0, d0, 3.0 * diff - 2.0 * d0 - d1, -2.0 * diff + d0 + d1]
         )  # 4 x k x S'-1 x C
-        rows = coeffs.transpose(1, 2).reshape(4 * (n_used - 1), -1)  # (m, knot) x (order, C)
-        i = torch.clamp(pos.detach().floor(), 0, n_used - 2).to(torch.int32)  # int32: faster
-        rho = pos - i
-        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
-            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
-        rho = rho.reshape(-1, 1)
-        step = torch.arange(4, dtype=torch.int32, device=s.device) * (n_used - 1)
-        bags = i.reshape(-1, 1) + step  # N x 4 rows: a0..a3 of knot i
-        powers = torch.cat([torch.ones_like(rho), rho, rho * rho, rho * rho * rho], dim=-1)
-        out = nn.functional.embedding_bag(bags, rows, per_sample_weights=powers, mode="sum")
-        return out.view(*s.shape, -1)
+        rows = coeffs.transpose(1, 2).reshape(4 * (n_used - 1), -1)  # (m, knot) x kC
+        if cacheable:
+            v_ref = None if v is None else weakref.ref(v)
+            v_version = None if v is None else v._version
+            self._rows_cache = (k, weakref.ref(table), table._version, v_ref, v_version, rows)
+        return rows, n_used - 1
 
     def _build_response_tables(self) -> None:
         """Responses of the normalised system to each basis function, on a fine grid.

@@ -302,10 +302,17 @@ class Executor:
         else:
             ctrl = out
         ctrl_t = torch.from_numpy(ctrl)  # torch copies into the numpy buffer: strided, fast
-        for part, cols in (
-            (q_des, self.arm_ctrl_idx[:_N_ARM]),
-            (qd_des, self.arm_ctrl_idx[_N_ARM:]),
-        ):
+        base = _interleaved(q_des, qd_des) if s == 1 else None
+        cols = self.arm_ctrl_idx
+        if base is not None and np.array_equal(cols, np.arange(cols[0], cols[0] + 2 * _N_ARM)):
+            # [q_des, qd_des] already lie side by side, as the controls do: one block copy.
+            dst = ctrl_t[..., cols[0] : cols[0] + 2 * _N_ARM]
+            dst[:, :-1] = base[:, 1:]
+            dst[:, -1] = base[:, -1]
+            parts = ()
+        else:
+            parts = ((q_des, cols[:_N_ARM]), (qd_des, cols[_N_ARM:]))
+        for part, cols in parts:
             if np.array_equal(cols, np.arange(cols[0], cols[0] + _N_ARM)):
                 dst = ctrl_t[..., cols[0] : cols[0] + _N_ARM]  # contiguous: a plain slice
             else:
@@ -564,6 +571,20 @@ def _columns(x: Tensor, adr: np.ndarray) -> Tensor:
     if np.array_equal(adr, np.arange(adr[0], adr[0] + adr.size)):
         return x[..., int(adr[0]) : int(adr[0]) + adr.size]
     return x[..., torch.from_numpy(adr).to(x.device)]
+
+
+def _interleaved(q: Tensor, qd: Tensor) -> Tensor | None:
+    """The `B x T x 14` tensor whose halves ``q`` and ``qd`` are, when they are views of one
+    contiguous ``[q, qd]`` block per time step (what ``DMP.trajectory`` returns), else None."""
+    b, t, d = q.shape
+    if (
+        qd.shape == q.shape
+        and q.stride() == qd.stride() == (t * 2 * d, 2 * d, 1)
+        and qd.storage_offset() == q.storage_offset() + d
+        and q.untyped_storage().data_ptr() == qd.untyped_storage().data_ptr()
+    ):
+        return q.as_strided((b, t, 2 * d), (t * 2 * d, 2 * d, 1))
+    return None
 
 
 def _qpos_size(jnt_type: int) -> int:

@@ -7,7 +7,7 @@ import torch
 from torch.testing import assert_close
 
 from torchreps.envs.sim.arm import HOME, VELOCITY_LIMITS, Kinematics, arm_spec
-from torchreps.envs.sim.execution import Executor
+from torchreps.envs.sim.execution import Executor, _interleaved
 from torchreps.primitives import DMP
 from torchreps.warnings import NumericalWarning
 
@@ -308,3 +308,20 @@ def test_empty_batch_and_model_without_sensors():
         empty = ex.run(pos[:0], vel[:0])
     assert empty.state.shape == (0, pos.shape[1], ex.nstate)
     assert empty.report() == ""
+
+
+def test_interleaved_dmp_output_gives_the_same_controls_and_run(executor, swing_result):
+    # DMP.trajectory returns [q, qd] side by side per time step; the executor then copies them
+    # as one block. The result must equal, bit for bit, that of separate contiguous tensors.
+    pos, vel, result = swing_result
+    both = torch.stack([pos, vel], dim=-2)  # B x T x 2 x 7: the layout without accelerations
+    q, qd = both[..., 0, :], both[..., 1, :]
+    assert _interleaved(q, qd) is not None and _interleaved(pos, vel) is None  # the block path
+    apart = executor.controls(pos.contiguous(), vel.contiguous())
+    together = executor.controls(q, qd)
+    np.testing.assert_array_equal(together, apart)
+    assert np.array_equal(together[:, :-1, :7], pos[:, 1:].numpy())
+    assert np.array_equal(together[:, -1, 7:], vel[:, -1].numpy())
+    again = executor.run(q, qd)
+    assert torch.equal(again.state, result.state)
+    assert torch.equal(again.sensordata, result.sensordata)
