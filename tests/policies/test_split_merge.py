@@ -94,3 +94,26 @@ def test_two_options_on_one_cluster_are_merged(share_per_solution):
     # the merged option: the sum of the two priors (EM), or one share of the held marginal
     expected = [0.5, 0.5] if not share_per_solution else [2 / 3, 1 / 3]
     torch.testing.assert_close(policy.gating.prior, torch.tensor(expected, dtype=F64))
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_split_into_a_near_zero_variance_child_gives_a_valid_covariance(seed):
+    """A child variance v_k ≪ v makes the scaled covariance numerically indefinite (for these
+    seeds' directions u, Cholesky fails); the split floors its eigenvalues instead of raising."""
+    from torchreps.policies.split_merge import _split
+
+    g = torch.Generator().manual_seed(seed)
+    policy = HierarchicalPolicy.random(1, 4, 2, generator=g)
+    u = torch.randn(4, generator=g, dtype=F64)
+    u = u / u.norm()
+    comps = (
+        torch.tensor([0.5, 0.5], dtype=F64),
+        torch.tensor([-1.0, 1.0], dtype=F64),
+        torch.tensor([1e-40, 1.0], dtype=F64),
+    )
+    _split(policy, 0, u, comps, torch.tensor(1.0, dtype=F64))
+    assert policy.num_options == 3
+    for option in policy.options:
+        assert int(torch.linalg.cholesky_ex(option.cov).info) == 0
+        assert float(torch.linalg.eigvalsh(option.cov).min()) > 0
+        torch.testing.assert_close(option.scale_tril @ option.scale_tril.mT, option.cov)

@@ -48,6 +48,7 @@ from torch import nn
 
 from ..warnings import NumericalWarning
 from .gating import GaussianGating
+from .weighted_fit import _floored_cholesky
 
 __all__ = ["split_and_merge", "two_gaussian_gain"]
 
@@ -190,9 +191,12 @@ def _split(policy, o: int, u: torch.Tensor, comps, v: torch.Tensor) -> None:
         scale = scale + (torch.sqrt(vk[k] / v) - 1.0) * torch.outer(u, u)
         cov = scale @ parent.cov @ scale
         cov = 0.5 * (cov + cov.mT)
+        chol, info = torch.linalg.cholesky_ex(cov)
+        if int(info) != 0:  # v_k ≪ v left Σ numerically indefinite: floor its eigenvalues
+            cov, chol = _floored_cholesky(cov, parent.min_eigenvalue)
         child.a.copy_(parent.a + (mk[k] - m) * u)
         child.cov.copy_(cov)
-        child.scale_tril.copy_(torch.linalg.cholesky(cov))
+        child.scale_tril.copy_(chol)
         children.append(child)
     keep = [k for k in range(policy.num_options) if k != o]
     options = [policy.options[k] for k in keep] + children
