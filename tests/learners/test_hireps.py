@@ -484,10 +484,18 @@ def test_split_merge_holds_the_wide_optimum_in_9_of_10_seeds():
     assert sum(held) >= 9, held
 
 
-def test_one_option_with_split_merge_is_contextual_reps():
+@pytest.mark.parametrize("option_birth", [False, True])
+def test_one_option_with_split_merge_is_contextual_reps(option_birth):
     task = LinearQuadratic(context_dim=1, param_dim=2)
     hireps = HiREPS(
-        1, 2, num_options=1, option_epsilon=0.0, em_iterations=1, init_spread=0.0, split_merge=True
+        1,
+        2,
+        num_options=1,
+        option_epsilon=0.0,
+        em_iterations=1,
+        init_spread=0.0,
+        split_merge=True,
+        option_birth=option_birth,
     )
     creps = ContextualREPS(1, 2, init_std=1.0, step_size_control="none")
     for it in range(3):
@@ -498,5 +506,56 @@ def test_one_option_with_split_merge_is_contextual_reps():
         info = hireps.tell(s, omega, r)
         creps.tell(s, omega, r)
         assert info["options_split"] == 0 and info["options_merged"] == 0
+        assert info["options_born"] == 0
     torch.testing.assert_close(hireps.policy.options[0].a, creps.policy.a)
     torch.testing.assert_close(hireps.policy.options[0].cov, creps.policy.cov)
+
+
+# -- birth of options in the slots merges free (greedy mixture learning on the HiREPS weights) ---
+# the best setting found on the 4-D objective (one EM iteration, an entropy-loss bound and
+# quadratic value features), with the moves; seeds 0–9 and 10–19 measured, none tuned on
+BIRTH_SETTINGS = {
+    "option_epsilon": 0.0,
+    "split_merge": True,
+    "em_iterations": 1,
+    "entropy_loss_bound": 0.25,
+    "features": "quadratic",
+}
+
+
+def _birth_run(seed: int, option_birth: bool):
+    learner = _unequal_4d_learner(seed, option_birth=option_birth, **BIRTH_SETTINGS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an infeasible entropy bound is dropped (and reported)
+        history = learner.optimize(UNEQUAL, 40, 200, generator=torch.Generator().manual_seed(seed))
+    return learner, history
+
+
+def test_a_born_option_holds_the_narrow_optimum_that_a_merge_lost():
+    """Seed 18 of the 4-D objective: without births the narrow optimum's samples are left behind
+    by the options that explored them (merged or pulled to the wide one) and only the wide
+    optimum is held; a born option is placed on them and converges (the one seed of 0–19 where
+    the births change the outcome, see HiREPS's ``option_birth``)."""
+    learner, history = _birth_run(18, True)
+    assert sum(h["options_born"] for h in history) >= 1
+    assert all(h["active_options"] <= 15 for h in history)
+    assert _held_wide(learner.policy) == [True, True]
+    learner, history = _birth_run(18, False)
+    assert sum(h["options_born"] for h in history) == 0
+    assert _held_wide(learner.policy) == [True, False]
+
+
+@pytest.mark.slow
+def test_births_hold_both_optima_of_unequal_width_in_4d_as_measured():
+    """Measured, not the issue's target of 9 of 10: both optima in 7 of seeds 0–9 (6 of 10–19),
+    the wide one in all, the count never above 15. The seeds that fail (5, 6, 9 here) never put
+    a sample within 0.4 of the narrow optimum in their first 10 updates."""
+    both, wide = [], []
+    for seed in range(10):
+        learner, history = _birth_run(seed, True)
+        assert all(h["active_options"] <= 15 for h in history), seed
+        held = _held_wide(learner.policy)
+        both.append(all(held))
+        wide.append(held[0])
+    assert sum(both) >= 7, both
+    assert all(wide), wide

@@ -15,6 +15,7 @@ entropy of the current responsibilities, so options are pushed apart at a fixed 
 
 from __future__ import annotations
 
+import copy
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ import torch
 from ..duals import responsibility_entropy, solve_hireps
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
+from ..policies.option_birth import birth_options
 from ..policies.split_merge import split_and_merge
 from ..timing import phase
 from ..warnings import ConvergenceWarning
@@ -228,6 +230,21 @@ class HiREPS(OptionsLearner):
             Merges give the surviving options more samples, but while all options still
             explore broadly (the first updates) an option in the narrow optimum's basin is
             merged into a neighbour in the wide one, and the options end on 1–4 solutions.
+        option_birth: after the moves, fill the slots that merges freed (up to the initial
+            count) with options born where the M-step's weighted samples are explained worst by
+            the new mixture (greedy mixture learning on the weights of Eq. 11, BIC-penalised;
+            see :mod:`torchreps.policies.option_birth`): an option merged into, or pulled
+            towards, a neighbour leaves its best samples behind, and the born option, a copy of
+            the option that drew them, is placed on them. Needs ``split_merge`` (or pruning) to
+            free slots; the count never exceeds its start. Default ``False``. Measured on
+            ``Bimodal(1, 4, widths=(1, 0.4), seed=1)`` (15 options, ε = 0.5, history 2,
+            40 × 200 samples, ε_o = 0, ``split_merge``, ``em_iterations=1``,
+            ``entropy_loss_bound=0.25``, ``features="quadratic"``): both optima held in 7 of
+            seeds 0–9 and 6 of seeds 10–19 (without the births 7 and 5: seed 18 is the one
+            gained, its narrow optimum held by a born option); the wide one in 20 of 20. What
+            it cannot mend: in the other failing seeds no option's weighted samples ever come
+            near the narrow optimum (no sample within 0.4 of it in the first 10 updates), so
+            there is nothing poorly explained to place an option on.
         seed: seed of the random initialisation.
         covariance_estimate: how the weighted ML fit estimates the covariance:
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
@@ -264,6 +281,7 @@ class HiREPS(OptionsLearner):
         entropy_loss_bound: float | None = None,
         fit_gating: bool | None = None,
         split_merge: bool = False,
+        option_birth: bool = False,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
@@ -293,6 +311,7 @@ class HiREPS(OptionsLearner):
             )
         self.policy = self._check_policy(policy)
         self.split_merge = bool(split_merge)
+        self.option_birth = bool(option_birth)
         self.max_options = self.policy.num_options
 
     def _update(self, batch, info=None) -> dict[str, float]:
@@ -303,9 +322,12 @@ class HiREPS(OptionsLearner):
             ``responsibility_entropy`` (achieved −Σ p log p̃ of the last M-step),
             ``active_options``, ``entropy`` (Monte-Carlo entropy of the new mixture),
             ``entropy_bound_relaxed`` (1 if an infeasible bound was dropped, see
-            :func:`relaxing_entropy_bound`), ``converged`` and ``iterations``.
+            :func:`relaxing_entropy_bound`), ``converged``, ``iterations`` and the counts of
+            the moves, ``options_merged``, ``options_split`` and ``options_born``.
         """
         s, omega, r = self.buffer.data()
+        # the policy that drew the samples: the born options' parents (option_birth)
+        sampler = copy.deepcopy(self.policy) if self.option_birth else None
         with phase("features"):
             phi = self.features.fit(s)(s)
 
@@ -349,8 +371,21 @@ class HiREPS(OptionsLearner):
                     self.max_options,
                     share_per_solution=self.option_epsilon == 0.0,
                 )
+        born = 0
+        if self.option_birth and self.policy.num_options < self.max_options:
+            with phase("option_birth"):
+                born = birth_options(
+                    self.policy,
+                    sampler,
+                    s,
+                    omega,
+                    em.result.weights,
+                    self.max_options,
+                    share_per_solution=self.option_epsilon == 0.0,
+                )
         g = torch.Generator().manual_seed(self.iteration + 1)
         return {
+            "options_born": float(born),
             "options_merged": float(merges),
             "options_split": float(splits),
             "kl": float(em.result.kl),
