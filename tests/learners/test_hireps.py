@@ -559,3 +559,37 @@ def test_births_hold_both_optima_of_unequal_width_in_4d_as_measured():
         wide.append(held[0])
     assert sum(both) >= 7, both
     assert all(wide), wide
+
+
+@pytest.mark.slow
+def test_the_birth_setting_holds_both_optima_in_2d_and_on_bimodal():
+    """The setting of the 4-D runs above on the 2-D tasks (15 options; unequal widths ε = 0.5,
+    40 × 200; ``bimodal`` ε = 0.2, 30 × 200; history 2): both optima in 10 of seeds 0–9 on each
+    (measured), the count never above 15."""
+    held_2d, held_bimodal = [], []
+    for seed in range(10):
+        for task, epsilon, iterations, out in (
+            (UNEQUAL_2D, 0.5, 40, held_2d),
+            (TASK, 0.2, 30, held_bimodal),
+        ):
+            learner = HiREPS(
+                1,
+                2,
+                num_options=15,
+                init_spread=2.0,
+                init_std=1.0,
+                epsilon=epsilon,
+                history=2,
+                seed=seed,
+                option_birth=True,
+                **BIRTH_SETTINGS,
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                history = learner.optimize(
+                    task, iterations, 200, generator=torch.Generator().manual_seed(seed)
+                )
+            assert all(h["active_options"] <= 15 for h in history), seed
+            out.append(_covers_both(task, learner.policy))
+    assert sum(held_2d) >= 9, held_2d
+    assert sum(held_bimodal) >= 9, held_bimodal

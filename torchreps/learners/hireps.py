@@ -244,7 +244,9 @@ class HiREPS(OptionsLearner):
             gained, its narrow optimum held by a born option); the wide one in 20 of 20. What
             it cannot mend: in the other failing seeds no option's weighted samples ever come
             near the narrow optimum (no sample within 0.4 of it in the first 10 updates), so
-            there is nothing poorly explained to place an option on.
+            there is nothing poorly explained to place an option on. The same setting holds
+            both optima of the 2-D unequal widths (40 × 200) and of ``bimodal`` (ε = 0.2,
+            30 × 200) in 10 of seeds 0–9 each.
         seed: seed of the random initialisation.
         covariance_estimate: how the weighted ML fit estimates the covariance:
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
