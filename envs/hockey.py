@@ -524,25 +524,37 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         )
         return torch.cat([end, parts["tau"]], -1)
 
-    def mallet_contact(self, params: torch.Tensor) -> torch.Tensor:
-        """``[α, v_n, v_t]``: how the executed stroke meets the control puck, `n x 3`.
+    def mallet_contact(self, params: torch.Tensor, impact: float = 0.02) -> torch.Tensor:
+        """``[α, v_n, v_t, v_n⁺, Δ_t⁺]``: how the executed stroke meets the control puck, `n x 5`.
 
         The arm executes ω with the pucks off its path (:meth:`HockeyShooter.stroke`; the
         arm's dynamics and servos are the robot's own, known model). Where the mallet head's
         centre first comes within hitting distance r_m + r_p of the control puck's centre c
         (linear interpolation between physics steps): α, the direction of the line of centres
         n = (c − p)/|c − p|, along which a frictionless hit launches the puck, and the mallet's
-        velocity along n and across it. A stroke that never gets that close gives its state at
-        the closest approach; one outside the joint limits is not simulated (NaN). Unlike
-        :meth:`mallet_plan` this sees how the servos track the
-        plan: on glancing strokes they put the mallet 7–16 mm beside its planned path at the
-        hit, where one millimetre sideways turns the launch by about 13 mrad.
+        velocity along n and across it; then, ``impact`` s later (the mallet–puck contact's
+        duration, 20 ms in the task's model), the stroke's velocity along that n and how far
+        it has moved across it. The mallet does not bounce off freely: the servos drive it
+        through the impact while the DMP already brakes (about half of v_n is left 20 ms
+        after the touch), so the launch speed follows how fast it still moves at the impact's
+        end, and the line of centres turns by about Δ_t⁺ / (r_m + r_p) while they touch. A
+        stroke that never gets that close gives its state at the closest approach; one outside
+        the joint limits is not simulated (NaN). Unlike :meth:`mallet_plan` this sees how the
+        servos track the plan: on glancing strokes they put the mallet 7–16 mm beside its
+        planned path at the hit, where one millimetre sideways turns the launch by about
+        13 mrad.
+
+        Args:
+            params: ω, `n x 15`.
+            impact: time after the touch (s) at which ``v_n⁺`` and ``Δ_t⁺`` are taken.
         """
+        if not impact >= 0:
+            raise ValueError(f"impact must be >= 0 s, got {impact}")
         parts = self.layout.split(torch.as_tensor(params).to("cpu", torch.float64))
         tau = parts["tau"][:, 0]
         sh = self.shooter
         # The strokes meet the puck within a few steps of the movement's end (at most τ T).
-        horizon = float(tau.max()) * sh.movement_duration + 0.06
+        horizon = float(tau.max()) * sh.movement_duration + 0.06 + impact
         pos, vel = sh.stroke(parts["goal"], parts["goal_vel"], tau, horizon)
         pos, vel = pos[..., :2], vel[..., :2]
         centre = torch.tensor(CTRL_START, dtype=torch.float64)
@@ -556,13 +568,32 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         d0, d1 = dist[rows, first - 1], dist[rows, first]
         frac = torch.where(
             within.any(1), ((d0 - reach) / (d0 - d1)).clamp(0.0, 1.0), torch.ones_like(d0)
-        )[:, None]
-        p = pos[rows, first - 1] + frac * (pos[rows, first] - pos[rows, first - 1])
-        v = vel[rows, first - 1] + frac * (vel[rows, first] - vel[rows, first - 1])
+        )
+
+        def at(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            """Position and velocity at the fractional frames t, linearly interpolated."""
+            low = t.floor().long().clamp(max=pos.shape[1] - 2)
+            f = (t - low)[:, None]
+            return (
+                pos[rows, low] + f * (pos[rows, low + 1] - pos[rows, low]),
+                vel[rows, low] + f * (vel[rows, low + 1] - vel[rows, low]),
+            )
+
+        touch = first - 1 + frac
+        p, v = at(touch)
+        p_end, v_end = at(touch + impact / sh.dt)
         normal = (centre - p) / (centre - p).norm(dim=-1, keepdim=True)
-        v_n = (v * normal).sum(-1)
-        v_t = normal[:, 0] * v[:, 1] - normal[:, 1] * v[:, 0]
-        return torch.stack([torch.atan2(normal[:, 1], normal[:, 0]), v_n, v_t], -1)
+        across = torch.stack([-normal[:, 1], normal[:, 0]], -1)
+        return torch.stack(
+            [
+                torch.atan2(normal[:, 1], normal[:, 0]),
+                (v * normal).sum(-1),
+                (v * across).sum(-1),
+                (v_end * normal).sum(-1),
+                ((p_end - p) * across).sum(-1),
+            ],
+            -1,
+        )
 
     def exploration_cov(
         self,

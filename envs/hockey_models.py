@@ -79,7 +79,7 @@ import torch
 from torchreps.models import GPForwardModel, ReturnModel
 
 from . import _hockey_common as hc
-from .hockey import HockeyTargetShooting
+from .hockey import CTRL_START, HockeyTargetShooting
 
 __all__ = ["HockeyForwardModels"]
 
@@ -162,17 +162,22 @@ class HockeyForwardModels(ReturnModel):
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
         """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`
         (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); with ``stick_inputs=
-        "stroke"`` also ``[α, v_n, v_t]``, where and how the executed stroke meets the puck,
-        `n x 8` (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`).
+        "stroke"`` also ``[α, v_n, v_t, v_n⁺, Δ_t⁺]``, where and how the executed stroke
+        meets the puck and how it moves through the impact, `n x 10`
+        (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`).
 
         The plan alone leaves the servos' tracking to the GP, which it learns poorly where it
         matters most: on glancing strokes the mallet passes 7–16 mm beside its planned path
         at the hit. Measured on 140 shots of the initial policy (40 to train, 100 held out,
         seeds 3 / 5), the held-out launch heading error is 2.7 / 3.2 mrad (median) and 26 / 13
         mrad (90th percentile) from the plan, 0.43 / 0.42 and 2.0 / 1.3 mrad with the stroke,
-        the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity alone predicts
-        the launch speed poorly (5 %: the servos keep pushing through the 20 ms impact), so
-        the plan stays in.
+        the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity at the touch
+        alone predicts the launch speed poorly (5 %: the servos keep pushing through the 20 ms
+        impact while the DMP brakes), so the plan stays in, and so does the stroke's state at
+        the impact's end (v_n⁺, Δ_t⁺): on the 100 current-policy samples of 40-episode GPREPS
+        runs (seeds 0, 1, 4, 9, 11, 13; outputs in the launch frame, :meth:`predict_launch`)
+        it took the launch speed's RMS error from 0.79–1.21 % to 0.42–0.67 % (the simulator's
+        launch scatter is 0.6 %) and the heading's from 0.47–0.89 to 0.45–0.75 mrad.
         """
         plan = self.task.mallet_plan(params)
         if self.stick_inputs == "plan":
@@ -180,6 +185,62 @@ class HockeyForwardModels(ReturnModel):
         # Strokes outside the joint limits are not simulated (NaN); their return is the
         # task's penalty whatever the GP says, so any finite input does.
         return torch.cat([plan, self.task.mallet_contact(params).nan_to_num(0.0)], -1)
+
+    def predict_launch(
+        self,
+        features: torch.Tensor,
+        generator: torch.Generator | None = None,
+        sample_shape: tuple[int, ...] = (),
+    ) -> torch.Tensor:
+        """The stick model's post-hit control puck state ``[x, y, v_x, v_y]``, `... x n x 4`.
+
+        Without ``generator`` the predictive mean, `n x 4`; with it, draws of the predictive
+        distribution (observation noise included), `sample_shape x n x 4`. With
+        ``stick_inputs="stroke"`` the GP's outputs are in the launch frame of the stroke's
+        line of centres n(α) (:meth:`launch_frame`) and are turned back into the table's.
+
+        Args:
+            features: :meth:`stick_features`, `n x d`.
+        """
+        gp = self.gps["stick"]
+        if generator is None:
+            out = gp.predict(features, observation_noise=False)[0]
+        else:
+            out = gp.sample(features, generator, sample_shape)
+        return self.launch_frame(features, out, inverse=True)
+
+    def launch_frame(
+        self, features: torch.Tensor, state: torch.Tensor, inverse: bool = False
+    ) -> torch.Tensor:
+        """A post-hit state ``[x, y, v_x, v_y]`` in the frame of the line of centres, `... x 4`.
+
+        A frictionless hit launches the puck along the line of centres n(α) of the mallet and
+        the puck at the touch, so in the frame (along n, across it) of ``stick_inputs=
+        "stroke"`` the GP learns the launch speed and only the small turn of the heading from
+        α (the line turns while the mallet pushes), instead of v_x and v_y that both move
+        with α: the position relative to the puck's start and the velocity, along n and
+        across it. With the executed stroke as inputs but these outputs in the table's frame,
+        the heading's RMS error on the current policy's samples at 40 GPREPS episodes was
+        0.57–1.36 mrad against 0.47–0.89 in this frame (seeds 0, 1, 4, 9, 11, 13), and the
+        model-vs-real return correlation 0.71–0.95 against 0.80–0.97 (seeds 0 and 9 gained the
+        most, 0.73 → 0.80 and 0.71 → 0.81). With ``stick_inputs="plan"`` there is no α: the
+        state is returned as it is.
+
+        Args:
+            features: :meth:`stick_features`, `n x d` (α is column 5).
+            state: table-frame states (or with ``inverse``, launch-frame ones), `... x n x 4`.
+            inverse: map from the launch frame back to the table's.
+        """
+        if self.stick_inputs == "plan":
+            return state
+        alpha = features[:, 5]
+        e = torch.stack([alpha.cos(), alpha.sin()], -1)
+        start = state.new_tensor(CTRL_START)
+        if inverse:
+            return torch.cat(
+                [_from_frame(state[..., :2], e) + start, _from_frame(state[..., 2:], e)], -1
+            )
+        return torch.cat([_to_frame(state[..., :2] - start, e), _to_frame(state[..., 2:], e)], -1)
 
     # ------------------------------------------------------------------ learning
 
@@ -309,6 +370,8 @@ class HockeyForwardModels(ReturnModel):
                 data = (data[0], data[1] - prior(data[0]))
             if name == "slide":
                 data = (data[0], data[1][:, _ALONG])
+            if name == "stick":
+                data = (data[0], self.launch_frame(*data))
             gp = self.gps.get(name)
             if gp is None:
                 gp = self.gps[name] = GPForwardModel(**({"fresh_restart": True} | self.gp_options))
@@ -414,7 +477,7 @@ class HockeyForwardModels(ReturnModel):
         b = contexts[:, :2].repeat_interleave(L, 0)
         d_star = contexts[:, 2].repeat_interleave(L, 0)
         # one posterior per pair, L draws from it (`L x m x 4` → pair-major `m·L x 4`)
-        draws = self.gps["stick"].sample(self.stick_features(params), generator, (L,))
+        draws = self.predict_launch(self.stick_features(params), generator, (L,))
         ctrl = draws.transpose(0, 1).reshape(m * L, -1)
         min_dist, target_rest = self.simulate(ctrl, b, generator)
         travel = (target_rest - b).norm(dim=-1)

@@ -202,7 +202,7 @@ def test_stick_model_learns_the_launch_at_the_tasks_exploration(task):
         result = []
         for n in sizes:
             model = _fit(task, s[:n], w[:n], _rows(info, torch.arange(n)), inputs)
-            predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+            predicted = model.predict_launch(x)
             turn = torch.atan2(predicted[:, 3], predicted[:, 2])
             turn = turn - torch.atan2(real[:, 3], real[:, 2])
             heading = (turn + torch.pi) % (2 * torch.pi) - torch.pi
@@ -236,8 +236,47 @@ def test_the_stroke_is_the_shots_own_mallet_path_until_the_hit(task):
     torch.testing.assert_close(stroke[:, : hit - 1], path[:, : hit - 1], rtol=0, atol=0)
     assert (stroke[:, hit + 20 :] - path[:, hit + 20 :]).abs().max() > 1e-4  # the hit shows
     features = task.mallet_contact(w)
-    assert features.shape == (8, 3) and features.isfinite().all()
+    assert features.shape == (8, 5) and features.isfinite().all()
     assert (features[:, 1] > 0.3).all()  # every stroke meets the puck moving towards it
+
+
+def test_the_strokes_impact_features_follow_its_path(task):
+    """v_n⁺ and Δ_t⁺ are the stroke's velocity along the line of centres n and how far it has
+    moved across n, ``impact`` s after the touch: v_n and 0 at the touch itself, about v_t · dt
+    one physics step later; the touch features do not depend on ``impact``."""
+    _, w = _shots(task, 8, seed=4)
+    at_touch = task.mallet_contact(w, impact=0.0)
+    assert_close(at_touch[:, 3], at_touch[:, 1], rtol=0, atol=1e-12)
+    assert_close(at_touch[:, 4], torch.zeros(8, dtype=torch.float64), rtol=0, atol=1e-12)
+    dt = task.shooter.dt
+    step = task.mallet_contact(w, impact=dt)
+    assert_close(step[:, :3], at_touch[:, :3], rtol=0, atol=0)
+    assert_close(step[:, 4] / dt, step[:, 2], rtol=0.05, atol=0.005)
+    default = task.mallet_contact(w)  # 20 ms, the mallet–puck contact's duration
+    assert_close(default[:, :3], at_touch[:, :3], rtol=0, atol=0)
+    assert (default[:, 3] < default[:, 1]).all()  # the DMP brakes through the impact
+    with pytest.raises(ValueError, match="impact"):
+        task.mallet_contact(w, impact=-0.01)
+
+
+def test_launch_frame_is_the_line_of_centres(task):
+    """The stick GP's outputs: the post-hit state along the stroke's line of centres n(α) and
+    across it, relative to the puck's start; a puck launched along n has nothing across, and the
+    map round-trips (any leading batch shape). With the plan as inputs there is no α."""
+    model = HockeyForwardModels(task)
+    g = torch.Generator().manual_seed(6)
+    features = torch.randn(50, 10, generator=g, dtype=torch.float64)
+    state = torch.randn(3, 50, 4, generator=g, dtype=torch.float64)
+    framed = model.launch_frame(features, state)
+    assert_close(model.launch_frame(features, framed, inverse=True), state)
+    alpha = features[:, 5]
+    n = torch.stack([alpha.cos(), alpha.sin()], -1)
+    start = torch.tensor(CTRL_START, dtype=torch.float64)
+    along_n = torch.cat([start + 0.03 * n, 1.2 * n], -1)
+    expected = torch.tensor([0.03, 0.0, 1.2, 0.0], dtype=torch.float64).expand(50, 4)
+    assert_close(model.launch_frame(features, along_n), expected)
+    plan = HockeyForwardModels(task, stick_inputs="plan")
+    assert torch.equal(plan.launch_frame(features[:, :5], state), state)
 
 
 def test_stroke_inputs_learn_the_launch_better_than_the_plan(task):
@@ -256,7 +295,7 @@ def test_stroke_inputs_learn_the_launch_better_than_the_plan(task):
         held_out = HockeyForwardModels(task, stick_inputs=inputs)
         held_out.add(s[rest], w[rest], info["return"][rest], _rows(info, rest))
         x, real = held_out.data["stick"][0]
-        predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+        predicted = model.predict_launch(x)
         turn = torch.atan2(predicted[:, 3], predicted[:, 2]) - torch.atan2(real[:, 3], real[:, 2])
         heading = ((turn + torch.pi) % (2 * torch.pi) - torch.pi).abs()
         speed = (predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1).abs()
@@ -290,7 +329,7 @@ def test_refits_keep_the_better_of_warm_and_fresh_hyperparameters(task):
     held_out = HockeyForwardModels(task)  # the real launches, no fit needed
     held_out.add(s[40:], w[40:], info["return"][40:], _rows(info, torch.arange(40, 100)))
     x, real = held_out.data["stick"][0]
-    predicted, _ = model.gps["stick"].predict(x, observation_noise=False)
+    predicted = model.predict_launch(x)
     speed = predicted[:, 2:].norm(dim=-1) / real[:, 2:].norm(dim=-1) - 1
     assert speed.abs().median() < 0.013, speed.abs().median()
 
@@ -382,6 +421,25 @@ def _test_score(task, learner):
     miss = (info["travel"] - test[:, 2]).abs()
     contact = info["contact_time"].isfinite().double().mean()
     return float(info["return"].mean()), float(miss.nanmedian()), float(contact)
+
+
+@pytest.mark.slow
+def test_model_returns_track_the_real_ones_at_40_real_episodes(task):
+    """After 20 + 20 real episodes of GPREPS (seed 0), the models' expected returns of 100
+    samples of the current policy correlate ≥ 0.8 with the real returns, with a mean bias of at
+    most 0.03 (measured 0.90 and −0.002; 0.68 and −0.004 with the stick GP's outputs in the
+    table's frame and the stroke seen only at the touch)."""
+    learner = _gpreps(task, seed=0)
+    learner.optimize(task, 21, 1, generator=torch.Generator().manual_seed(0))
+    assert len(learner.buffer) == 40
+    g = torch.Generator().manual_seed(1000)
+    s = task.sample_contexts(100, generator=g)
+    w = learner.policy.sample(s, generator=g)
+    real = task.rollout(s, w)["return"]
+    predicted = learner.model.expected_returns(s, w, torch.Generator().manual_seed(7))
+    corr = float(torch.corrcoef(torch.stack([real, predicted]))[0, 1])
+    bias = float((predicted - real).mean())
+    assert corr >= 0.8 and abs(bias) <= 0.03, (corr, bias)
 
 
 @pytest.mark.slow
