@@ -9,9 +9,11 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
     they do with the mallet (:meth:`HockeyForwardModels.stick_features`): the horizontal
     position and velocity of the mallet's centre at the end of the movement, where the DMP
     reaches (g, ġ), by forward kinematics of the arm, plus τ, and where and how the executed
-    stroke meets the puck (the arm's own dynamics and servos, simulated without the pucks).
-    Both maps are the robot's own, known models; with them, 20 episodes suffice where a GP on
-    the raw ω (15 inputs) takes most of the variation for noise;
+    stroke meets the puck and moves through the impact (the arm's own dynamics and servos,
+    simulated without the pucks). Both maps are the robot's own, known models; with them, 20
+    episodes suffice where a GP on the raw ω (15 inputs) takes most of the variation for noise.
+    The GP's outputs are that state in the frame of the line of centres at the touch, along
+    which a frictionless hit launches the puck (:meth:`HockeyForwardModels.launch_frame`);
 (b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
     seconds, along and across its direction of motion (the table has no rails and the pucks do
     not spin, so the slide depends neither on where the puck is nor on its heading, and by the
@@ -62,7 +64,17 @@ the error among returns whose standard deviation is only 0.016–0.09: correlati
 ``stick_inputs``) the heading errors fall to 0.45–0.55 mrad and the correlation is 0.68–1.00 on
 seeds 0–4, 9, 11, 12 (0.42–0.99 from the plan in the same runs): on the two below 0.8 the real
 returns vary by only 0.010–0.011 (standard deviation), a 1–2 % launch-speed error's worth of
-d_T.
+d_T. Stage by stage on those two (seeds 0 / 9, the GPs of that version): from the real post-hit
+state 0.98 / 0.98, from the real state 50 ms before the contact 0.98, from the real states after
+it 1.0, so the stick GP's launch carried the error, in speed (0.9 / 1.2 % RMS) and in a few
+headings 3–8 mrad off (seed 0). Its outputs in the launch frame (:meth:`launch_frame`) and the
+stroke's state at the impact's end as inputs took it to 0.89 / 0.81 on the same episodes; in
+GPREPS runs with them (the default) the correlation at 40 episodes is 0.90 / 0.98 / 0.99 / 0.85
+/ 0.91 / 0.97 on seeds 0, 9, 1, 4, 11, 13 (before: 0.68 / 0.69 / 0.95 / 0.88 / 0.93 / 0.93),
+|bias| ≤ 0.003, and after 100 real episodes the policy mean's return on seeds 0, 9, 1, 4 is
+−0.0068 / −0.0090 / −0.0085 / −0.0086 (before −0.0071 / −0.0089 / −0.0085 / −0.0098), its
+median miss 2.6 / 2.0 / 3.5 / 2.4 cm (before 2.1 / 3.1 / 2.4 / 3.1), contact on every test
+context in both.
 
 Parameters that leave the joint limits are not simulated by the task and get its penalty; their
 ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
@@ -103,8 +115,8 @@ class HockeyForwardModels(ReturnModel):
         contact_time: duration of a puck–puck impact (s) in the contact model's prior mean
             (the task's contacts last 20 ms).
         stick_inputs: what the stick GP sees of ω: ``"stroke"`` (default), the mallet's
-            planned end state and how the executed stroke meets the puck
-            (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`: the arm's own
+            planned end state and how the executed stroke meets the puck and moves through
+            the impact (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`: the arm's own
             dynamics, simulated without the pucks), or ``"plan"``, the planned end state alone
             (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); see
             :meth:`stick_features`.
@@ -173,11 +185,13 @@ class HockeyForwardModels(ReturnModel):
         mrad (90th percentile) from the plan, 0.43 / 0.42 and 2.0 / 1.3 mrad with the stroke,
         the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity at the touch
         alone predicts the launch speed poorly (5 %: the servos keep pushing through the 20 ms
-        impact while the DMP brakes), so the plan stays in, and so does the stroke's state at
-        the impact's end (v_n⁺, Δ_t⁺): on the 100 current-policy samples of 40-episode GPREPS
-        runs (seeds 0, 1, 4, 9, 11, 13; outputs in the launch frame, :meth:`predict_launch`)
-        it took the launch speed's RMS error from 0.79–1.21 % to 0.42–0.67 % (the simulator's
-        launch scatter is 0.6 %) and the heading's from 0.47–0.89 to 0.45–0.75 mrad.
+        impact while the DMP brakes), so the plan stays in, and the stroke's state at the
+        impact's end (v_n⁺, Δ_t⁺) is added: on the 100 current-policy samples of 40-episode
+        GPREPS runs (seeds 0, 9, 1, 4, 11, 13; the same 40 training episodes, outputs in the
+        launch frame of :meth:`launch_frame`) the launch speed's RMS error went from 0.79–1.21 %
+        to 0.70–1.08 % (lower on five of the six; the simulator's launch scatter is 0.6 %), the
+        heading's from 0.47–0.89 to 0.33–0.57 mrad, and the model-vs-real return correlation
+        from 0.80 / 0.81 / 0.97 / 0.89 / 0.93 / 0.91 to 0.89 / 0.81 / 0.94 / 0.91 / 0.93 / 0.92.
         """
         plan = self.task.mallet_plan(params)
         if self.stick_inputs == "plan":
@@ -219,12 +233,12 @@ class HockeyForwardModels(ReturnModel):
         "stroke"`` the GP learns the launch speed and only the small turn of the heading from
         α (the line turns while the mallet pushes), instead of v_x and v_y that both move
         with α: the position relative to the puck's start and the velocity, along n and
-        across it. With the executed stroke as inputs but these outputs in the table's frame,
-        the heading's RMS error on the current policy's samples at 40 GPREPS episodes was
-        0.57–1.36 mrad against 0.47–0.89 in this frame (seeds 0, 1, 4, 9, 11, 13), and the
-        model-vs-real return correlation 0.71–0.95 against 0.80–0.97 (seeds 0 and 9 gained the
-        most, 0.73 → 0.80 and 0.71 → 0.81). With ``stick_inputs="plan"`` there is no α: the
-        state is returned as it is.
+        across it. With the same inputs (:meth:`stick_features`) but these outputs in the
+        table's frame, the heading's RMS error on the current policy's 100 samples at 40
+        GPREPS episodes was 0.50–1.27 mrad against 0.33–0.57 in this frame, the model-vs-real
+        return correlation 0.83 / 0.73 / 0.93 / 0.91 / 0.92 / 0.93 against 0.89 / 0.81 / 0.94
+        / 0.91 / 0.93 / 0.92 (seeds 0, 9, 1, 4, 11, 13, the same training episodes). With
+        ``stick_inputs="plan"`` there is no α: the state is returned as it is.
 
         Args:
             features: :meth:`stick_features`, `n x d` (α is column 5).
