@@ -525,7 +525,8 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         return torch.cat([end, parts["tau"]], -1)
 
     def mallet_contact(self, params: torch.Tensor, impact: float = 0.02) -> torch.Tensor:
-        """``[α, v_n, v_t, v_n⁺, Δ_t⁺]``: how the executed stroke meets the control puck, `n x 5`.
+        """``[α, v_n, v_t, v_n⁺, Δ_t⁺, φ]``: how the executed stroke meets the control puck,
+        `n x 6`.
 
         The arm executes ω with the pucks off its path (:meth:`HockeyShooter.stroke`; the
         arm's dynamics and servos are the robot's own, known model). Where the mallet head's
@@ -537,7 +538,12 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
         it has moved across it. The mallet does not bounce off freely: the servos drive it
         through the impact while the DMP already brakes (about half of v_n is left 20 ms
         after the touch), so the launch speed follows how fast it still moves at the impact's
-        end, and the line of centres turns by about Δ_t⁺ / (r_m + r_p) while they touch. A
+        end, and the line of centres turns by about Δ_t⁺ / (r_m + r_p) while they touch.
+        Last, φ ∈ [0, 1], how far into its physics step the touch falls: the simulator starts
+        the impact at the first step that finds the bodies overlapping, with a penetration of
+        about φ v_n dt, and the spring-damper contact's outcome depends on it (the launch speed
+        scatters by 0.6 % with this arrival phase at 2 ms, see the module docstring); the shot
+        runs on the same step grid, so φ is its own. A
         stroke that never gets that close gives its state at the closest approach; one outside
         the joint limits is not simulated (NaN). Unlike :meth:`mallet_plan` this sees how the
         servos track the plan: on glancing strokes they put the mallet 7–16 mm beside its
@@ -591,6 +597,7 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
                 (v * across).sum(-1),
                 (v_end * normal).sum(-1),
                 ((p_end - p) * across).sum(-1),
+                1.0 - frac,
             ],
             -1,
         )

@@ -174,8 +174,9 @@ class HockeyForwardModels(ReturnModel):
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
         """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`
         (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); with ``stick_inputs=
-        "stroke"`` also ``[α, v_n, v_t, v_n⁺, Δ_t⁺]``, where and how the executed stroke
-        meets the puck and how it moves through the impact, `n x 10`
+        "stroke"`` also ``[α, v_n, v_t, v_n⁺, Δ_t⁺, φ]``, where and how the executed stroke
+        meets the puck, how it moves through the impact and the touch's phase within its
+        physics step, `n x 11`
         (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`).
 
         The plan alone leaves the servos' tracking to the GP, which it learns poorly where it

@@ -236,7 +236,7 @@ def test_the_stroke_is_the_shots_own_mallet_path_until_the_hit(task):
     torch.testing.assert_close(stroke[:, : hit - 1], path[:, : hit - 1], rtol=0, atol=0)
     assert (stroke[:, hit + 20 :] - path[:, hit + 20 :]).abs().max() > 1e-4  # the hit shows
     features = task.mallet_contact(w)
-    assert features.shape == (8, 5) and features.isfinite().all()
+    assert features.shape == (8, 6) and features.isfinite().all()
     assert (features[:, 1] > 0.3).all()  # every stroke meets the puck moving towards it
 
 
@@ -255,6 +255,8 @@ def test_the_strokes_impact_features_follow_its_path(task):
     default = task.mallet_contact(w)  # 20 ms, the mallet–puck contact's duration
     assert_close(default[:, :3], at_touch[:, :3], rtol=0, atol=0)
     assert (default[:, 3] < default[:, 1]).all()  # the DMP brakes through the impact
+    assert torch.equal(default[:, 5], at_touch[:, 5])
+    assert ((default[:, 5] >= 0) & (default[:, 5] <= 1)).all()  # the touch's phase in its step
     with pytest.raises(ValueError, match="impact"):
         task.mallet_contact(w, impact=-0.01)
 
@@ -265,7 +267,7 @@ def test_launch_frame_is_the_line_of_centres(task):
     map round-trips (any leading batch shape). With the plan as inputs there is no α."""
     model = HockeyForwardModels(task)
     g = torch.Generator().manual_seed(6)
-    features = torch.randn(50, 10, generator=g, dtype=torch.float64)
+    features = torch.randn(50, 11, generator=g, dtype=torch.float64)
     state = torch.randn(3, 50, 4, generator=g, dtype=torch.float64)
     framed = model.launch_frame(features, state)
     assert_close(model.launch_frame(features, framed, inverse=True), state)
