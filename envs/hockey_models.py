@@ -68,13 +68,14 @@ d_T. Stage by stage on those two (seeds 0 / 9, the GPs of that version): from th
 state 0.98 / 0.98, from the real state 50 ms before the contact 0.98, from the real states after
 it 1.0, so the stick GP's launch carried the error, in speed (0.9 / 1.2 % RMS) and in a few
 headings 3–8 mrad off (seed 0). Its outputs in the launch frame (:meth:`launch_frame`) and the
-stroke's state at the impact's end as inputs took it to 0.89 / 0.81 on the same episodes; in
-GPREPS runs with them (the default) the correlation at 40 episodes is 0.90 / 0.98 / 0.99 / 0.85
-/ 0.91 / 0.97 on seeds 0, 9, 1, 4, 11, 13 (before: 0.68 / 0.69 / 0.95 / 0.88 / 0.93 / 0.93),
-|bias| ≤ 0.003, and after 100 real episodes the policy mean's return on seeds 0, 9, 1, 4 is
-−0.0068 / −0.0090 / −0.0085 / −0.0086 (before −0.0071 / −0.0089 / −0.0085 / −0.0098), its
-median miss 2.6 / 2.0 / 3.5 / 2.4 cm (before 2.1 / 3.1 / 2.4 / 3.1), contact on every test
-context in both.
+stroke's state at the impact's end as inputs took it to 0.89 / 0.81 on the same episodes, and
+the touch's phase within its physics step (:meth:`stick_features`) to 0.97 / 0.95. In GPREPS
+runs with all three (the default) the correlation at 40 episodes is 0.97 / 0.92 / 0.96 / 1.00 /
+0.86 on seeds 0, 9, 4, 1, 13 (before: 0.68 / 0.69 / 0.88 / 0.95 / 0.93), |bias| ≤ 0.005 (seed
+11: 1.00, but a few of its samples leave the joint limits and their exact penalty decides it;
+before 0.93), and after 100 real episodes the policy mean's return on seeds 0, 9, 4 is −0.0070
+/ −0.0073 / −0.0066 (before −0.0071 / −0.0089 / −0.0098), its median miss 3.0 / 2.1 / 3.1 cm
+(before 2.1 / 3.1 / 3.1), contact on 100 / 100 / 99 % of the test contexts (before 100 %).
 
 Parameters that leave the joint limits are not simulated by the task and get its penalty; their
 ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
@@ -187,12 +188,15 @@ class HockeyForwardModels(ReturnModel):
         the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity at the touch
         alone predicts the launch speed poorly (5 %: the servos keep pushing through the 20 ms
         impact while the DMP brakes), so the plan stays in, and the stroke's state at the
-        impact's end (v_n⁺, Δ_t⁺) is added: on the 100 current-policy samples of 40-episode
-        GPREPS runs (seeds 0, 9, 1, 4, 11, 13; the same 40 training episodes, outputs in the
-        launch frame of :meth:`launch_frame`) the launch speed's RMS error went from 0.79–1.21 %
-        to 0.70–1.08 % (lower on five of the six; the simulator's launch scatter is 0.6 %), the
-        heading's from 0.47–0.89 to 0.33–0.57 mrad, and the model-vs-real return correlation
-        from 0.80 / 0.81 / 0.97 / 0.89 / 0.93 / 0.91 to 0.89 / 0.81 / 0.94 / 0.91 / 0.93 / 0.92.
+        impact's end (v_n⁺, Δ_t⁺) and the touch's phase within its physics step (φ) are added.
+        On the 100 current-policy samples of 40-episode GPREPS runs (seeds 0, 9, 1, 4, 11, 13;
+        the same 40 training episodes, outputs in the launch frame of :meth:`launch_frame`),
+        the launch speed's RMS error was 0.79–1.21 % with the touch alone, 0.70–1.08 % with
+        (v_n⁺, Δ_t⁺) and 0.31–0.54 % with φ too (the simulator's launch "scatter" of 0.6 % is
+        mostly this phase, which the stroke sees), the heading's 0.47–0.89, 0.33–0.57 and
+        0.24–0.51 mrad, and the model-vs-real return correlation 0.80 / 0.81 / 0.97 / 0.89 /
+        0.93 / 0.91, 0.89 / 0.81 / 0.94 / 0.91 / 0.93 / 0.92 and 0.97 / 0.95 / 0.98 / 0.94 /
+        0.97 / 0.98.
         """
         plan = self.task.mallet_plan(params)
         if self.stick_inputs == "plan":
@@ -234,8 +238,8 @@ class HockeyForwardModels(ReturnModel):
         "stroke"`` the GP learns the launch speed and only the small turn of the heading from
         α (the line turns while the mallet pushes), instead of v_x and v_y that both move
         with α: the position relative to the puck's start and the velocity, along n and
-        across it. With the same inputs (:meth:`stick_features`) but these outputs in the
-        table's frame, the heading's RMS error on the current policy's 100 samples at 40
+        across it. With the same inputs (:meth:`stick_features` without φ) but these outputs
+        in the table's frame, the heading's RMS error on the current policy's 100 samples at 40
         GPREPS episodes was 0.50–1.27 mrad against 0.33–0.57 in this frame, the model-vs-real
         return correlation 0.83 / 0.73 / 0.93 / 0.91 / 0.92 / 0.93 against 0.89 / 0.81 / 0.94
         / 0.91 / 0.93 / 0.92 (seeds 0, 9, 1, 4, 11, 13, the same training episodes). With

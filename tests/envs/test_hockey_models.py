@@ -429,7 +429,7 @@ def _test_score(task, learner):
 def test_model_returns_track_the_real_ones_at_40_real_episodes(task):
     """After 20 + 20 real episodes of GPREPS (seed 0), the models' expected returns of 100
     samples of the current policy correlate ≥ 0.8 with the real returns, with a mean bias of at
-    most 0.03 (measured 0.90 and −0.002; 0.68 and −0.004 with the stick GP's outputs in the
+    most 0.03 (measured 0.97 and −0.0005; 0.68 and −0.004 with the stick GP's outputs in the
     table's frame and the stroke seen only at the touch)."""
     learner = _gpreps(task, seed=0)
     learner.optimize(task, 21, 1, generator=torch.Generator().manual_seed(0))
