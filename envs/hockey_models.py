@@ -9,9 +9,11 @@ hyperparameters by marginal likelihood), each learned from the real episodes' ``
     they do with the mallet (:meth:`HockeyForwardModels.stick_features`): the horizontal
     position and velocity of the mallet's centre at the end of the movement, where the DMP
     reaches (g, ġ), by forward kinematics of the arm, plus τ, and where and how the executed
-    stroke meets the puck (the arm's own dynamics and servos, simulated without the pucks).
-    Both maps are the robot's own, known models; with them, 20 episodes suffice where a GP on
-    the raw ω (15 inputs) takes most of the variation for noise;
+    stroke meets the puck and moves through the impact (the arm's own dynamics and servos,
+    simulated without the pucks). Both maps are the robot's own, known models; with them, 20
+    episodes suffice where a GP on the raw ω (15 inputs) takes most of the variation for noise.
+    The GP's outputs are that state in the frame of the line of centres at the touch, along
+    which a frictionless hit launches the puck (:meth:`HockeyForwardModels.launch_frame`);
 (b) **free sliding**: a puck's speed → the change of its position and velocity over ``step``
     seconds, along and across its direction of motion (the table has no rails and the pucks do
     not spin, so the slide depends neither on where the puck is nor on its heading, and by the
@@ -62,7 +64,18 @@ the error among returns whose standard deviation is only 0.016–0.09: correlati
 ``stick_inputs``) the heading errors fall to 0.45–0.55 mrad and the correlation is 0.68–1.00 on
 seeds 0–4, 9, 11, 12 (0.42–0.99 from the plan in the same runs): on the two below 0.8 the real
 returns vary by only 0.010–0.011 (standard deviation), a 1–2 % launch-speed error's worth of
-d_T.
+d_T. Stage by stage on those two (seeds 0 / 9, the GPs of that version): from the real post-hit
+state 0.98 / 0.98, from the real state 50 ms before the contact 0.98, from the real states after
+it 1.0, so the stick GP's launch carried the error, in speed (0.9 / 1.2 % RMS) and in a few
+headings 3–8 mrad off (seed 0). Its outputs in the launch frame (:meth:`launch_frame`) and the
+stroke's state at the impact's end as inputs took it to 0.89 / 0.81 on the same episodes, and
+the touch's phase within its physics step (:meth:`stick_features`) to 0.97 / 0.95. In GPREPS
+runs with all three (the default) the correlation at 40 episodes is 0.97 / 0.92 / 0.96 / 1.00 /
+0.86 on seeds 0, 9, 4, 1, 13 (before: 0.68 / 0.69 / 0.88 / 0.95 / 0.93), |bias| ≤ 0.005 (seed
+11: 1.00, but a few of its samples leave the joint limits and their exact penalty decides it;
+before 0.93), and after 100 real episodes the policy mean's return on seeds 0, 9, 4 is −0.0070
+/ −0.0073 / −0.0066 (before −0.0071 / −0.0089 / −0.0098), its median miss 3.0 / 2.1 / 3.1 cm
+(before 2.1 / 3.1 / 3.1), contact on 100 / 100 / 99 % of the test contexts (before 100 %).
 
 Parameters that leave the joint limits are not simulated by the task and get its penalty; their
 ω → trajectory map is known (the DMP), so the models compute that penalty exactly instead of
@@ -79,7 +92,7 @@ import torch
 from torchreps.models import GPForwardModel, ReturnModel
 
 from . import _hockey_common as hc
-from .hockey import HockeyTargetShooting
+from .hockey import CTRL_START, HockeyTargetShooting
 
 __all__ = ["HockeyForwardModels"]
 
@@ -103,8 +116,8 @@ class HockeyForwardModels(ReturnModel):
         contact_time: duration of a puck–puck impact (s) in the contact model's prior mean
             (the task's contacts last 20 ms).
         stick_inputs: what the stick GP sees of ω: ``"stroke"`` (default), the mallet's
-            planned end state and how the executed stroke meets the puck
-            (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`: the arm's own
+            planned end state and how the executed stroke meets the puck and moves through
+            the impact (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`: the arm's own
             dynamics, simulated without the pucks), or ``"plan"``, the planned end state alone
             (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); see
             :meth:`stick_features`.
@@ -162,17 +175,28 @@ class HockeyForwardModels(ReturnModel):
     def stick_features(self, params: torch.Tensor) -> torch.Tensor:
         """``[x, y, v_x, v_y, τ]`` of the mallet's centre at the movement's end, `n x 5`
         (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_plan`); with ``stick_inputs=
-        "stroke"`` also ``[α, v_n, v_t]``, where and how the executed stroke meets the puck,
-        `n x 8` (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`).
+        "stroke"`` also ``[α, v_n, v_t, v_n⁺, Δ_t⁺, φ]``, where and how the executed stroke
+        meets the puck, how it moves through the impact and the touch's phase within its
+        physics step, `n x 11`
+        (:meth:`~torchreps.envs.HockeyTargetShooting.mallet_contact`).
 
         The plan alone leaves the servos' tracking to the GP, which it learns poorly where it
         matters most: on glancing strokes the mallet passes 7–16 mm beside its planned path
         at the hit. Measured on 140 shots of the initial policy (40 to train, 100 held out,
         seeds 3 / 5), the held-out launch heading error is 2.7 / 3.2 mrad (median) and 26 / 13
         mrad (90th percentile) from the plan, 0.43 / 0.42 and 2.0 / 1.3 mrad with the stroke,
-        the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity alone predicts
-        the launch speed poorly (5 %: the servos keep pushing through the 20 ms impact), so
-        the plan stays in.
+        the speed error 0.79 / 1.02 % and 0.71 / 0.90 %. The stroke's velocity at the touch
+        alone predicts the launch speed poorly (5 %: the servos keep pushing through the 20 ms
+        impact while the DMP brakes), so the plan stays in, and the stroke's state at the
+        impact's end (v_n⁺, Δ_t⁺) and the touch's phase within its physics step (φ) are added.
+        On the 100 current-policy samples of 40-episode GPREPS runs (seeds 0, 9, 1, 4, 11, 13;
+        the same 40 training episodes, outputs in the launch frame of :meth:`launch_frame`),
+        the launch speed's RMS error was 0.79–1.21 % with the touch alone, 0.70–1.08 % with
+        (v_n⁺, Δ_t⁺) and 0.31–0.54 % with φ too (the simulator's launch "scatter" of 0.6 % is
+        mostly this phase, which the stroke sees), the heading's 0.47–0.89, 0.33–0.57 and
+        0.24–0.51 mrad, and the model-vs-real return correlation 0.80 / 0.81 / 0.97 / 0.89 /
+        0.93 / 0.91, 0.89 / 0.81 / 0.94 / 0.91 / 0.93 / 0.92 and 0.97 / 0.95 / 0.98 / 0.94 /
+        0.97 / 0.98.
         """
         plan = self.task.mallet_plan(params)
         if self.stick_inputs == "plan":
@@ -180,6 +204,62 @@ class HockeyForwardModels(ReturnModel):
         # Strokes outside the joint limits are not simulated (NaN); their return is the
         # task's penalty whatever the GP says, so any finite input does.
         return torch.cat([plan, self.task.mallet_contact(params).nan_to_num(0.0)], -1)
+
+    def predict_launch(
+        self,
+        features: torch.Tensor,
+        generator: torch.Generator | None = None,
+        sample_shape: tuple[int, ...] = (),
+    ) -> torch.Tensor:
+        """The stick model's post-hit control puck state ``[x, y, v_x, v_y]``, `... x n x 4`.
+
+        Without ``generator`` the predictive mean, `n x 4`; with it, draws of the predictive
+        distribution (observation noise included), `sample_shape x n x 4`. With
+        ``stick_inputs="stroke"`` the GP's outputs are in the launch frame of the stroke's
+        line of centres n(α) (:meth:`launch_frame`) and are turned back into the table's.
+
+        Args:
+            features: :meth:`stick_features`, `n x d`.
+        """
+        gp = self.gps["stick"]
+        if generator is None:
+            out = gp.predict(features, observation_noise=False)[0]
+        else:
+            out = gp.sample(features, generator, sample_shape)
+        return self.launch_frame(features, out, inverse=True)
+
+    def launch_frame(
+        self, features: torch.Tensor, state: torch.Tensor, inverse: bool = False
+    ) -> torch.Tensor:
+        """A post-hit state ``[x, y, v_x, v_y]`` in the frame of the line of centres, `... x 4`.
+
+        A frictionless hit launches the puck along the line of centres n(α) of the mallet and
+        the puck at the touch, so in the frame (along n, across it) of ``stick_inputs=
+        "stroke"`` the GP learns the launch speed and only the small turn of the heading from
+        α (the line turns while the mallet pushes), instead of v_x and v_y that both move
+        with α: the position relative to the puck's start and the velocity, along n and
+        across it. With the same inputs (:meth:`stick_features` without φ) but these outputs
+        in the table's frame, the heading's RMS error on the current policy's 100 samples at 40
+        GPREPS episodes was 0.50–1.27 mrad against 0.33–0.57 in this frame, the model-vs-real
+        return correlation 0.83 / 0.73 / 0.93 / 0.91 / 0.92 / 0.93 against 0.89 / 0.81 / 0.94
+        / 0.91 / 0.93 / 0.92 (seeds 0, 9, 1, 4, 11, 13, the same training episodes). With
+        ``stick_inputs="plan"`` there is no α: the state is returned as it is.
+
+        Args:
+            features: :meth:`stick_features`, `n x d` (α is column 5).
+            state: table-frame states (or with ``inverse``, launch-frame ones), `... x n x 4`.
+            inverse: map from the launch frame back to the table's.
+        """
+        if self.stick_inputs == "plan":
+            return state
+        alpha = features[:, 5]
+        e = torch.stack([alpha.cos(), alpha.sin()], -1)
+        start = state.new_tensor(CTRL_START)
+        if inverse:
+            return torch.cat(
+                [_from_frame(state[..., :2], e) + start, _from_frame(state[..., 2:], e)], -1
+            )
+        return torch.cat([_to_frame(state[..., :2] - start, e), _to_frame(state[..., 2:], e)], -1)
 
     # ------------------------------------------------------------------ learning
 
@@ -309,6 +389,8 @@ class HockeyForwardModels(ReturnModel):
                 data = (data[0], data[1] - prior(data[0]))
             if name == "slide":
                 data = (data[0], data[1][:, _ALONG])
+            if name == "stick":
+                data = (data[0], self.launch_frame(*data))
             gp = self.gps.get(name)
             if gp is None:
                 gp = self.gps[name] = GPForwardModel(**({"fresh_restart": True} | self.gp_options))
@@ -414,7 +496,7 @@ class HockeyForwardModels(ReturnModel):
         b = contexts[:, :2].repeat_interleave(L, 0)
         d_star = contexts[:, 2].repeat_interleave(L, 0)
         # one posterior per pair, L draws from it (`L x m x 4` → pair-major `m·L x 4`)
-        draws = self.gps["stick"].sample(self.stick_features(params), generator, (L,))
+        draws = self.predict_launch(self.stick_features(params), generator, (L,))
         ctrl = draws.transpose(0, 1).reshape(m * L, -1)
         min_dist, target_rest = self.simulate(ctrl, b, generator)
         travel = (target_rest - b).norm(dim=-1)
