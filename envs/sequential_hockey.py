@@ -74,7 +74,13 @@ from .hockey import (
 from .sim.arm import N_DOFS, POSITION_LIMITS, VELOCITY_LIMITS, Kinematics
 from .wrappers import OpenLoopTask
 
-__all__ = ["ZONES", "EpisodicSequentialHockey", "SequentialHockey", "zone_reward"]
+__all__ = [
+    "ZONES",
+    "EpisodicSequentialHockey",
+    "SequentialHockey",
+    "smoothed_zone_reward",
+    "zone_reward",
+]
 
 #: Zones as (inner radius, outer radius, reward) of the target's distance from the robot (m).
 ZONES = ((1.4, 1.8, 1.0), (1.8, 2.2, 2.0), (2.2, 2.6, 3.0))
@@ -89,6 +95,32 @@ def zone_reward(target_xy: torch.Tensor) -> torch.Tensor:
     return torch.where(torch.isfinite(dist), reward, torch.zeros_like(dist))
 
 
+def smoothed_zone_reward(target_xy: torch.Tensor, std: float) -> torch.Tensor:
+    """The zone reward of target positions `* x 2` with Gaussian-blurred zone edges: the
+    expected :func:`zone_reward` of a distance ‖x_target‖ + σ z, z ~ N(0, 1),
+
+        r̃_F = Σ_zones value · (Φ((outer − d) / σ) − Φ((inner − d) / σ)),  d = ‖x_target‖.
+
+    It keeps the zone values (σ → 0 gives :func:`zone_reward`) but rises inside a zone towards
+    the next one and peaks inside zone 3 (at 2.37 m for σ = 0.1 m), so a learner whose samples
+    all end in one zone still sees which of them got further; ``std`` = 0 is
+    :func:`zone_reward` itself. Non-finite positions get 0.
+    """
+    std = float(std)
+    if not std >= 0 or not np.isfinite(std):
+        raise ValueError(f"std must be finite and >= 0, got {std}")
+    if std == 0:
+        return zone_reward(target_xy)
+    dist = target_xy.norm(dim=-1)
+    finite = torch.isfinite(dist)
+    d = torch.where(finite, dist, torch.zeros_like(dist))
+    normal = torch.distributions.Normal(d.new_zeros(()), d.new_ones(()))
+    reward = torch.zeros_like(d)
+    for inner, outer, value in ZONES:
+        reward = reward + value * (normal.cdf((outer - d) / std) - normal.cdf((inner - d) / std))
+    return torch.where(finite, reward, torch.zeros_like(d))
+
+
 class SequentialHockey(SequentialTask, MujocoTask):
     """Three-shot hockey with the :class:`SequentialTask` protocol (reset, step, final_reward).
 
@@ -100,6 +132,10 @@ class SequentialHockey(SequentialTask, MujocoTask):
         ctrl_mass, target_mass: puck masses (kg).
         restitution: puck–puck and mallet–puck coefficient of restitution.
         demo_speed: mallet speed (m/s) of the demonstration shot at contact.
+        zone_smoothing: σ (m) of :meth:`final_reward`'s zone edges
+            (:func:`smoothed_zone_reward`): a learning signal inside the zones for a learner
+            to train on; 0 (default) pays the zones as defined (:func:`zone_reward`), which is
+            what results are reported on.
         invalid_penalty: reward of a shot outside the joint limits is
             ``−invalid_penalty · (1 + excess)`` and the target does not move.
         n_threads: rollout threads.
@@ -127,7 +163,11 @@ class SequentialHockey(SequentialTask, MujocoTask):
         demo_speed: float = 2.2,
         invalid_penalty: float = 1.0,
         n_threads: int | None = None,
+        zone_smoothing: float = 0.0,
     ) -> None:
+        if not (np.isfinite(zone_smoothing) and zone_smoothing >= 0):
+            raise ValueError(f"zone_smoothing must be finite and >= 0, got {zone_smoothing}")
+        self.zone_smoothing = float(zone_smoothing)
         for name, value in (
             ("ctrl_friction", ctrl_friction),
             ("target_friction", target_friction),
@@ -290,14 +330,16 @@ class SequentialHockey(SequentialTask, MujocoTask):
         return reward, self._target.clone()
 
     def final_reward(self) -> torch.Tensor:
-        """Zone reward r_F of the target's current positions, `n` (see :data:`ZONES`)."""
+        """Zone reward r_F of the target's current positions, `n` (see :data:`ZONES`; with
+        ``zone_smoothing`` > 0 the blurred :func:`smoothed_zone_reward`)."""
         if self._target is None:
             raise RuntimeError("call reset() before final_reward()")
-        return zone_reward(self._target)
+        return smoothed_zone_reward(self._target, self.zone_smoothing)
 
     def final_metrics(self, final_rewards: torch.Tensor) -> dict[str, float]:
         """Mean ``final_reward`` and ``zone{1,2,3}_rate``, the fraction of episodes whose target
-        ends in each zone of :data:`ZONES` (the rest end in none)."""
+        ends in each zone of :data:`ZONES` (the rest end in none; counted for
+        ``zone_smoothing`` = 0, where r_F is the zone value)."""
         out = {"final_reward": float(final_rewards.double().mean())}
         for _, _, value in ZONES:
             out[f"zone{value:g}_rate"] = float((final_rewards == value).double().mean())

@@ -208,6 +208,11 @@ class Args:
     """number of seeds to run"""
     first_seed: int = 0
     """seeds are first_seed, first_seed + 1, ..."""
+    zone_smoothing: float = 0.0
+    """σ (m): both learners train on the zone reward with Gaussian-blurred edges
+    (:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the task's
+    ``zone_smoothing``); the greedy evaluations always pay the zones as defined. 0: train on
+    the zones themselves; see the module docstring"""
     entropy_loss_bound: float | None = None
     """γ: the most entropy (nats) one update may remove from each policy, for both learners
     (None: no bound, the seed paper's update)"""
@@ -320,6 +325,16 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
     torch.set_num_threads(1)
     task = envs.make("sequential-hockey", shot_duration=args.shot_duration, n_threads=n_threads)
     episodic_task = OpenLoopTask(task)
+    if args.zone_smoothing > 0:  # what the learners train on; scores use the zones as defined
+        train_task = envs.make(
+            "sequential-hockey",
+            shot_duration=args.shot_duration,
+            n_threads=n_threads,
+            zone_smoothing=args.zone_smoothing,
+        )
+    else:
+        train_task = task
+    episodic_train_task = OpenLoopTask(train_task)
     test_g = 12345
     seq, epi = make_learners(args, task, seed)
     test_contexts = task.sample_contexts(args.test_episodes, torch.Generator().manual_seed(test_g))
@@ -337,11 +352,11 @@ def run_seed(args: Args, seed: int, n_threads: int | None = None) -> dict[str, l
     g_epi = torch.Generator().manual_seed(10_000 + seed)
     curves = {"episodes": [0], HIREPS: [seq_score()], REPS: [epi_score()]}
     for it in tqdm(range(args.iterations), desc=f"seed {seed}", unit="update", disable=args.ray):
-        ep = seq.run_episodes(task, args.episodes, g_seq)
+        ep = seq.run_episodes(train_task, args.episodes, g_seq)
         seq.tell(
             ep["contexts"], ep["params"], ep["rewards"], ep["next_contexts"], ep["final_rewards"]
         )
-        epi.step(episodic_task, args.episodes, g_epi)
+        epi.step(episodic_train_task, args.episodes, g_epi)
         if (it + 1) % args.eval_every == 0 or it + 1 == args.iterations:
             curves["episodes"].append((it + 1) * args.episodes)
             curves[HIREPS].append(seq_score())
@@ -368,6 +383,8 @@ def main(args: Args) -> dict:
             f"hireps_covariance must be one of {COVARIANCE_ESTIMATES}, "
             f"got {args.hireps_covariance!r}"
         )
+    if not args.zone_smoothing >= 0:
+        raise ValueError(f"zone_smoothing must be >= 0, got {args.zone_smoothing}")
     for name in ("seeds", "eval_every"):
         if getattr(args, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(args, name)}")

@@ -129,3 +129,50 @@ def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
         torch.testing.assert_close(epi.policy.cov, torch.block_diag(cov, cov, cov))
     with pytest.raises(ValueError, match="exploration"):
         script.main(script.Args(exploration="wide"))
+
+
+def test_sequential_hockey_learners_train_on_the_blurred_zones_and_are_scored_on_the_zones(
+    load_script, monkeypatch
+):
+    """With --zone-smoothing σ both learners are told the blurred final reward
+    (smoothed_zone_reward of where the target ends), and the greedy scores pay the zones."""
+    script = load_script("sequential_hockey_comparison.py")
+    from torchreps.envs.sequential_hockey import smoothed_zone_reward, zone_reward
+
+    told, scored = {"hireps": [], "reps": []}, []
+    make = script.make_learners
+
+    def spying_learners(args, task, seed):
+        seq, epi = make(args, task, seed)
+        tell, step, run = seq.tell, epi.step, seq.run_episodes
+
+        def seq_tell(contexts, params, rewards, next_contexts, final_rewards):
+            told["hireps"].append((next_contexts[-1], final_rewards))
+            return tell(contexts, params, rewards, next_contexts, final_rewards)
+
+        def epi_step(task, n, generator):
+            told["reps"].append(task.task.zone_smoothing)
+            return step(task, n, generator)
+
+        def seq_run(task, n, generator=None, explore=True):
+            out = run(task, n, generator, explore)
+            if not explore:
+                scored.append((out["next_contexts"][-1], out["final_rewards"]))
+            return out
+
+        monkeypatch.setattr(seq, "tell", seq_tell)
+        monkeypatch.setattr(epi, "step", epi_step)
+        monkeypatch.setattr(seq, "run_episodes", seq_run)
+        return seq, epi
+
+    monkeypatch.setattr(script, "make_learners", spying_learners)
+    args = script.Args(
+        iterations=1, episodes=6, test_episodes=3, shot_duration=0.3, zone_smoothing=0.1
+    )
+    script.run_seed(args, seed=0)
+    ((end, final),) = told["hireps"]
+    torch.testing.assert_close(final, smoothed_zone_reward(end, 0.1))
+    assert told["reps"] == [0.1]
+    assert scored and all(torch.equal(f, zone_reward(e)) for e, f in scored)
+    with pytest.raises(ValueError, match="zone_smoothing"):
+        script.main(script.Args(zone_smoothing=-0.1))

@@ -14,6 +14,7 @@ from torchreps.envs.sequential_hockey import (
     ZONES,
     EpisodicSequentialHockey,
     SequentialHockey,
+    smoothed_zone_reward,
     zone_reward,
 )
 from torchreps.envs.wrappers import OpenLoopTask
@@ -106,6 +107,48 @@ def test_zone_table_is_contiguous():
     assert [z[2] for z in ZONES] == [1.0, 2.0, 3.0]
     assert all(a[1] == b[0] for a, b in itertools.pairwise(ZONES))
     assert float(zone_reward(torch.tensor([[float("nan"), 0.0]]))[0]) == 0.0
+
+
+def _at_distances(d: torch.Tensor, angle: float = 0.4) -> torch.Tensor:
+    return d[:, None] * torch.tensor([[math.cos(angle), math.sin(angle)]], dtype=torch.float64)
+
+
+def test_smoothed_zone_reward_keeps_the_zones_and_rises_inside_them():
+    d = torch.linspace(1.0, 3.0, 401, dtype=torch.float64)
+    xy = _at_distances(d)
+    torch.testing.assert_close(smoothed_zone_reward(xy, 0.0), zone_reward(xy))
+    away = ((d - torch.tensor([z[0] for z in ZONES] + [ZONES[-1][1]])[:, None]).abs() > 0.1).all(0)
+    torch.testing.assert_close(smoothed_zone_reward(xy, 0.01)[away], zone_reward(xy)[away])
+    blurred = smoothed_zone_reward(xy, 0.1)
+    rising = d < 2.35
+    assert (blurred[rising].diff() > 0).all()  # further out pays more, inside every zone too
+    best = float(d[blurred.argmax()])
+    assert 2.3 < best < 2.45  # near the middle of zone 3, a little inside (the drop is to 0)
+    edge = smoothed_zone_reward(_at_distances(torch.tensor([1.8, 2.2], dtype=torch.float64)), 0.1)
+    # halfway between the two zones' values at an edge (the next edge, 4 σ away, adds < 1e-3)
+    torch.testing.assert_close(
+        edge, torch.tensor([1.5, 2.5], dtype=torch.float64), atol=1e-3, rtol=0
+    )
+    assert float(smoothed_zone_reward(torch.tensor([[float("nan"), 0.0]]), 0.1)[0]) == 0.0
+    with pytest.raises(ValueError, match="std"):
+        smoothed_zone_reward(xy, -0.1)
+
+
+def test_zone_smoothing_blurs_only_the_final_reward():
+    plain = SequentialHockey(shot_duration=0.3)
+    blurred = SequentialHockey(shot_duration=0.3, zone_smoothing=0.1)
+    start = torch.tensor([[0.9, 0.7], [1.3, 1.0], [1.5, 1.3]], dtype=torch.float64)
+    params = plain.initial_params().expand(3, -1)
+    for t in (plain, blurred):
+        t.reset_to(start)
+    (r_plain, s_plain), (r_blur, s_blur) = plain.step(params), blurred.step(params)
+    torch.testing.assert_close(r_blur, r_plain)
+    torch.testing.assert_close(s_blur, s_plain)
+    torch.testing.assert_close(plain.final_reward(), zone_reward(s_plain))
+    torch.testing.assert_close(blurred.final_reward(), smoothed_zone_reward(s_plain, 0.1))
+    assert not torch.equal(blurred.final_reward(), plain.final_reward())
+    with pytest.raises(ValueError, match="zone_smoothing"):
+        SequentialHockey(zone_smoothing=-1.0)
 
 
 def test_protocol_control_puck_returns_and_target_persists(task):
