@@ -4,14 +4,18 @@ Time-indexed HiREPS learns one gated policy per shot (context: where the target 
 episodic REPS learns one 42-dimensional parameter vector for all three shots from the target's
 start position (:class:`~torchreps.envs.OpenLoopTask`). Both
 start from the demonstration shot with the same initial exploration (``--exploration``: by
-default diag(``exploration_std()``²) per shot, or the task's ``shaped_exploration_cov()``;
-block diagonal over the three shots for episodic REPS); after every update the
+default the task's ``shaped_exploration_cov()`` per shot, or diag(``exploration_std()``²);
+block diagonal over the three shots for episodic REPS) and train on the zone reward with
+blurred edges (``--zone-smoothing``, below); after every update the
 greedy policy is evaluated on ``--test-episodes`` fresh episodes (mean return: zone 0–3 plus
 the per-shot penalties; the optimum is 3). Each learner draws its episodes from its own
 generator (seeded by the run's seed), so one learner's samples never depend on the other's.
 
     python scripts/sequential_hockey_comparison.py --seeds 5                  # seeds 0–4
     python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2 --ray  # 2–6, on Ray
+    # the earlier defaults (zone reward as is, isotropic exploration, "reliability"):
+    python scripts/sequential_hockey_comparison.py --zone-smoothing 0 \
+        --exploration isotropic --hireps-covariance reliability
 
 ``--ray`` runs the seeds as Ray tasks (a local Ray started on demand, or ``--ray-address``),
 with the same per-seed numbers as the run in this process.
@@ -44,7 +48,8 @@ episodes, greedy return on the 100 test episodes; optimum 3):
   the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
 
 Measured on the present task (μ_T = 0.18) with the isotropic exploration
-(``--exploration isotropic --hireps-covariance reliability``, the defaults),
+(``--exploration isotropic --hireps-covariance reliability --zone-smoothing 0``, the earlier
+defaults),
 time-indexed HiREPS alone, same schedule:
 
 * Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
@@ -87,8 +92,8 @@ time-indexed HiREPS alone, same schedule:
   isotropic exploration the defaults therefore stay at the RBF features and the
   "reliability" estimate, and no setting measured reached ≥ 2.5 on unseen seeds.
 
-Shaped exploration (``--exploration shaped --hireps-covariance guarded``; not the default, see
-the end of this section).
+Shaped exploration (``--exploration shaped --hireps-covariance guarded``; with the zone reward
+as is, ``--zone-smoothing 0``).
 The isotropic exploration std above spreads the mallet at the demonstration by 2.1 × 1.6 cm
 (along × across the stroke) but its speed by only 0.075 m/s: 70 % of exploring shots at a
 target at the start box's centre miss it (a centimetre across turns the control puck by
@@ -141,8 +146,64 @@ shaped exploration (0.54 ± 0.23 against 0.81 ± 0.39). The shaped exploration m
 from the strength of the first shot to the last shot: where it stops short the third shot
 mostly learns to leave the target alone (seeds 3 / 5 / 7 / 9 / 11: 0.10 / 0.15 / 0.02 / 0.06 /
 0.13 m; seeds 3 and 5 end in zone 2 in 94 / 98 % of the test episodes, seed 7 in zone 1 in
-72 %), and seed 4 overshoots zone 3 in 19 %. So the defaults stay, and time-indexed HiREPS's
-≥ 2.5 on unseen seeds is not reached by either.
+72 %), and seed 4 overshoots zone 3 in 19 %. So the isotropic defaults stayed, and
+time-indexed HiREPS's ≥ 2.5 on unseen seeds was reached by neither, until the zone edges were
+blurred (below).
+
+Blurred zone edges (``--zone-smoothing 0.1``, with ``--exploration shaped --hireps-covariance
+guarded`` the defaults). Measured first (time-indexed HiREPS alone, per update: the zones the
+exploring episodes reach, each shot's displacement, option entropies, ESS, greedy test
+episodes every 10 updates), seed 12 with the earlier defaults: the greedy shot 1 moves the
+target 0.07–0.14 m in every evaluation while shots 2 and 3 grow to 0.55 / 0.51 m, and every
+test episode ends in zone 2 (1.89). Shot 1 is paid only through V_2, and while the zone
+reward is flat inside zone 2 a target sent further by shot 1 ends in the same zone, so V_2
+does not rise with the distance. The learners therefore train on
+:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the expected zone value of
+the final distance under N(0, σ²) noise: the same zone values (σ → 0 gives them), a slope
+inside every zone towards the next one, its maximum inside zone 3 (2.37 m for σ = 0.1 m),
+and a falling edge at 2.6 m that a last shot sees before it overshoots. The greedy scores
+still pay the zones. Seed 12: 2.65, shot 1 moves the target 0.28 m (0.07 before). Screened
+on seeds 12–14 (time-indexed HiREPS alone; earlier defaults 1.89 / 1.35 / 1.65):
+
+* σ = 0.1 m: 2.65 / 1.82 / 2.80; σ = 0.2 m: – / 1.82 / 2.79. Seed 13 stops at 2.06 m
+  (every exploring episode of update 60 within 2.02–2.09 m, entropy −87 … −93 nats): the
+  target still moves out by ~0.01 m per update, too slowly for 60 updates.
+* σ = 0.1 m with "guarded": 2.30 / 1.67 / 2.73; with an entropy-loss bound of 0.5 nats per
+  update (both learners): 2.53 / 1.82 / 2.72; with the shaped exploration and
+  "reliability": 1.54 / 1.79 (12 / 13).
+* σ = 0.1 m, shaped, "guarded": 2.69 / 2.70 (12 / 13; without the blurring 2.41 / 2.77): the
+  shots' strength is explored (0.2 m/s) and not lost to sampling noise, and the blurred
+  reward now says which strength is better inside a zone.
+
+Validated with both learners on seeds 2–11, none used for any choice, σ = 0.1 m, with the
+shaped exploration ("guarded" for HiREPS) and with the isotropic one ("reliability"); the
+earlier defaults and shaped, "guarded" without blurring are in the table above:
+
+=================  =================================================  ==========
+learner, σ = 0.1   seeds 2 … 11                                       mean ± std
+=================  =================================================  ==========
+HiREPS, shaped     2.74 2.73 2.82 2.65 2.72 1.78 2.79 2.78 2.80 2.65  2.64 ± 0.31
+REPS, shaped       0.90 0.76 0.49 0.17 0.49 0.95 0.42 0.75 0.74 0.56  0.62 ± 0.24
+HiREPS, isotropic  1.58 2.49 2.73 2.67 1.09 2.38 2.41 2.82 1.81 1.99  2.20 ± 0.57
+REPS, isotropic    1.04 0.82 1.07 0.35 1.48 0.79 0.88 0.70 1.36 0.89  0.94 ± 0.32
+=================  =================================================  ==========
+
+With the blurred zones, the shaped exploration and "guarded" (the defaults now), time-indexed
+HiREPS reaches ≥ 2.5 in 9 of 10 unseen seeds (2.64 ± 0.31; the earlier defaults 2.05 ± 0.67,
+4 of 10, paired +0.60; shaped, "guarded" without blurring 2.16 ± 0.59, paired +0.49, better
+by > 0.2 in 7 of 10 and within 0.07 in the other 3) and is above episodic REPS in every seed,
+whichever exploration episodic REPS gets (its best seed with any of the four settings is
+1.61). The failure left is seed 7: the third shot learns to leave the target alone (0.02 m;
+shots 1 and 2 move it 0.47 / 0.46 m, 98 % of the test episodes end in zone 2). With the
+isotropic exploration the blurring alone gives +0.15 (better in 5 of 10): there the strength
+of the shots is hardly explored. Episodic REPS does better with the isotropic exploration
+(0.94 against 0.62), as without the blurring.
+
+On seeds 18–20, also unseen: time-indexed HiREPS 2.79 / 2.70 / 2.35 (episodic REPS 0.60 /
+0.16 / 0.82) with the defaults, against 0.80 / 2.81 / 0.83 (episodic REPS 0.51 / 0.59 / 0.62)
+with the earlier ones (``--zone-smoothing 0 --exploration isotropic --hireps-covariance
+reliability``; on seeds 18 and 20 the greedy shot 1 moves the target 0.03 / 0.06 m and every
+test episode ends in zone 1).
 
 Episodic REPS gets the same ε, history, schedule and initial exploration, and keeps the default
 ("reliability") covariance estimate and step-size control: with "guarded" (and the isotropic
@@ -188,14 +249,15 @@ class Args:
     """value-function features φ_k(s) of time-indexed HiREPS: "rbf" (``rbf_centers`` Gaussians
     at sample points, the median bandwidth), "quadratic" (constant, linear and quadratic terms
     of the target's position) or "linear"; see the module docstring"""
-    exploration: str = "isotropic"
-    """initial exploration of both learners: "isotropic" (diag(``exploration_std()``²)) or
-    "shaped" (the task's ``shaped_exploration_cov()``, chosen in the mallet's strength and heading;
-    measured with ``--hireps-covariance guarded``); see the module docstring"""
-    hireps_covariance: str = "reliability"
+    exploration: str = "shaped"
+    """initial exploration of both learners: "shaped" (the task's ``shaped_exploration_cov()``,
+    chosen in the mallet's strength and heading) or "isotropic" (diag(``exploration_std()``²),
+    the earlier default); see the module docstring"""
+    hireps_covariance: str = "guarded"
     """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
     :class:`~torchreps.policies.LinearGaussianPolicy`: "reliability", "guarded" or "leverage");
-    episodic REPS keeps "reliability"; see the module docstring"""
+    episodic REPS keeps "reliability"; the earlier default was "reliability"; see the module
+    docstring"""
     rbf_centers: int = 30
     """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
@@ -208,11 +270,11 @@ class Args:
     """number of seeds to run"""
     first_seed: int = 0
     """seeds are first_seed, first_seed + 1, ..."""
-    zone_smoothing: float = 0.0
+    zone_smoothing: float = 0.1
     """σ (m): both learners train on the zone reward with Gaussian-blurred edges
     (:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the task's
     ``zone_smoothing``); the greedy evaluations always pay the zones as defined. 0: train on
-    the zones themselves; see the module docstring"""
+    the zones themselves (the earlier default); see the module docstring"""
     entropy_loss_bound: float | None = None
     """γ: the most entropy (nats) one update may remove from each policy, for both learners
     (None: no bound, the seed paper's update)"""

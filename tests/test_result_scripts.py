@@ -108,9 +108,9 @@ def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
 
 
 def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
-    """Both learners start from the same exploration: diag(exploration_std²) by default, the
-    task's shaped_exploration_cov() with "shaped" (one block per shot for the 42-dimensional
-    vector); the options take the chosen covariance estimate."""
+    """Both learners start from the same exploration: the task's shaped_exploration_cov() by
+    default (one block per shot for the 42-dimensional vector), diag(exploration_std²) with
+    "isotropic"; the options take the chosen covariance estimate ("guarded" by default)."""
     script = load_script("sequential_hockey_comparison.py")
     from torchreps import envs
 
@@ -118,8 +118,12 @@ def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
     flat = torch.diag(task.exploration_std() ** 2)
     shaped = task.shaped_exploration_cov()
     for args, cov, estimate in (
-        (script.Args(), flat, "reliability"),
-        (script.Args(exploration="shaped", hireps_covariance="guarded"), shaped, "guarded"),
+        (script.Args(), shaped, "guarded"),
+        (
+            script.Args(exploration="isotropic", hireps_covariance="reliability"),
+            flat,
+            "reliability",
+        ),
     ):
         seq, epi = script.make_learners(args, task, seed=0)
         for step in seq.policy:
@@ -131,11 +135,13 @@ def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
         script.main(script.Args(exploration="wide"))
 
 
+@pytest.mark.parametrize("sigma", [0.1, 0.0])
 def test_sequential_hockey_learners_train_on_the_blurred_zones_and_are_scored_on_the_zones(
-    load_script, monkeypatch
+    load_script, monkeypatch, sigma
 ):
     """With --zone-smoothing σ both learners are told the blurred final reward
-    (smoothed_zone_reward of where the target ends), and the greedy scores pay the zones."""
+    (smoothed_zone_reward of where the target ends; σ = 0: the zones), and the greedy scores
+    pay the zones."""
     script = load_script("sequential_hockey_comparison.py")
     from torchreps.envs.sequential_hockey import smoothed_zone_reward, zone_reward
 
@@ -167,12 +173,12 @@ def test_sequential_hockey_learners_train_on_the_blurred_zones_and_are_scored_on
 
     monkeypatch.setattr(script, "make_learners", spying_learners)
     args = script.Args(
-        iterations=1, episodes=6, test_episodes=3, shot_duration=0.3, zone_smoothing=0.1
+        iterations=1, episodes=6, test_episodes=3, shot_duration=0.3, zone_smoothing=sigma
     )
     script.run_seed(args, seed=0)
     ((end, final),) = told["hireps"]
-    torch.testing.assert_close(final, smoothed_zone_reward(end, 0.1))
-    assert told["reps"] == [0.1]
+    torch.testing.assert_close(final, smoothed_zone_reward(end, sigma))
+    assert told["reps"] == [sigma]
     assert scored and all(torch.equal(f, zone_reward(e)) for e, f in scored)
     with pytest.raises(ValueError, match="zone_smoothing"):
         script.main(script.Args(zone_smoothing=-0.1))
