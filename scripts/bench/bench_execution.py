@@ -58,8 +58,9 @@ class Args:
     """configurations of the FK timing"""
     device: str = "cpu"
     """torch device of the DMP-alone and FK timings"""
-    torch_threads: int = 1
-    """torch intra-op threads during (a)-(c) (1: leave the cores to the rollout threads)"""
+    torch_threads: int = 2
+    """torch intra-op threads during (a)-(c) (the DMP and the checks run between rollouts, not
+    during them, so they may use every core; measured: no effect on the rollout's own time)"""
     dmp_threads: int = 1
     """torch intra-op threads for the DMP-alone and FK timings"""
     seed: int = 0
