@@ -308,6 +308,9 @@ def plan_shaped_covariance(
     std: torch.Tensor,
     plan_std: tuple[float, ...],
     isotropic: float,
+    *,
+    caller: str = "plan_shaped_covariance",
+    names: str = "plan_std",
 ) -> torch.Tensor:
     """A covariance of ω chosen in the mallet's terms, `d_ω x d_ω`.
 
@@ -317,11 +320,24 @@ def plan_shaped_covariance(
     Mapped into ω with the pseudo-inverse J⁺ = D Jᵀ (J D Jᵀ)⁻¹ of J = ∂plan/∂ω at ``w0``
     (central differences), D = diag(``std``²), plus ``isotropic``² D:
     Σ = J⁺ Σ_plan J⁺ᵀ + isotropic² D.
+
+    ``caller`` and ``names`` (how the caller's arguments make up ``plan_std``) name them in
+    the error raised when ``plan_std`` does not give one std > 0 per plan coordinate or
+    ``isotropic`` < 0.
     """
-    d = torch.diag(std**2)
     step = 1e-6
     e = step * torch.eye(w0.shape[0], dtype=torch.float64)
     jac = ((plan(w0 + e) - plan(w0 - e)) / (2 * step)).mT  # P x d_ω
+    if (
+        len(plan_std) != jac.shape[0]
+        or not all(float(v) > 0 for v in plan_std)
+        or not isotropic >= 0
+    ):
+        raise ValueError(
+            f"{caller}: {names} must be {jac.shape[0]} stds > 0 and isotropic >= 0, got "
+            f"{tuple(plan_std)}, {isotropic}"
+        )
+    d = torch.diag(std**2)
     along = plan(w0[None])[0, 2:4]
     along = along / along.norm()
     frame = torch.stack([along, torch.stack([-along[1], along[0]])])  # rows: along, across
@@ -642,14 +658,14 @@ class HockeyTargetShooting(ContextualTask, MujocoTask):
             tau_std: std of τ.
             isotropic: std of the isotropic part, in units of :meth:`exploration_std`.
         """
-        values = (*stroke_std, *velocity_std, tau_std)
-        if len(values) != 5 or not all(float(v) > 0 for v in values) or not isotropic >= 0:
-            raise ValueError(
-                "exploration_cov: stroke_std, velocity_std (2 each), tau_std must be > 0 and "
-                f"isotropic >= 0, got {stroke_std}, {velocity_std}, {tau_std}, {isotropic}"
-            )
         return plan_shaped_covariance(
-            self.mallet_plan, self.initial_params(), self.exploration_std(), values, isotropic
+            self.mallet_plan,
+            self.initial_params(),
+            self.exploration_std(),
+            (*stroke_std, *velocity_std, tau_std),
+            isotropic,
+            caller="exploration_cov",
+            names="stroke_std, velocity_std (2 each), tau_std",
         )
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

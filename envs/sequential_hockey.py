@@ -263,14 +263,14 @@ class SequentialHockey(SequentialTask, MujocoTask):
         (2 mm across, 0.2 m/s of speed) 2 % miss, and the target's displacement spreads over
         0.08–0.28 m (10–90 %) around the demonstration's 0.23 m.
         """
-        values = (*stroke_std, *velocity_std)
-        if len(values) != 4 or not all(float(v) > 0 for v in values) or not isotropic >= 0:
-            raise ValueError(
-                "shaped_exploration_cov: stroke_std, velocity_std (2 each) must be > 0 and "
-                f"isotropic >= 0, got {stroke_std}, {velocity_std}, {isotropic}"
-            )
         return plan_shaped_covariance(
-            self.mallet_plan, self.initial_params(), self.exploration_std(), values, isotropic
+            self.mallet_plan,
+            self.initial_params(),
+            self.exploration_std(),
+            (*stroke_std, *velocity_std),
+            isotropic,
+            caller="shaped_exploration_cov",
+            names="stroke_std, velocity_std (2 each)",
         )
 
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
