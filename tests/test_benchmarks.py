@@ -59,3 +59,36 @@ def test_bench_execution_splits_the_project_path_around_its_rollout(load_script)
         assert figures[f"{scene}_ok"] == 3
         assert figures[f"{scene}_a_overhead_s"] > 0
         assert figures[f"{scene}_a_over_its_rollout"] > 1
+
+
+def _reps_reference(load_script):
+    """A 15-D batch of bench_learners and the mean of the project's own REPS weights on it."""
+    import numpy as np
+
+    from torchreps.duals import solve_reps
+
+    bench = load_script("bench/bench_learners.py")
+    _, w, r = bench.quadratic_batch(400, 0, 15, 3)
+    p = solve_reps(r, 0.5).weights
+    return bench, r.numpy(), w.numpy(), (p @ w).numpy(), np
+
+
+def test_bench_learners_textbook_reps_solves_the_same_dual(load_script):
+    """The textbook baseline (scipy L-BFGS-B + numpy) reaches the learners' KL bound: its
+    weighted mean and covariance are those of solve_reps's weights."""
+    bench, r, w, mean, np = _reps_reference(load_script)
+    got_mean, got_cov = bench.textbook_reps(r, w, 0.5)
+    np.testing.assert_allclose(got_mean, mean, atol=1e-6)
+    assert got_cov.shape == (15, 15) and np.all(np.linalg.eigvalsh(got_cov) > 0)
+
+
+def test_bench_learners_mushroom_peer_solves_the_same_dual(load_script):
+    """Where MushroomRL is importable (see bench_learners' docstring for how), its REPS update is
+    the same update: its mean agrees with solve_reps's to its own (scipy-default) tolerance."""
+    bench, r, w, mean, np = _reps_reference(load_script)
+    update, reason = bench.mushroom_reps_or_reason()
+    if update is None:
+        pytest.skip(reason)
+    got_mean, chol = update(r, w, 0.5)
+    np.testing.assert_allclose(got_mean, mean, atol=1e-4)
+    assert chol.shape == (15, 15)

@@ -20,9 +20,14 @@ Same-run baselines, where one applies:
 
 * CMA-ES: pycma's own ``ask``/``tell`` on the same dimension and population, without the
   learner around it;
-* episodic REPS: MushroomRL's REPS if it can be imported, else the "textbook" update — the
-  dual g(η) by ``scipy.optimize.minimize`` (L-BFGS-B, analytic gradient, returns scaled by
-  their spread, what MushroomRL does) and the weighted mean and covariance in numpy.
+* episodic REPS: the "textbook" update — the dual g(η) by ``scipy.optimize.minimize``
+  (L-BFGS-B, analytic gradient, returns scaled by their spread, tolerances that meet the
+  learners' KL accuracy) and the weighted mean and covariance in numpy — and MushroomRL's
+  REPS (full-covariance Gaussian; its ``_update``, what its ``fit`` runs) where it can be
+  imported. Its pinned requirements (numpy 1.24, torch 2.5) do not install next to this
+  project's; its REPS needs none of them, so install it beside them without dependencies:
+  ``pip install --no-deps --target DIR mushroom-rl==1.10.2 opencv-python-headless pygame``
+  (its package imports those two at import time) and run with ``PYTHONPATH=DIR``.
 
 ``--against REV`` times every row a second time with the library of git revision ``REV``
 (exported to a temporary folder, run in a subprocess, interleaved with the current tree's
@@ -349,14 +354,48 @@ def textbook_reps(returns: np.ndarray, params: np.ndarray, epsilon: float):
     return mean, cov
 
 
+MUSHROOM_INSTALL = (
+    "pip install --no-deps --target DIR mushroom-rl==1.10.2 opencv-python-headless pygame, "
+    "then PYTHONPATH=DIR"
+)
+
+
 def mushroom_reps_or_reason():
-    """MushroomRL's REPS update callable, or the reason it is unavailable."""
+    """MushroomRL's episodic REPS update as ``update(returns, params, epsilon)``, and a line
+    saying what it is (or why it is unavailable).
+
+    The agent is a real ``mushroom_rl`` REPS over a ``GaussianCholeskyDistribution`` (full
+    covariance, as our learner); the timed call is its ``_update(Jep, theta)``, the routine its
+    ``fit`` runs after collecting the returns: scipy's L-BFGS-B on its dual (its own default
+    tolerances), the weights, the weighted mean and covariance. The MDP and the policy are
+    placeholders the update never reads (a deterministic linear policy of the ω's size).
+    """
     try:
-        import mushroom_rl  # noqa: F401
-        from mushroom_rl.algorithms.policy_search.black_box_optimization import REPS  # noqa: F401
+        from mushroom_rl.algorithms.policy_search.black_box_optimization import REPS
+        from mushroom_rl.approximators import Regressor
+        from mushroom_rl.approximators.parametric import LinearApproximator
+        from mushroom_rl.core import MDPInfo
+        from mushroom_rl.distributions import GaussianCholeskyDistribution
+        from mushroom_rl.policy import DeterministicPolicy
+        from mushroom_rl.utils.spaces import Box
     except Exception as err:  # any import problem (missing, incompatible numpy, ...)
         return None, f"mushroom_rl not importable ({type(err).__name__}: {err})"
-    return None, "mushroom_rl importable, but its REPS needs an MDP object; not wired up here"
+    import mushroom_rl
+
+    agents = {}  # (d, ε) -> agent, built outside the timed calls
+
+    def update(returns: np.ndarray, params: np.ndarray, epsilon: float):
+        d = params.shape[1]
+        if (d, epsilon) not in agents:
+            mdp = MDPInfo(Box(-1.0, 1.0, (1,)), Box(-1.0, 1.0, (d,)), 1.0, 1)
+            linear = Regressor(LinearApproximator, input_shape=(1,), output_shape=(d,))
+            dist = GaussianCholeskyDistribution(np.zeros(d), np.eye(d))
+            agents[d, epsilon] = REPS(mdp, dist, DeterministicPolicy(linear), epsilon)
+        agent = agents[d, epsilon]
+        agent._update(returns.copy(), params)  # it shifts Jep in place
+        return agent.distribution.get_parameters()[:d], agent.distribution._chol_sigma
+
+    return update, f"MushroomRL {mushroom_rl.__version__} REPS (GaussianCholeskyDistribution)"
 
 
 def time_baseline(fn, args: tuple, repeats: int, fill: float = 1.0) -> tuple[float, float]:
@@ -370,18 +409,26 @@ def time_baseline(fn, args: tuple, repeats: int, fill: float = 1.0) -> tuple[flo
 
 
 def baselines(args: Args, repeats: int) -> dict[str, dict]:
-    """Same-run baselines: textbook REPS at the REPS rows' sizes, pycma's raw ask/tell."""
+    """Same-run baselines per row (a list each): textbook REPS and, where it can be imported,
+    MushroomRL's REPS at the REPS rows' sizes; pycma's raw ask/tell."""
     import cma
 
-    out = {}
+    mushroom, _ = mushroom_reps_or_reason()
+    out: dict[str, list[dict]] = {}
     torch.set_num_threads(args.threads)
     sizes = [1000] if args.quick else [1000, 10_000]
     for n in sizes + ([1_000_000] if args.large else []):
         _, w, r = quadratic_batch(n, 0, 15, args.seed + 1)
         reps = 3 if n >= 1_000_000 else repeats
-        best, median = time_baseline(textbook_reps, (r.numpy(), w.numpy(), 0.5), reps)
-        for key in (f"reps n={n} d=15", f"reps update n={n} d=15"):
-            out[key] = {"name": "textbook REPS (scipy + numpy)", "best": best, "median": median}
+        peers = [("textbook", "textbook REPS (scipy + numpy)", textbook_reps)]
+        if mushroom is not None:
+            peers.append(("mushroomrl", "MushroomRL REPS", mushroom))
+        for short, name, fn in peers:
+            best, median = time_baseline(fn, (r.numpy(), w.numpy(), 0.5), reps)
+            for key in (f"reps n={n} d=15", f"reps update n={n} d=15"):
+                out.setdefault(key, []).append(
+                    {"short": short, "name": name, "best": best, "median": median}
+                )
     for k in [1] if args.quick else [1, 10]:
         pop = 40 * k
         es = cma.CMAEvolutionStrategy(np.zeros(15), 1.0, {"popsize": pop, "verbose": -9})
@@ -398,11 +445,14 @@ def baselines(args: Args, repeats: int) -> dict[str, dict]:
         times = [raw() for _ in range(repeats)]
         while sum(times) < 0.5 and len(times) < 1000:  # as many as half a second allows
             times.append(raw())
-        out[f"cmaes pop={pop} d=15"] = {
-            "name": "pycma tell",
-            "best": min(times),
-            "median": statistics.median(times),
-        }
+        out[f"cmaes pop={pop} d=15"] = [
+            {
+                "short": "pycma",
+                "name": "pycma tell",
+                "best": min(times),
+                "median": statistics.median(times),
+            }
+        ]
     return out
 
 
@@ -493,8 +543,10 @@ def main(args: Args) -> None:
         f"torch {torch.__version__}, threads {args.threads} (GP rows {args.gpreps_threads}); "
         f"times in ms, best / median of >= {repeats} calls (3 for slow rows)"
     )
-    _, reason = mushroom_reps_or_reason()
-    print(f"REPS peer: {reason}; the textbook scipy + numpy update stands in")
+    mushroom, reason = mushroom_reps_or_reason()
+    print(f"REPS peers: the textbook scipy + numpy update; {reason}")
+    if mushroom is None:
+        print(f"  (to include it: {MUSHROOM_INSTALL})")
     rates = machine_rates(args.threads)
     print(
         f"machine ({args.threads} thread(s)): copy {rates['copy_GB_s']:.1f} GB/s (read + write), "
@@ -519,12 +571,11 @@ def main(args: Args) -> None:
         line += f" | {_phase_text(res['phases'])} other {1e3 * max(other, 0.0):.2f}"
         key = row.name.replace(" ", "_")
         figures[f"{key}_ms"] = round(1e3 * res["best"], 4)
-        if row.name in base:
-            b = base[row.name]
+        for b in base.get(row.name, []):
             ratio = b["best"] / res["best"]
             line += f" | {b['name']} {1e3 * b['best']:.2f} ms: {ratio:.2f}x"
-            figures[f"{key}_baseline_ms"] = round(1e3 * b["best"], 4)
-            figures[f"{key}_vs_baseline"] = round(ratio, 3)
+            figures[f"{key}_{b['short']}_ms"] = round(1e3 * b["best"], 4)
+            figures[f"{key}_vs_{b['short']}"] = round(ratio, 3)
         if before is not None:
             speedup = before["best"] / res["best"]
             line += f" | {args.against}: {1e3 * before['best']:.2f} ms, {speedup:.2f}x faster"
