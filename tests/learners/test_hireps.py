@@ -118,6 +118,27 @@ def test_state_dict_round_trip_resumes_identically():
     assert a.tell(s, omega, r)["kl"] == pytest.approx(b.tell(s, omega, r)["kl"])
 
 
+def test_state_dict_keeps_the_count_the_moves_refill_up_to():
+    """A resumed HiREPS with split-and-merge and births may refill freed slots up to the count
+    it started with, not to the count its policy had when saved."""
+    settings = {"option_epsilon": 0.0, "split_merge": True, "option_birth": True}
+    a = HiREPS(1, 2, num_options=15, init_spread=2.0, init_std=1.0, seed=0, **settings)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an infeasible entropy bound is dropped (and reported)
+        a.optimize(UNEQUAL_2D, 4, 200, generator=torch.Generator().manual_seed(0))
+    assert a.policy.num_options < a.max_options == 15
+    b = HiREPS(1, 2, num_options=2, seed=1, **settings)
+    b.load_state_dict(a.state_dict())
+    assert b.max_options == 15 and b.policy.num_options == a.policy.num_options
+    s = UNEQUAL_2D.sample_contexts(200, torch.Generator().manual_seed(4))
+    omega = a.ask(s, torch.Generator().manual_seed(5))
+    r = UNEQUAL_2D.evaluate(s, omega)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        info_a, info_b = a.tell(s, omega, r), b.tell(s, omega, r)
+    assert info_a == pytest.approx(info_b)
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="entropy_fraction"):
         HiREPS(1, 2, entropy_fraction=0.0)

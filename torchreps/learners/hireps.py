@@ -316,6 +316,16 @@ class HiREPS(OptionsLearner):
         self.option_birth = bool(option_birth)
         self.max_options = self.policy.num_options
 
+    def state_dict(self) -> dict[str, Any]:
+        """The learner's state (:meth:`Learner.state_dict`) and ``max_options``, the count the
+        split and birth moves may refill up to (the start's, not the policy's present one)."""
+        return super().state_dict() | {"max_options": self.max_options}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        if "max_options" in state:  # states saved before the moves existed have none
+            self.max_options = int(state["max_options"])
+
     def _update(self, batch, info=None) -> dict[str, float]:
         """One HiREPS update (EM on the sample set, :func:`em_update`).
 
