@@ -92,3 +92,18 @@ def test_bench_learners_mushroom_peer_solves_the_same_dual(load_script):
     got_mean, chol = update(r, w, 0.5)
     np.testing.assert_allclose(got_mean, mean, atol=1e-4)
     assert chol.shape == (15, 15)
+
+
+def test_reps_diagnostics_probe_every_fit(load_script, tmp_path):
+    """bench_reps_collapse and bench_reps_path share one probed run: each update's row holds
+    their probe's figures, taken between the policy before the fit and after it."""
+    collapse = load_script("bench/bench_reps_collapse.py")
+    out = collapse.main(collapse.Args(seeds=[0], iterations=3))
+    first = out["seeds"][0]["first 5"]
+    assert first["entropy_change"] < 0 and 1 <= first["ess"] <= 60
+    assert 0 < out["seeds"][0]["final"]["relative_regret"] < 1
+    path = load_script("bench/bench_reps_path.py")
+    path.main(path.Args(seeds=[0], iterations=2, out=str(tmp_path / "path.json")))
+    rows = pytest.importorskip("json").loads((tmp_path / "path.json").read_text())
+    update = rows["seeds"][0]["updates"][0]
+    assert len(update["z"]) == 6 and len(update["Z"]) == 3 * 6 and update["gap"] > 0

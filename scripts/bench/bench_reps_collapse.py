@@ -5,9 +5,8 @@
     python scripts/bench/bench_reps_collapse.py --task hockey --seeds 0 --project
     python scripts/bench/bench_reps_collapse.py --task lq --seeds 2 --step-size-control none
 
-Tasks: ``lq`` is the 6-D ω, 2-D context linear-quadratic objective of the learners' collapse
-test (120 updates of 60 samples by default), ``hockey`` the hockey task with the CLI's
-settings (``learners.make("creps", task)``, 25 updates of 50 episodes). ε = 0.5, history 1.
+Tasks: ``lq`` and ``hockey`` as in ``_reps_probe.py`` (the learners' 6-D linear-quadratic
+collapse test, 120 × 60; the CLI's hockey, 25 × 50); ε = 0.5, history 1.
 
 Per update (contextual REPS's dual on the batch, then the weighted ML fit): the fit's KL from
 the old policy, E_s KL(π_fit ‖ π_old) over the batch's contexts, split into its mean and
@@ -22,17 +21,14 @@ the averages over the first 5 updates and over the rest, then one JSON line (the
 
 from __future__ import annotations
 
-import copy
 import json
 import statistics
 from dataclasses import dataclass, field
 
 import torch
 import tyro
+from _reps_probe import run_probed
 
-import torchreps
-from torchreps import envs, learners
-from torchreps.cli import evaluate
 from torchreps.policies.weighted_fit import weighted_residual_covariance
 
 
@@ -54,74 +50,40 @@ class Args:
     """step_size_control of the learner ("none": the seed paper's update)"""
 
 
-def build(args: Args, seed: int):
+def entropy_budget(task, old, new, contexts, params, weights) -> dict:
+    """The fit's KL from the old policy split into mean and covariance parts, its entropy
+    change, the ESS and the sampling noise's share of the entropy (the module docstring)."""
+    w = weights / weights.sum()
+    X = torch.cat([torch.ones_like(w)[:, None], old._contexts(contexts)], 1)
+    d = old.param_dim
+    eye = torch.eye(d, dtype=w.dtype)
+    _, _, nu = weighted_residual_covariance(X, w, None, (X.T * w) @ X, eye, "leverage", scatter=eye)
+    cov_part = 0.5 * float(
+        torch.cholesky_solve(new.cov, old.scale_tril).diagonal().sum()
+        - d
+        + torch.logdet(old.cov)
+        - torch.logdet(new.cov)
+    )
+    kl = float(new.kl(old, contexts))
+    return {
+        "fit_kl": kl,
+        "fit_kl_mean": kl - cov_part,
+        "fit_kl_cov": cov_part,
+        "entropy_change": float(new.entropy() - old.entropy()),
+        "ess": float(1.0 / (w @ w)),
+        "nu": nu,
+        "noise_entropy_loss": d * (d + 1) / (4.0 * nu),
+    }
+
+
+def run_seed(args: Args, seed: int) -> dict:
     options = {
         "covariance_estimate": args.estimate,
         "entropy_loss_bound": args.entropy_loss_bound,
         "project_onto_trust_region": args.project,
         "step_size_control": args.step_size_control,
     }
-    if args.task == "lq":
-        task = envs.make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
-        return task, torchreps.ContextualREPS(2, 6, epsilon=0.5, **options), 120, 60
-    if args.task == "hockey":
-        task = envs.make("hockey")
-        return task, learners.make("creps", task, epsilon=0.5, **options), 25, 50
-    raise ValueError(f"task must be lq or hockey, got {args.task!r}")
-
-
-def run_seed(args: Args, seed: int) -> dict:
-    task, learner, iterations, samples = build(args, seed)
-    iterations, samples = args.iterations or iterations, args.samples or samples
-    policy = learner.policy
-    fit, record = policy.fit, {}
-
-    def diagnosed_fit(contexts, params, weights):
-        old = copy.deepcopy(policy)
-        w = weights / weights.sum()
-        X = torch.cat([torch.ones_like(w)[:, None], policy._contexts(contexts)], 1)
-        eye = torch.eye(policy.param_dim, dtype=w.dtype)
-        _, _, nu = weighted_residual_covariance(
-            X, w, None, (X.T * w) @ X, eye, "leverage", scatter=eye
-        )
-        fit(contexts, params, weights)
-        d = policy.param_dim
-        cov_part = 0.5 * float(
-            torch.cholesky_solve(policy.cov, old.scale_tril).diagonal().sum()
-            - d
-            + torch.logdet(old.cov)
-            - torch.logdet(policy.cov)
-        )
-        kl = float(policy.kl(old, contexts))
-        record.update(
-            fit_kl=kl,
-            fit_kl_mean=kl - cov_part,
-            fit_kl_cov=cov_part,
-            entropy_change=float(policy.entropy() - old.entropy()),
-            ess=float(1.0 / (w @ w)),
-            nu=nu,
-            noise_entropy_loss=d * (d + 1) / (4.0 * nu),
-        )
-        return policy
-
-    policy.fit = diagnosed_fit
-
-    def score() -> float:
-        s = task.sample_contexts(2000, generator=torch.Generator().manual_seed(123))
-        return float((task.optimum(s) - task.evaluate(s, policy.mean(s))).mean())
-
-    initial = score() if args.task == "lq" else None
-    g = torch.Generator().manual_seed(seed)
-    rows = []
-    for _ in range(iterations):
-        info = learner.step(task, samples, g)
-        # with --project the policy moved after the fit: its entropy change is the update's
-        rows.append(record | {"policy_kl": info["policy_kl"], "entropy": info["entropy"]})
-    if args.task == "lq":
-        final = {"relative_regret": score() / initial}
-    else:
-        final = evaluate(task, policy, 100, seed + 10_000)
-    return {"seed": seed, "final": final, "updates": rows}
+    return run_probed(args.task, seed, options, entropy_budget, args.iterations, args.samples)
 
 
 def main(args: Args) -> dict:

@@ -4,7 +4,7 @@ steps and their evolution path, per update.
     python scripts/bench/bench_reps_path.py --task lq --seeds 0 1 2 --out lq.json
     python scripts/bench/bench_reps_path.py --task hockey --seeds 0 1 2 --out hockey.json
 
-Tasks as in ``bench_reps_collapse.py`` (``lq``: the 6-D ω, 2-D context linear-quadratic task,
+Tasks as in ``_reps_probe.py`` (``lq``: the 6-D ω, 2-D context linear-quadratic task,
 120 updates of 60 samples; ``hockey``: the CLI's contextual REPS, 25 updates of 50 episodes;
 ε = 0.5). Per update, with w̃ the normalised REPS weights, r_i = ω_i − μ_old(s_i) the samples'
 offsets from the old mean and ESS = 1/Σ w̃²:
@@ -23,16 +23,13 @@ The JSON holds the per-update vectors; evolution paths with any constant are com
 
 from __future__ import annotations
 
-import copy
 import json
 from dataclasses import dataclass, field
 
 import torch
 import tyro
+from _reps_probe import run_probed
 
-import torchreps
-from torchreps import envs, learners
-from torchreps.cli import evaluate
 from torchreps.learners.step_size import whitened_mean_step
 
 
@@ -80,50 +77,21 @@ def whitened_steps(old, contexts, params, weights):
     return z, Z.reshape(-1), ess
 
 
+def mean_steps(task, old, new, contexts, params, weights) -> dict:
+    """z, Z and the ESS of the update; on ``lq`` the whitened gap to the optimum at s̄."""
+    z, Z, ess = whitened_steps(old, contexts, params, weights)
+    out = {"z": z.tolist(), "Z": Z.tolist(), "ess": ess}
+    if hasattr(task, "optimal_params"):
+        w = weights / weights.sum()
+        s_bar = (w @ contexts)[None]
+        gap = task.optimal_params(s_bar)[0] - old.mean(s_bar)[0]
+        out["gap"] = float(torch.linalg.vector_norm(_sym_inv_sqrt(old.cov) @ gap))
+    return out
+
+
 def run_seed(args: Args, seed: int) -> dict:
     options = {k: _parse(v) for k, v in args.options.items()}
-    if args.task == "lq":
-        task = envs.make("linear-quadratic", context_dim=2, param_dim=6, seed=seed)
-        learner = torchreps.ContextualREPS(2, 6, epsilon=0.5, **options)
-        iterations, samples = 120, 60
-    else:
-        task = envs.make("hockey")
-        learner = learners.make("creps", task, epsilon=0.5, **options)
-        iterations, samples = 25, 50
-    iterations, samples = args.iterations or iterations, args.samples or samples
-    policy = learner.policy
-    fit, record = policy.fit, {}
-
-    def score() -> float:
-        s = task.sample_contexts(2000, generator=torch.Generator().manual_seed(123))
-        return float((task.optimum(s) - task.evaluate(s, policy.mean(s))).mean())
-
-    def diagnosed_fit(contexts, params, weights):
-        old = copy.deepcopy(policy)
-        z, Z, ess = whitened_steps(old, contexts, params, weights)
-        record.update(z=z.tolist(), Z=Z.tolist(), ess=ess)
-        if args.task == "lq":
-            w = weights / weights.sum()
-            s_bar = (w @ contexts)[None]
-            gap = task.optimal_params(s_bar)[0] - old.mean(s_bar)[0]
-            record["gap"] = float(torch.linalg.vector_norm(_sym_inv_sqrt(old.cov) @ gap))
-        return fit(contexts, params, weights)
-
-    policy.fit = diagnosed_fit
-    initial = score() if args.task == "lq" else None
-    g = torch.Generator().manual_seed(seed)
-    rows = []
-    for _ in range(iterations):
-        info = learner.step(task, samples, g)
-        row = record | {"entropy": info["entropy"], "policy_kl": info["policy_kl"]}
-        if args.task == "lq":
-            row["relative_regret"] = score() / initial
-        rows.append(row)
-    if args.task == "lq":
-        final = {"relative_regret": rows[-1]["relative_regret"]}
-    else:
-        final = evaluate(task, policy, 100, seed + 10_000)
-    return {"seed": seed, "final": final, "updates": rows}
+    return run_probed(args.task, seed, options, mean_steps, args.iterations, args.samples)
 
 
 def main(args: Args) -> None:
