@@ -14,6 +14,8 @@ learner needed to match GPREPS's final median miss.
     python scripts/hockey_comparison.py --seeds 3 --ray   # every (seed, learner) a Ray task
     python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 \
         --model-free-episodes 10000 --eval-every 500 --ray   # model-free to 10,000 episodes
+    python scripts/hockey_comparison.py --seeds 3 --gpreps-updates 81 \
+        --learners GPREPS "GP direct"                        # the model-based rows alone
 
 ``--ray`` runs each (seed, learner) pair as a Ray task (a local Ray started on demand, or
 ``--ray-address``); the per-run numbers are those of the run in this process.
@@ -82,6 +84,14 @@ class Args:
     """run every (seed, learner) pair as a Ray task (one CPU each)"""
     ray_address: str | None = None
     """Ray cluster to join (e.g. "auto"); default: a local Ray started on demand"""
+    learners: tuple[Literal["GPREPS", "GP direct", "REPS", "CrKR"], ...] = (
+        "GPREPS",
+        "GP direct",
+        "REPS",
+        "CrKR",
+    )
+    """the learners to run (e.g. ``--learners GPREPS "GP direct"`` to rerun the model-based
+    rows); the episodes-to-match column needs GPREPS among them"""
 
 
 METRICS = ("return", "median_miss", "contact")
@@ -226,7 +236,9 @@ def main(args: Args) -> dict:
         raise ValueError(f"samples must be >= 1, got {args.samples}")
     if args.eval_every is not None and args.eval_every < 1:
         raise ValueError(f"eval_every must be >= 1 episodes, got {args.eval_every}")
-    names = list(learners(envs.make("hockey"), args, 0))
+    if not args.learners:
+        raise ValueError("learners: expected at least one of GPREPS, GP direct, REPS, CrKR")
+    names = [name for name in learners(envs.make("hockey"), args, 0) if name in args.learners]
     jobs = [(args, seed, name) for seed in range(args.seeds) for name in names]
     curves_per_job = sweep(run_one, jobs, use_ray=args.ray, address=args.ray_address)
     runs: dict[str, list[dict]] = {}
@@ -246,15 +258,16 @@ def main(args: Args) -> dict:
         f"{'median |d_T − d*|':>18s} {'contact':>8s} {'to match GPREPS':>16s} "
         f"{'s/seed':>7s}"
     )
-    target = curves["GPREPS"]["median_miss"][-1]
-    gpreps_episodes = curves["GPREPS"]["episodes"][-1]
+    gpreps = curves.get("GPREPS")
+    target = gpreps["median_miss"][-1] if gpreps else None
     summary = {}
     for name, c in curves.items():
         finals = [r["return"][-1] for r in runs[name]]
-        match = next(
-            (e for e, m in zip(c["episodes"], c["median_miss"], strict=True) if m <= target), None
-        )
-        shown = f"{match:d}" if match is not None else f"> {c['episodes'][-1]}"
+        match, shown = None, ""
+        if gpreps:
+            pairs = zip(c["episodes"], c["median_miss"], strict=True)
+            match = next((e for e, m in pairs if m <= target), None)
+            shown = f"{match:d}" if match is not None else f"> {c['episodes'][-1]}"
         print(
             f"{name:10s} {c['episodes'][-1]:8d} {c['return'][-1]:8.3f} "
             f"({min(finals):6.3f}, {max(finals):6.3f}) {c['median_miss'][-1]:18.3f} "
@@ -269,11 +282,12 @@ def main(args: Args) -> dict:
             "contact": round(c["contact"][-1], 3),
             "episodes_to_match_gpreps": match,
             # how many times GPREPS's real episodes (None: not matched within the run)
-            "episodes_ratio": None if match is None else round(match / gpreps_episodes, 2),
+            "episodes_ratio": (None if match is None else round(match / gpreps["episodes"][-1], 2)),
         }
+    first = next(iter(curves.values()))  # every learner starts from the same policy
     print(
-        f"(initial policy: return {curves['REPS']['return'][0]:.3f}, median miss "
-        f"{curves['REPS']['median_miss'][0]:.3f} m; results in {out})"
+        f"(initial policy: return {first['return'][0]:.3f}, median miss "
+        f"{first['median_miss'][0]:.3f} m; results in {out})"
     )
     print(json.dumps({"bench": "hockey_comparison", "seeds": args.seeds, **summary}))
     return curves

@@ -91,6 +91,22 @@ def test_hockey_comparison_rejects_bad_episode_counts(load_script):
     assert isinstance(script.value_features("rbf"), script.RBFFeatures)
 
 
+def test_hockey_comparison_runs_only_the_learners_asked_for(load_script, tmp_path, capsys):
+    """--learners REPS: one learner's curves and table row, no episodes-to-match column (it
+    needs GPREPS); an empty selection is refused."""
+    script = load_script("hockey_comparison.py")
+    args = script.Args(
+        learners=("REPS",), model_free_updates=1, samples=3, test_contexts=2, out=str(tmp_path)
+    )
+    curves = script.main(args)
+    assert set(curves) == {"REPS"}
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(summary) == {"bench", "seeds", "REPS"}
+    assert summary["REPS"]["episodes_to_match_gpreps"] is None
+    with pytest.raises(ValueError, match="learners"):
+        script.main(script.Args(learners=()))
+
+
 def test_hockey_comparison_evaluates_at_the_interval_given(load_script):
     """--eval-every 6 with 3 episodes per update: the curve holds the start, the updates that
     cross 6 and 12 episodes and the last one, and nothing in between."""
