@@ -354,6 +354,9 @@ def textbook_reps(returns: np.ndarray, params: np.ndarray, epsilon: float):
     return mean, cov
 
 
+MUSHROOM_MAX_N = 10_000
+"""MushroomRL's weighted covariance forms the `N x N` matrix diag(w): 8 TB at N = 1e6."""
+
 MUSHROOM_INSTALL = (
     "pip install --no-deps --target DIR mushroom-rl==1.10.2 opencv-python-headless pygame, "
     "then PYTHONPATH=DIR"
@@ -421,7 +424,7 @@ def baselines(args: Args, repeats: int) -> dict[str, dict]:
         _, w, r = quadratic_batch(n, 0, 15, args.seed + 1)
         reps = 3 if n >= 1_000_000 else repeats
         peers = [("textbook", "textbook REPS (scipy + numpy)", textbook_reps)]
-        if mushroom is not None:
+        if mushroom is not None and n <= MUSHROOM_MAX_N:
             peers.append(("mushroomrl", "MushroomRL REPS", mushroom))
         for short, name, fn in peers:
             best, median = time_baseline(fn, (r.numpy(), w.numpy(), 0.5), reps)
