@@ -9,7 +9,13 @@ import torch
 from torch.testing import assert_close
 
 import torchreps
-from torchreps.learners.step_size import chi_mean, cumulate_path, whitened_mean_step
+from torchreps.learners.step_size import (
+    chi_mean,
+    cumulate_path,
+    weighted_mean_of_means,
+    whitened_mean_step,
+)
+from torchreps.policies import LinearGaussianPolicy
 
 
 def test_chi_mean_matches_the_exact_mean_norm_of_a_standard_normal():
@@ -53,6 +59,28 @@ def test_whitened_mean_step_is_standard_normal_for_weights_blind_to_the_noise():
     z = torch.stack(zs)
     assert z.mean(0).abs().max() <= 4.0 / math.sqrt(trials)
     assert_close(torch.cov(z.T), torch.eye(d, dtype=torch.float64), atol=0.1, rtol=0.0)
+
+
+def test_whitened_mean_step_from_the_weighted_mean_of_means_is_the_same():
+    """Passing Σ w̃_i μ(s_i) (weighted_mean_of_means: μ at the weighted feature average) gives
+    the z of the per-sample means, with context features and without a context."""
+    g = torch.Generator().manual_seed(3)
+    for policy, contexts in (
+        (LinearGaussianPolicy(2, 3, context_features=lambda s: torch.cat([s, s**2], -1)), 2),
+        (LinearGaussianPolicy(0, 3), 0),
+    ):
+        with torch.no_grad():
+            policy.a.copy_(torch.randn(3, generator=g, dtype=torch.float64))
+            policy.A.copy_(torch.randn(policy.A.shape, generator=g, dtype=torch.float64))
+        s = torch.rand(50, contexts, generator=g, dtype=torch.float64)
+        omega = torch.randn(50, 3, generator=g, dtype=torch.float64)
+        weights = torch.rand(50, generator=g, dtype=torch.float64)
+        cov = torch.eye(3, dtype=torch.float64) * 0.3
+        z_each, ess_each = whitened_mean_step(policy.mean(s), cov, omega, weights)
+        average = weighted_mean_of_means(policy, s, weights)
+        z_avg, ess_avg = whitened_mean_step(average, cov, omega, weights)
+        assert_close(z_avg, z_each, rtol=0.0, atol=1e-12)
+        assert ess_avg == ess_each
 
 
 def test_path_widens_a_search_whose_mean_travels_and_leaves_a_converged_one():

@@ -39,7 +39,13 @@ import math
 
 import torch
 
-__all__ = ["STEP_SIZE_CONTROLS", "chi_mean", "cumulate_path", "whitened_mean_step"]
+__all__ = [
+    "STEP_SIZE_CONTROLS",
+    "chi_mean",
+    "cumulate_path",
+    "weighted_mean_of_means",
+    "whitened_mean_step",
+]
 
 #: ``"none"``: the seed paper's update; ``"path"``: cumulative step-size adaptation.
 STEP_SIZE_CONTROLS = ("none", "path")
@@ -57,7 +63,10 @@ def whitened_mean_step(
     """z = sqrt(ESS) Σ_old^{-1/2} Σ_i w̃_i (ω_i − μ_old(s_i)) and the ESS 1 / Σ_i w̃_i².
 
     Args:
-        old_mean: μ_old(s_i) of the policy that drew the samples, `n x d_ω`.
+        old_mean: μ_old(s_i) of the policy that drew the samples, `n x d_ω`, or their weighted
+            average Σ_i w̃_i μ_old(s_i), `d_ω` (for a mean affine in the context features, μ_old
+            at the weighted average of the features: no `n x d_ω` pass; see
+            :func:`weighted_mean_of_means`).
         old_cov: Σ_old, `d_ω x d_ω` (symmetric positive definite; the symmetric inverse square
             root is taken, as in CMA-ES's C^{-1/2}).
         params: ω_i, `n x d_ω`.
@@ -70,8 +79,17 @@ def whitened_mean_step(
     ess = 1.0 / float(w @ w)
     evals, evecs = torch.linalg.eigh(0.5 * (old_cov + old_cov.mT))
     root = (evecs * evals.clamp_min(1e-300).rsqrt()) @ evecs.mT
-    z = math.sqrt(ess) * (root @ (w @ (params - old_mean)))
+    average = w @ old_mean if old_mean.ndim == 2 else old_mean
+    z = math.sqrt(ess) * (root @ (w @ params - average))
     return z, ess
+
+
+def weighted_mean_of_means(policy, contexts, weights: torch.Tensor) -> torch.Tensor:
+    """Σ_i w̃_i μ(s_i) = a + A Σ_i w̃_i ψ(s_i) for a linear-Gaussian ``policy`` (mean
+    a + A ψ(s)), w̃ the normalised ``weights``: one pass over the features, none over
+    `n x d_ω` means; `d_ω`."""
+    w = weights / weights.sum()
+    return policy.a + policy.A @ (w @ policy._contexts(contexts))
 
 
 def cumulate_path(
