@@ -13,9 +13,9 @@ generator (seeded by the run's seed), so one learner's samples never depend on t
 
     python scripts/sequential_hockey_comparison.py --seeds 5                  # seeds 0–4
     python scripts/sequential_hockey_comparison.py --seeds 5 --first-seed 2 --ray  # 2–6, on Ray
-    # the earlier defaults (zone reward as is, isotropic exploration, "reliability"):
-    python scripts/sequential_hockey_comparison.py --zone-smoothing 0 \
-        --exploration isotropic --hireps-covariance reliability
+    # the zone reward as is (no blurring; see "Exact zones" below):
+    python scripts/sequential_hockey_comparison.py --zone-smoothing 0 --shot-duration 2.5 \
+        --iterations 100 --episodes 15 --history 7
 
 ``--ray`` runs the seeds as Ray tasks (a local Ray started on demand, or ``--ray-address``),
 with the same per-seed numbers as the run in this process.
@@ -24,160 +24,58 @@ Writes ``curves.json`` (per-seed learning curves) and ``learning_curves.png`` (m
 standard deviation over seeds per learner, episodes on the x axis) to ``--out``, prints one line
 per seed and a JSON summary (per-seed final rewards, mean ± std).
 
-The shots are simulated for 1.5 s (``--shot-duration``) instead of the task's 2.5 s: a control
-puck that has not reached the target 1.3 s after the strike is slower than 1.8 m/s and would
-move it ≤ 0.12 m, and the rest of both slides is closed-form either way; it halves the cost.
-The final greedy policies are evaluated with the default 2.5 s window as well
-(``default_window_per_seed`` in the summary).
+Shot window. While learning (and in the curves) the shots are simulated for 1.5 s
+(``--shot-duration``) instead of the task's 2.5 s, which halves the cost; the rest of both
+slides is closed-form. That tail ignores the other puck: a control puck that reaches the target
+only after the window (a slow shot at a far target; the shooter's ``unresolved``) passes
+through it, so the shot's reward −min distance is ≈ 0, better than the ≈ −0.074 m of any real
+touch, and the target does not move. With the exact zones a learner exploits it: on seed 14
+(exact zones, 100 × 15 episodes) the greedy third shot is unresolved for 66 % of the targets
+beyond 1.85 m (6 % in the 2.5 s window), its push falls with the target's distance
+(correlation −0.95) and every test episode ends in zone 2 near 1.9 m (1.70). With the blurred
+zones (the defaults) the slope of the final reward outweighs it; with ``--zone-smoothing 0``
+use ``--shot-duration 2.5``. The final greedy policies are also evaluated in the default 2.5 s
+window (``default_window_per_seed`` in the summary).
 
-Settings the seed paper leaves open, chosen on seeds 0 and 1 (time-indexed HiREPS alone, 1,500
-episodes, greedy return on the 100 test episodes; optimum 3):
+Settings the seed paper leaves open (time-indexed HiREPS alone unless said; greedy return on
+the 100 test episodes, optimum 3):
 
-* 5 options per shot (the earlier default) fits each option from ~10 effective samples in 14
-  dimensions: its covariance loses most directions in the first update (option entropy −26 →
-  −65 … −120 nats) and what is left depends on the draw (with the earlier μ_T = 0.1, seed 7
-  ends at 0.48 against 1.14 for episodic REPS, the same seed with the learners on separate
-  random streams at 1.65; the greedy shot 1 never leaves zone 0 there). One option
-  per shot (a time-indexed contextual REPS; the per-shot context does the adapting) with
-  the earlier 30 × 50 episodes and history 2: 0.98; history 4: 0.72; 2 × the exploration std:
-  0.76 (seed 0);
-* the demonstration at 2.2 m/s instead of 1.8 m/s (:class:`~torchreps.envs.SequentialHockey`'s
-  ``demo_speed``): 1.78 (seed 0); with ε = 1 instead of 0.5: 0.71;
-* 60 updates of 25 episodes with history 4 (the same 1,500 episodes; each fit still sees 100
-  episodes, the policy takes twice as many KL-bounded steps): 2.74 / 2.76 (seeds 0 / 1); with
-  the 1.8 m/s demonstration 1.70 (seed 0); with history 6 2.24 / 0.75.
+* Options per shot. Five options fit each from ~10 effective samples in 14 dimensions and lose
+  most of their covariance in the first update (seed 7, earlier physics: 0.48 against 1.14
+  for episodic REPS);
+  one option per shot (a time-indexed contextual REPS; the per-shot context does the adapting)
+  is the default. Several options started at different shot strengths (``--option-speeds``,
+  shots aimed at the start box's centre; exact zones, shaped, "guarded", 1.5 s window): 2.2 /
+  2.6 m/s 1.70 / 2.70 / 2.19 on seeds 12 / 15 / 17 (one option 2.41 / 1.70 / 2.15); 1.8 / 2.2 /
+  2.5 m/s 1.87 after 60 updates (seed 12). The gating's prior follows the weights, and the
+  weaker options of shots 2 and 3 are pruned within 20–50 updates: what is left is one option
+  per shot from another start, not a strong and a soft shot chosen by the context.
+* Schedule (seeds 0 / 1). 30 × 50 episodes, history 2: 0.98 (seed 0); 60 × 25, history 4 (each
+  fit still sees 100 episodes, twice as many KL-bounded steps): 2.74 / 2.76, the default; with a
+  1.8 m/s demonstration instead of 2.2 m/s 1.70; history 6 2.24 / 0.75.
+* Value features (the V_k of Eq. 12–15; isotropic exploration): RBF (30 centres at sample
+  points, median bandwidth), the default; "quadratic" 2.09 / 2.74 on seeds 0 / 1, with
+  "guarded" 1.71 ± 0.30 on seeds 2–6 (RBF, "reliability" 1.79 ± 0.65); "linear" 1.17 (seed 0).
+* Exploration and covariance. diag(``exploration_std()``²) spreads the mallet at the
+  demonstration by 2.1 × 1.6 cm (along × across the stroke) but its speed by only 0.075 m/s:
+  70 % of the shots at a target at the box centre miss it, and the shots' strength is hardly
+  explored. :meth:`~torchreps.envs.SequentialHockey.shaped_exploration_cov` explores 2 mm
+  across and 0.2 m/s of speed (2 % miss). The "reliability" fit loses ≈ d(d + 1)/(4ν) ≈ 1.2 nats
+  per update to sampling noise (d = 14, ν ≈ 45), also in the strength still to be learned;
+  "guarded" only what the weights ask for. Exact zones, seeds 12–17: shaped, "reliability" 1.35
+  / 1.76 (12 / 13); shaped, "guarded" 2.41 / 2.77 / 2.46 / 1.70 / 2.81 / 2.15.
 
-Measured on the present task (μ_T = 0.18) with the isotropic exploration
-(``--exploration isotropic --hireps-covariance reliability --zone-smoothing 0``, the earlier
-defaults),
-time-indexed HiREPS alone, same schedule:
-
-* Why RBF value features and the default covariance estimate stop at zone 2 (seed 2, 30 RBF
-  centres): the effective sample size stays at 40–58 of 100 in every step and update (no
-  weight collapse), but the greedy shot 1 moves the target by 0.15–0.20 m in every one of the
-  60 updates (the shots 2 and 3 grow to 0.38 / 0.34 m), leaving it at 1.12–1.42 m; the option
-  entropies fall −26 → −87 / −87 / −94 nats, and by the last update all 25 exploring episodes
-  end in zone 2 (the greedy targets at 1.65–1.96 m). The zone reward is flat inside a zone,
-  so once no sample crosses 2.2 m nothing points further out. Zone 3 is within reach from
-  there: the shots learned below move the target by 0.4–0.6 m each. A stronger
-  demonstration (2.5 m/s) does not get there either: 1.52 (seed 0).
-* Value features (the V_k of Eq. 12–15): "quadratic" (6 per shot) lets V_2 and V_3 rank the
-  target's positions by how far out they are from few samples, and shot 1 learns (the greedy
-  shot 1 moves the target 0.31 m after 20 updates on seed 0, 0.16 m with the RBF features and
-  quadratic terms added); seeds 0 / 1: 2.09 / 2.74 (on seed 0 the greedy shot 1 breaks the
-  joint limits in 11 of the 100 test episodes). RBF with quadratic terms: 0.56 after 40
-  updates (seed 0); "linear": 1.17 (seed 0); [1, ρ, ρ², ρ³, s] with ρ = ‖s‖: 2.62 / 1.86.
-  With the quadratic features, ε = 0.75: 2.76 / 1.65; 100 updates of 15 episodes with history
-  6: 2.79 / 1.72; an entropy-loss bound of 0.5 nats per update: 1.81 (seed 1); 1.5 × the
-  exploration std: 1.95 (seed 1). Where these stop short it is zone 2 with the exploration
-  nearly gone (entropy −80 … −113 nats).
-* The "guarded" covariance estimate of the options (an update loses no entropy to the
-  sampling noise of ~45 effective samples in 14 dimensions, only what the weights ask for):
-  2.83 / 2.63 on seeds 0 / 1 with the quadratic features, entropy −26 → −58 … −63 nats, 100 %
-  / 85 % of the test episodes in zone 3.
-* That pair does not carry over to seeds it was not tuned on: ``--value-features quadratic
-  --hireps-covariance guarded --seeds 5 --first-seed 2`` gives time-indexed HiREPS 1.33 /
-  2.15 / 1.78 / 1.57 / 1.72 (1.71 ± 0.30) against episodic REPS 1.06 / 1.18 / 0.89 / 0.16 /
-  0.57, where the defaults give 1.79 ± 0.65 (seeds 2–4: 1.82 each). On seed 4 the exploring
-  episodes of the last 20 updates end 84–100 % in zone 2 and none in zone 3, at 1.94–2.02 m
-  on average (entropy still −55 … −63 nats): the greedy shots 1 and 2 move the target only
-  0.23 / 0.26 m, shot 3 (paid by r_F directly) 0.56 m. Inside zone 2 the final reward is flat,
-  so the weights see no difference between a target left at 1.85 m and one at 2.15 m, and a
-  KL-bounded step moves the shots only where some samples cross a zone boundary. Wider
-  exploration to make them cross (2 × the exploration std, guarded): 0.64 / 0.58 (seeds
-  2 / 4, the shots learn slower); ε = 1 (guarded, quadratic): 1.40 (seed 4); two options per
-  shot started at the demonstration and at a 2.5 m/s shot at the start box's centre (diverse
-  shot strengths for the options to choose from; guarded, quadratic): 2.70 / 1.17 on seeds
-  2 / 4, 1.36 / 1.76 / 0.75 / 1.00 / 1.86 on seeds 7–11 (mean 1.35). With the
-  isotropic exploration the defaults therefore stay at the RBF features and the
-  "reliability" estimate, and no setting measured reached ≥ 2.5 on unseen seeds.
-
-Shaped exploration (``--exploration shaped --hireps-covariance guarded``; with the zone reward
-as is, ``--zone-smoothing 0``).
-The isotropic exploration std above spreads the mallet at the demonstration by 2.1 × 1.6 cm
-(along × across the stroke) but its speed by only 0.075 m/s: 70 % of exploring shots at a
-target at the start box's centre miss it (a centimetre across turns the control puck by
-0.13 rad), and the shots' strength, which decides how far the target goes, is hardly explored.
-:meth:`~torchreps.envs.SequentialHockey.shaped_exploration_cov` explores in the mallet's terms
-instead (2 mm across, 0.2 m/s of speed along, 0.05 m/s across): 2 % miss. Screened on new
-seeds 12–17 (time-indexed HiREPS alone, same schedule, greedy return):
-
-* shaped, "reliability": 1.35 / 1.76 (seeds 12 / 13). Every test episode still ends in zone 2
-  and no exploring episode reaches zone 3 in any update; the greedy shot 1 keeps the
-  demonstration's planned mallet speed (2.17–2.2 m/s, 0.22–0.24 m of displacement), shots 2
-  and 3 reach 2.5–2.6 m/s. The exploration of the shots' speed falls from 0.2 to 0.02–0.05 m/s
-  by update 60 (entropy −84 → −118 … −121 nats): the "reliability" fit loses about
-  d(d + 1)/(4 ν) ≈ 1.2 nats per update to sampling noise (d = 14, ν ≈ 45), spread over all
-  directions, also over the strength that is still to be learned.
-* + the evolution-path step-size control per option (as episodic REPS has it): 1.37 / 1.61;
-  its path stays at 0.6–1.3 times its expected length (10 of the 14 whitened directions carry
-  sampling noise only), so it does not widen the search. + "quadratic" value features:
-  1.69 / 1.67; value features [1, ρ, ρ²] (ρ = ‖s‖): 1.40 / 1.17; 0.3 m/s of speed: 1.80 (13).
-* shaped, "guarded" (no entropy lost to sampling noise): 2.41 / 2.77 / 2.46 / 1.70 / 2.81 /
-  2.15 (seeds 12–17); the speed's exploration keeps 0.04–0.09 m/s at update 60 (entropy
-  −84 → −104 … −108 nats), exploring episodes cross into zone 3 from update 40 on and the
-  greedy shots grow to 0.3–0.65 m. Where it stops short a shot's aim has drifted: its hits
-  graze the target (seed 15: shot 1 touches in 89 % of the test episodes but moves the
-  target only 0.13 m at 2.25 m/s, the demonstration's 0.23 m; seed 17: shot 2, 0.25 m at
-  2.59 m/s). Inside the contact window the shot's own reward (−min distance ≈ −0.08 m for
-  any touch) does not tell a centred hit from a grazing one; only V_{k+1} does.
-  With it, "quadratic": 2.08 (13); 0.3 m/s of speed: 2.35 / 2.36 / 2.06 (12–14); ε = 0.75:
-  2.72 / 1.89 (12 / 14; on 14 the third shot learns to miss the target, whose next zone
-  boundary, 2.6 m, lies a strong shot away).
-
-Validated with both learners on seeds 2–11, none used for any choice (``--seeds 5
---first-seed 2`` and ``--first-seed 7``), against the defaults on the same seeds (rerun on
-the same code; seed 6 gives the same 1.719 / 0.840 with the code before this setting existed):
-
-========================  ==============================  ==============================
-learner, seeds            shaped, "guarded"               defaults
-========================  ==============================  ==============================
-time-indexed HiREPS, 2–6  2.80 1.68 2.27 1.77 2.79        1.81 1.82 1.44 2.73 1.72
-time-indexed HiREPS, 7–11 1.08 2.80 1.76 2.55 2.07        1.93 2.83 2.78 0.81 2.63
-episodic REPS, 2–6        0.79 0.69 0.34 0.47 0.10        0.82 1.06 1.00 0.29 0.84
-episodic REPS, 7–11       0.85 0.43 0.75 0.56 0.46        0.72 0.96 0.45 1.61 0.35
-========================  ==============================  ==============================
-
-Time-indexed HiREPS: 2.16 ± 0.59 over the 10 seeds against 2.05 ± 0.67 (paired difference +0.11
-± 0.99, better in 4 seeds of 10: no measurable gain), ≥ 2.5 in 4 of 10 seeds against 4 of 10,
-above episodic REPS in 10 of 10 against 9 of 10 (seed 10: all of the defaults' greedy test
-episodes end in zone 1, shots of 0.19 / 0.20 / 0.30 m); episodic REPS does worse with the
-shaped exploration (0.54 ± 0.23 against 0.81 ± 0.39). The shaped exploration moves the failure
-from the strength of the first shot to the last shot: where it stops short the third shot
-mostly learns to leave the target alone (seeds 3 / 5 / 7 / 9 / 11: 0.10 / 0.15 / 0.02 / 0.06 /
-0.13 m; seeds 3 and 5 end in zone 2 in 94 / 98 % of the test episodes, seed 7 in zone 1 in
-72 %), and seed 4 overshoots zone 3 in 19 %. So the isotropic defaults stayed, and
-time-indexed HiREPS's ≥ 2.5 on unseen seeds was reached by neither, until the zone edges were
-blurred (below).
-
-Blurred zone edges (``--zone-smoothing 0.1``, with ``--exploration shaped --hireps-covariance
-guarded`` the defaults). Measured first (time-indexed HiREPS alone, per update: the zones the
-exploring episodes reach, each shot's displacement, option entropies, ESS, greedy test
-episodes every 10 updates), seed 12 with the earlier defaults: the greedy shot 1 moves the
-target 0.07–0.14 m in every evaluation while shots 2 and 3 grow to 0.55 / 0.51 m, and every
-test episode ends in zone 2 (1.89). Shot 1 is paid only through V_2, and while the zone
-reward is flat inside zone 2 a target sent further by shot 1 ends in the same zone, so V_2
-does not rise with the distance. The learners therefore train on
-:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the expected zone value of
-the final distance under N(0, σ²) noise: the same zone values (σ → 0 gives them), a slope
-inside every zone towards the next one, its maximum inside zone 3 (2.37 m for σ = 0.1 m),
-and a falling edge at 2.6 m that a last shot sees before it overshoots. The greedy scores
-still pay the zones. Seed 12: 2.65, shot 1 moves the target 0.28 m (0.07 before). Screened
-on seeds 12–14 (time-indexed HiREPS alone; earlier defaults 1.89 / 1.35 / 1.65):
-
-* σ = 0.1 m: 2.65 / 1.82 / 2.80; σ = 0.2 m: – / 1.82 / 2.79. Seed 13 stops at 2.06 m
-  (every exploring episode of update 60 within 2.02–2.09 m, entropy −87 … −93 nats): the
-  target still moves out by ~0.01 m per update, too slowly for 60 updates.
-* σ = 0.1 m with "guarded": 2.30 / 1.67 / 2.73; with an entropy-loss bound of 0.5 nats per
-  update (both learners): 2.53 / 1.82 / 2.72; with the shaped exploration and
-  "reliability": 1.54 / 1.79 (12 / 13).
-* σ = 0.1 m, shaped, "guarded": 2.69 / 2.70 (12 / 13; without the blurring 2.41 / 2.77): the
-  shots' strength is explored (0.2 m/s) and not lost to sampling noise, and the blurred
-  reward now says which strength is better inside a zone.
-
-Validated with both learners on seeds 2–11, none used for any choice, σ = 0.1 m, with the
-shaped exploration ("guarded" for HiREPS) and with the isotropic one ("reliability"); the
-earlier defaults and shaped, "guarded" without blurring are in the table above:
+Blurred zone edges (the defaults: ``--zone-smoothing 0.1 --exploration shaped
+--hireps-covariance guarded``). The zone reward is flat inside a zone: shot 1 is paid only
+through V_2, and once no sample crosses the next boundary nothing points further out (seed 12,
+exact zones: the greedy shot 1 moves the target 0.07–0.14 m in every evaluation, every test
+episode ends in zone 2). The learners therefore train on
+:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the expected zone value of the
+final distance under N(0, σ²) noise: the same zone values (σ → 0 gives them), a slope inside
+every zone towards the next one, its maximum inside zone 3 (2.37 m for σ = 0.1 m), a falling
+edge at 2.6 m. The greedy scores still pay the zones. Screened on seeds 12–14 (σ = 0.2 m and
+the other covariances and explorations did no better); validated with both learners on seeds
+2–11, none used for any choice:
 
 =================  =================================================  ==========
 learner, σ = 0.1   seeds 2 … 11                                       mean ± std
@@ -188,22 +86,42 @@ HiREPS, isotropic  1.58 2.49 2.73 2.67 1.09 2.38 2.41 2.82 1.81 1.99  2.20 ± 0.
 REPS, isotropic    1.04 0.82 1.07 0.35 1.48 0.79 0.88 0.70 1.36 0.89  0.94 ± 0.32
 =================  =================================================  ==========
 
-With the blurred zones, the shaped exploration and "guarded" (the defaults now), time-indexed
-HiREPS reaches ≥ 2.5 in 9 of 10 unseen seeds (2.64 ± 0.31; the earlier defaults 2.05 ± 0.67,
-4 of 10, paired +0.60; shaped, "guarded" without blurring 2.16 ± 0.59, paired +0.49, better
-by > 0.2 in 7 of 10 and within 0.07 in the other 3) and is above episodic REPS in every seed,
-whichever exploration episodic REPS gets (its best seed with any of the four settings is
-1.61). The failure left is seed 7: the third shot learns to leave the target alone (0.02 m;
-shots 1 and 2 move it 0.47 / 0.46 m, 98 % of the test episodes end in zone 2). With the
-isotropic exploration the blurring alone gives +0.15 (better in 5 of 10): there the strength
-of the shots is hardly explored. Episodic REPS does better with the isotropic exploration
-(0.94 against 0.62), as without the blurring.
+Time-indexed HiREPS reaches ≥ 2.5 in 9 of 10 unseen seeds and is above episodic REPS in every
+one (on seeds 18–20 2.79 / 2.70 / 2.35 against 0.60 / 0.16 / 0.82); the failure left, seed 7,
+is a third shot that leaves the target alone (0.02 m; 98 % end in zone 2).
 
-On seeds 18–20, also unseen: time-indexed HiREPS 2.79 / 2.70 / 2.35 (episodic REPS 0.60 /
-0.16 / 0.82) with the defaults, against 0.80 / 2.81 / 0.83 (episodic REPS 0.51 / 0.59 / 0.62)
-with the earlier ones (``--zone-smoothing 0 --exploration isotropic --hireps-covariance
-reliability``; on seeds 18 and 20 the greedy shot 1 moves the target 0.03 / 0.06 m and every
-test episode ends in zone 1).
+Exact zones (``--zone-smoothing 0``), both learners, seeds 2–11 (none used for a choice).
+"before": the defaults otherwise (60 × 25, history 4, 1.5 s window); "after": the 2.5 s window
+and 100 updates of 15 episodes with history 7 (each fit still sees ~100 episodes, the policy
+takes 1.7 × as many KL-bounded steps):
+
+===================  ==============================  ==============================
+learner, exact zones  seeds 2–6                      seeds 7–11
+===================  ==============================  ==============================
+HiREPS, before        2.80 1.68 2.27 1.77 2.79        1.08 2.80 1.76 2.55 2.07
+HiREPS, after         2.65 2.74 2.52 1.82 2.71        1.74 2.57 2.18 2.78 1.77
+REPS, before          0.79 0.69 0.34 0.47 0.10        0.85 0.43 0.75 0.56 0.46
+REPS, after           0.04 0.15 0.39 0.29 0.13        0.13 0.03 0.22 0.64 0.35
+===================  ==============================  ==============================
+
+Time-indexed HiREPS: 2.35 ± 0.43 over the 10 seeds after, 2.16 ± 0.59 before (paired +0.19
+± 0.43, better in 6 of 10), ≥ 2.5 in 6 of 10 (before 4), above episodic REPS in all 10 (before
+too); episodic REPS does worse with the longer schedule (0.24 ± 0.19 against 0.54 ± 0.23).
+Short of ≥ 2.5: seeds 5, 7 and 11 end with 98–100 % of the test episodes in zone 2 (shots of
+0.26–0.52 m), seed 9 with 58 %.
+
+What stops it, measured per update (zones the exploring episodes reach, each shot's push,
+option entropies, ESS, the dual's advantages): every failing run sits on a plateau of the zone
+reward, all exploring episodes in one zone and none beyond the next boundary, where the
+weights carry no information about the shots' strength (ESS 40–55 of ~100, the entropy
+falling only slowly). Tuning seeds 12 / 14 / 15 / 17 (before 2.41 / 2.46 / 1.70 / 2.15):
+2.5 s window alone 2.44 / 2.75 / 1.78 / 1.76; 100 × 15, history 7 (1.5 s) 2.82 / 1.70 / 2.80 /
+1.79 (13: 2.50); both 1.82 on 14; 150 × 10, history 10 (1.5 s) 1.77 (17); an entropy-loss
+bound γ = 0
+(2.5 s) 1.80 / 2.36 (14 / 17), γ = 0.2 1.91 (17); "quadratic" value features (2.5 s) 1.79
+(17). The return-to-go of the exploring episodes does rise with the target's distance before
+shots 2 and 3 (correlation 0.2–0.7), but the weights see it only where some samples cross a
+zone boundary, and which seeds get there within 1,500 episodes varies.
 
 Episodic REPS gets the same ε, history, schedule and initial exploration, and keeps the default
 ("reliability") covariance estimate and step-size control: with "guarded" (and the isotropic
@@ -240,7 +158,11 @@ class Args:
     episodes: int = 25
     """episodes per update (the paper's 1,500 episodes = 60 × 25)"""
     options: int = 1
-    """initial options per shot of time-indexed HiREPS"""
+    """initial options per shot of time-indexed HiREPS (ignored with ``option_speeds``)"""
+    option_speeds: tuple[float, ...] = ()
+    """mallet speeds (m/s): one option per shot for each, starting at the task's
+    ``aimed_params`` at the start box's centre with that speed (the demonstration is 2.2 m/s);
+    empty: ``options`` options around the demonstration"""
     epsilon: float = 0.5
     """KL bound per update (both learners)"""
     history: int = 4
@@ -261,8 +183,10 @@ class Args:
     rbf_centers: int = 30
     """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
-    """simulated time per shot (s) while learning (the task's default is 2.5 s; see the module
-    docstring); the final policies are also evaluated with the default window"""
+    """simulated time per shot (s) while learning (the task's default is 2.5 s); a control puck
+    that reaches the target after the window passes through it unscored, which the exact zones
+    let the learners exploit: with ``zone_smoothing`` 0 use 2.5 (see the module docstring). The
+    final policies are also evaluated with the default window"""
     test_episodes: int = 100
     eval_every: int = 10
     """updates between greedy evaluations (and after the last one)"""
@@ -302,19 +226,26 @@ def shot_policies(
     entropy_loss_bound: float | None = None,
     covariance_estimate: str = "reliability",
     exploration: str = "isotropic",
+    speeds: tuple[float, ...] = (),
 ) -> list[HierarchicalPolicy]:
     """Per shot: options around the demonstration (one at it, the others spread by one
-    exploration std), each with the initial exploration covariance of :func:`initial_cov`,
-    gating Gaussians of 1 m over the table."""
+    exploration std), or with ``speeds`` one option per mallet speed, aimed at the start box's
+    centre (``task.aimed_params``); each with the initial exploration covariance of
+    :func:`initial_cov`, gating Gaussians of 1 m over the table."""
     g = torch.Generator().manual_seed(seed)
     std = task.exploration_std()
     cov = initial_cov(task, exploration)
     lo, hi = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high))
+    centre = tuple(float(c) for c in (lo + hi) / 2)
+    if speeds:
+        options = len(speeds)
     policies = []
     for _ in range(task.horizon):
         z = torch.randn(options, task.param_dim, generator=g, dtype=torch.float64)
         z[0] = 0.0
         means = task.initial_params() + std * z
+        if speeds:
+            means = torch.stack([task.aimed_params(centre, float(v)) for v in speeds])
         opts = [
             LinearGaussianPolicy.with_std(
                 2,
@@ -353,6 +284,7 @@ def make_learners(
             args.entropy_loss_bound,
             args.hireps_covariance,
             args.exploration,
+            args.option_speeds,
         ),
     )
     epi = torchreps.ContextualREPS(
@@ -445,6 +377,8 @@ def main(args: Args) -> dict:
             f"hireps_covariance must be one of {COVARIANCE_ESTIMATES}, "
             f"got {args.hireps_covariance!r}"
         )
+    if not all(v > 0 for v in args.option_speeds):
+        raise ValueError(f"option_speeds must all be > 0 (m/s), got {args.option_speeds}")
     if not args.zone_smoothing >= 0:
         raise ValueError(f"zone_smoothing must be >= 0, got {args.zone_smoothing}")
     for name in ("seeds", "eval_every"):

@@ -182,3 +182,27 @@ def test_sequential_hockey_learners_train_on_the_blurred_zones_and_are_scored_on
     assert scored and all(torch.equal(f, zone_reward(e)) for e, f in scored)
     with pytest.raises(ValueError, match="zone_smoothing"):
         script.main(script.Args(zone_smoothing=-0.1))
+
+
+def test_sequential_hockey_option_speeds_start_one_option_per_speed(load_script):
+    """--option-speeds v_1 … v_O gives every shot O options, option o starting at the task's
+    aimed shot at the start box's centre with mallet speed v_o (no context dependence yet),
+    each with the chosen initial exploration; without it, --options options."""
+    script = load_script("sequential_hockey_comparison.py")
+    from torchreps import envs
+
+    task = envs.make("sequential-hockey", shot_duration=0.1)
+    low, high = task.context_low, task.context_high
+    centre = tuple(0.5 * (lo + hi) for lo, hi in zip(low, high, strict=True))
+    speeds = (2.0, 2.5)
+    seq, _ = script.make_learners(script.Args(option_speeds=speeds, options=5), task, seed=0)
+    for step in seq.policy:
+        assert step.num_options == len(speeds)
+        for option, speed in zip(step.options, speeds, strict=True):
+            torch.testing.assert_close(option.a, task.aimed_params(centre, speed))
+            torch.testing.assert_close(option.A, torch.zeros_like(option.A))
+            torch.testing.assert_close(option.cov, task.shaped_exploration_cov())
+    seq, _ = script.make_learners(script.Args(options=2), task, seed=0)
+    assert all(step.num_options == 2 for step in seq.policy)
+    with pytest.raises(ValueError, match="option_speeds"):
+        script.main(script.Args(option_speeds=(2.2, 0.0)))
