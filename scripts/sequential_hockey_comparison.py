@@ -90,25 +90,27 @@ Time-indexed HiREPS reaches ≥ 2.5 in 9 of 10 unseen seeds and is above episodi
 one (on seeds 18–20 2.79 / 2.70 / 2.35 against 0.60 / 0.16 / 0.82); the failure left, seed 7,
 is a third shot that leaves the target alone (0.02 m; 98 % end in zone 2).
 
-Exact zones (``--zone-smoothing 0``), both learners, seeds 2–11 (none used for a choice).
-"before": the defaults otherwise (60 × 25, history 4, 1.5 s window); "after": the 2.5 s window
-and 100 updates of 15 episodes with history 7 (each fit still sees ~100 episodes, the policy
-takes 1.7 × as many KL-bounded steps):
+Exact zones (``--zone-smoothing 0``), both learners, seeds 2–11 and 18–20 (none used for a
+choice). "before": the defaults otherwise (60 × 25, history 4, 1.5 s window; seeds 2 and 3
+rerun on this code: the same 2.80 / 1.68 and 0.79 / 0.69); "after": the 2.5 s window and 100
+updates of 15 episodes with history 7 (each fit still sees ~100 episodes, the policy takes
+1.7 × as many KL-bounded steps):
 
-===================  ==============================  ==============================
-learner, exact zones  seeds 2–6                      seeds 7–11
-===================  ==============================  ==============================
-HiREPS, before        2.80 1.68 2.27 1.77 2.79        1.08 2.80 1.76 2.55 2.07
-HiREPS, after         2.65 2.74 2.52 1.82 2.71        1.74 2.57 2.18 2.78 1.77
-REPS, before          0.79 0.69 0.34 0.47 0.10        0.85 0.43 0.75 0.56 0.46
-REPS, after           0.04 0.15 0.39 0.29 0.13        0.13 0.03 0.22 0.64 0.35
-===================  ==============================  ==============================
+==============  ========================  ========================  ==============
+exact zones     seeds 2–6                 seeds 7–11                seeds 18–20
+==============  ========================  ========================  ==============
+HiREPS, before  2.80 1.68 2.27 1.77 2.79  1.08 2.80 1.76 2.55 2.07  2.52 2.61 2.81
+HiREPS, after   2.65 2.74 2.52 1.82 2.71  1.74 2.57 2.18 2.78 1.77  2.60 1.81 2.49
+REPS, before    0.79 0.69 0.34 0.47 0.10  0.85 0.43 0.75 0.56 0.46  0.70 −0.14 0.69
+REPS, after     0.04 0.15 0.39 0.29 0.13  0.13 0.03 0.22 0.64 0.35  0.35 0.67 0.15
+==============  ========================  ========================  ==============
 
-Time-indexed HiREPS: 2.35 ± 0.43 over the 10 seeds after, 2.16 ± 0.59 before (paired +0.19
-± 0.43, better in 6 of 10), ≥ 2.5 in 6 of 10 (before 4), above episodic REPS in all 10 (before
-too); episodic REPS does worse with the longer schedule (0.24 ± 0.19 against 0.54 ± 0.23).
-Short of ≥ 2.5: seeds 5, 7 and 11 end with 98–100 % of the test episodes in zone 2 (shots of
-0.26–0.52 m), seed 9 with 58 %.
+Time-indexed HiREPS over the 13 seeds: 2.34 ± 0.41 after, 2.27 ± 0.55 before (paired +0.07 ±
+0.48, better in 7 of 13: no measurable gain; seeds 2–11 alone +0.19), ≥ 2.5 in 7 of 13 either
+way, above episodic REPS in every seed either way; episodic REPS does worse with the longer
+schedule (0.27 ± 0.21 against 0.51 ± 0.29). So neither reaches ≥ 2.5 on the exact zones, and
+the defaults keep the blurred training reward. Where "after" stops short (seeds 5, 7, 11, 19:
+98–100 % of the test episodes in zone 2; seed 9: 58 %) the failure is the one below.
 
 What stops it, measured per update (zones the exploring episodes reach, each shot's push,
 option entropies, ESS, the dual's advantages): every failing run sits on a plateau of the zone
@@ -117,11 +119,10 @@ weights carry no information about the shots' strength (ESS 40–55 of ~100, the
 falling only slowly). Tuning seeds 12 / 14 / 15 / 17 (before 2.41 / 2.46 / 1.70 / 2.15):
 2.5 s window alone 2.44 / 2.75 / 1.78 / 1.76; 100 × 15, history 7 (1.5 s) 2.82 / 1.70 / 2.80 /
 1.79 (13: 2.50); both 1.82 on 14; 150 × 10, history 10 (1.5 s) 1.77 (17); an entropy-loss
-bound γ = 0
-(2.5 s) 1.80 / 2.36 (14 / 17), γ = 0.2 1.91 (17); "quadratic" value features (2.5 s) 1.79
-(17). The return-to-go of the exploring episodes does rise with the target's distance before
-shots 2 and 3 (correlation 0.2–0.7), but the weights see it only where some samples cross a
-zone boundary, and which seeds get there within 1,500 episodes varies.
+bound γ = 0 (2.5 s) 1.80 / 2.36 (14 / 17), γ = 0.2 1.91 (17); "quadratic" value features
+(2.5 s) 1.79 (17). The return-to-go of the exploring episodes does rise with the target's
+distance before shots 2 and 3 (correlation 0.2–0.7), but the weights see it only where some
+samples cross a zone boundary, and which seeds get there within 1,500 episodes varies.
 
 Episodic REPS gets the same ε, history, schedule and initial exploration, and keeps the default
 ("reliability") covariance estimate and step-size control: with "guarded" (and the isotropic
