@@ -10,6 +10,11 @@ Same table, arm and stick as :mod:`.hockey` (robot base frame, metres). Per epis
   stays where the previous shot left it (its rest position after the closed-form free slide);
 * after every shot the reward is ``r_k = −min_t ‖x_ctrl(t) − x_target,k‖`` (m), with x_target,k
   the target's position at the start of shot k; the next context is the target's new position;
+* a shot is simulated for ``shot_duration`` (2.5 s), the free slides after it in closed form;
+  an episode whose control puck is then still on course to the target (the closed-form slide
+  ignores the other puck and would pass through it) is simulated again for
+  :meth:`SequentialHockey.resolving_duration`, so a late contact moves the target and scores
+  as a contact;
 * at the end, ``r_F`` pays the zone of the target's distance from the robot's base:
   1.4–1.8 m → 1, 1.8–2.2 m → 2, 2.2–2.6 m → 3, elsewhere 0.
 
@@ -179,21 +184,27 @@ class SequentialHockey(SequentialTask, MujocoTask):
                 raise ValueError(f"{name} must be > 0, got {value}")
         self.invalid_penalty = float(invalid_penalty)
         aim = 0.5 * (np.array(self.context_low) + np.array(self.context_high))
-        self.shooter = HockeyShooter(
-            hc.Puck("ctrl", mass=ctrl_mass, friction=ctrl_friction, rgba=(0.1, 0.3, 0.9, 1.0)),
-            hc.Puck(
-                "target", mass=target_mass, friction=target_friction, rgba=(0.9, 0.2, 0.1, 1.0)
-            ),
-            restitution,
-            restitution,
-            shot_duration,
-            movement_duration,
-            n_basis,
-            tuple(aim),
-            demo_speed,
-            movement_duration * 2.0 + 0.5,
-            n_threads,
-        )
+
+        def shooter(duration: float) -> HockeyShooter:
+            return HockeyShooter(
+                hc.Puck("ctrl", mass=ctrl_mass, friction=ctrl_friction, rgba=(0.1, 0.3, 0.9, 1.0)),
+                hc.Puck(
+                    "target", mass=target_mass, friction=target_friction, rgba=(0.9, 0.2, 0.1, 1.0)
+                ),
+                restitution,
+                restitution,
+                duration,
+                movement_duration,
+                n_basis,
+                tuple(aim),
+                demo_speed,
+                movement_duration * 2.0 + 0.5,
+                n_threads,
+            )
+
+        self.shooter = shooter(shot_duration)
+        self._make_shooter = shooter
+        self._late_shooter: HockeyShooter | None = None  # see :meth:`resolving_duration`
         self.model = self.shooter.model
         self.tau = self.shooter.demo_tau
         self._kinematics = Kinematics()
@@ -295,10 +306,72 @@ class SequentialHockey(SequentialTask, MujocoTask):
         self._step = 0
         return self._target.clone()
 
+    #: Farthest target (m from the robot) whose late contacts :meth:`resolving_duration` covers:
+    #: beyond zone 3's outer edge (2.6 m) every position pays 0.
+    RESOLVED_REACH = 3.0
+
+    def resolving_duration(self, margin: float = 0.1) -> float:
+        """A window (s) within which the control puck meets any target within
+        :attr:`RESOLVED_REACH` of the robot, if it meets it at all.
+
+        Struck by the end of the movement (τ · movement duration), the control puck reaches
+        distance D after at most sqrt(2 D / (μ_c g)) s (equality when it stops there), D the
+        largest distance from :data:`~.hockey.CTRL_START` to such a target less the two radii;
+        plus ``margin`` s. The shot window (``shot_duration``) is usually shorter: episodes whose
+        control puck is still on course to the target at its end (the closed-form slide after
+        the window would pass within a contact distance of the target, which it ignores) are
+        simulated again with this window (:meth:`step`).
+        """
+        shooter = self.shooter
+        start = float(np.linalg.norm(np.asarray(CTRL_START)))
+        reach = self.RESOLVED_REACH + start - shooter.ctrl_puck.radius - shooter.target_puck.radius
+        slide = np.sqrt(2.0 * reach / (shooter.ctrl_puck.friction * hc.GRAVITY))
+        movement = self.tau * shooter.movement_duration
+        return float(np.ceil((movement + slide + margin) * 100) / 100)
+
+    def _shoot(self, start, goal, goal_vel, tau) -> dict[str, torch.Tensor]:
+        """``shooter.shoot``, with the episodes it leaves ``unresolved`` (the control puck would
+        meet the target after the window) simulated again for :meth:`resolving_duration`:
+        their outcome (``valid``, ``limit_excess``, ``ctrl_rest``, ``target_rest``,
+        ``hit_time``, ``contact_time``, ``unresolved``) and ``min_distance`` come from that run,
+        their paths stay the first window's; ``resimulated`` marks them."""
+        info = self.shooter.shoot(start, goal, goal_vel, tau)
+        sim_min = (info["ctrl_path"] - start[:, None]).norm(dim=-1).amin(dim=-1)
+        tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], start)
+        info["min_distance"] = torch.minimum(sim_min, tail_min)
+        late = info["valid"] & info["unresolved"]
+        info["resimulated"] = late
+        if bool(late.any()) and self.resolving_duration() > self.shooter.duration:
+            if self._late_shooter is None:
+                self._late_shooter = self._make_shooter(self.resolving_duration())
+            rows = late.nonzero()[:, 0]
+            again = self._late_shooter.shoot(start[rows], goal[rows], goal_vel[rows], tau[rows])
+            path = again["ctrl_path"]
+            sim_min = (path - start[rows, None]).norm(dim=-1).amin(dim=-1)
+            tail_min = hc.closest_approach(path[:, -1], again["ctrl_rest"], start[rows])
+            again["min_distance"] = torch.minimum(sim_min, tail_min)
+            for key in (
+                "valid",
+                "limit_excess",
+                "ctrl_rest",
+                "target_rest",
+                "hit_time",
+                "contact_time",
+                "unresolved",
+                "min_distance",
+            ):
+                info[key] = info[key].clone()
+                info[key][rows] = again[key].to(info[key].dtype)
+        return info
+
     def step(self, params: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Shoot once per episode; returns rewards r_k `n` and the target's new positions `n x 2`.
 
-        Per-shot information (paths, contacts, validity) is kept in :attr:`last_info`.
+        Per-shot information (paths, contacts, validity) is kept in :attr:`last_info`. An episode
+        whose control puck is still on course to the target when the shot window ends is
+        simulated again with :meth:`resolving_duration` (``last_info["resimulated"]``), so a
+        late contact moves the target and scores as a contact, not as the closed-form slide's
+        pass through it.
         """
         if self._target is None:
             raise RuntimeError("call reset() before step()")
@@ -314,11 +387,8 @@ class SequentialHockey(SequentialTask, MujocoTask):
         params = params.detach().to("cpu", torch.float64)
         parts = self.layout.split(params)
         tau = torch.full((n,), self.tau, dtype=torch.float64)
-        info = self.shooter.shoot(self._target, parts["goal"], parts["goal_vel"], tau)
         start = self._target
-        sim_min = (info["ctrl_path"] - start[:, None]).norm(dim=-1).amin(dim=-1)
-        tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], start)
-        info["min_distance"] = torch.minimum(sim_min, tail_min)
+        info = self._shoot(start, parts["goal"], parts["goal_vel"], tau)
         penalty = -self.invalid_penalty * (1.0 + info["limit_excess"].clamp(max=10.0))
         reward = torch.where(info["valid"], -info["min_distance"], penalty)
         moved = info["valid"][:, None] & torch.isfinite(info["target_rest"])

@@ -389,3 +389,25 @@ def test_gym_wrapper_pays_the_zone_at_the_last_shot(task):
         torch.tensor([START], dtype=torch.float64), torch.tensor([THREE_SHOTS], dtype=torch.float64)
     )["returns"]
     assert total == pytest.approx(float(expected[0]))
+
+
+def test_a_contact_after_the_shot_window_is_simulated_not_passed_through():
+    """A slow shot (0.5 m/s demonstration) meets the target at 2.03 s. With a 1 s window the
+    closed-form slide after it would pass through the target (reward ≈ 0, target unmoved); the
+    episode is simulated again with the resolving window instead, and scores as that window does:
+    a contact, the target moved."""
+    start = torch.tensor([[0.9, 0.7]], dtype=torch.float64)
+    outcomes = []
+    for window in (1.0, SequentialHockey().resolving_duration()):
+        task = SequentialHockey(shot_duration=window, demo_speed=0.5)
+        task.reset_to(start)
+        reward, target = task.step(task.initial_params()[None])
+        outcomes.append((reward, target, task.last_info))
+    (r_short, x_short, short), (r_long, x_long, long) = outcomes
+    assert bool(short["resimulated"][0]) and not bool(long["resimulated"][0])
+    assert 1.0 < float(short["contact_time"][0]) < long["times"][-1]
+    torch.testing.assert_close(r_short, r_long, atol=1e-12, rtol=0)
+    torch.testing.assert_close(x_short, x_long, atol=1e-12, rtol=0)
+    radii = task.shooter.ctrl_puck.radius + task.shooter.target_puck.radius
+    assert float(-r_short[0]) > radii - 0.01  # a touch, not a pass through the target
+    assert float((x_short - start).norm()) > 0.005
