@@ -448,8 +448,11 @@ def test_ill_conditioned_kernel_gets_jitter_with_typed_warning():
     X = torch.rand(8, 2, generator=g).repeat(6, 1)  # every input six times, noise-free targets
     Y = torch.sin(3 * X[:, :1]) + X[:, 1:]
     model = GPForwardModel(noise_lower_bound=1e-12, use_priors=False, dtype=torch.float32)
-    with pytest.warns(NumericalWarning, match="ill-conditioned"):
-        model.fit(X, Y)
+    with warnings.catch_warnings():
+        # on such data the hyperparameter fit may also stop at max_iter (a typed warning too)
+        warnings.filterwarnings("ignore", category=ConvergenceWarning)
+        with pytest.warns(NumericalWarning, match="ill-conditioned"):
+            model.fit(X, Y)
     with pytest.warns(NumericalWarning):
         mean, var = model.predict(torch.rand(5, 2, generator=g))
     assert bool(torch.isfinite(mean).all() and torch.isfinite(var).all())
