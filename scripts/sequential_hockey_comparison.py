@@ -26,16 +26,15 @@ per seed and a JSON summary (per-seed final rewards, mean ± std).
 
 Shot window. While learning (and in the curves) the shots are simulated for 1.5 s
 (``--shot-duration``) instead of the task's 2.5 s, which halves the cost; the rest of both
-slides is closed-form. That tail ignores the other puck: a control puck that reaches the target
-only after the window (a slow shot at a far target; the shooter's ``unresolved``) passes
-through it, so the shot's reward −min distance is ≈ 0, better than the ≈ −0.074 m of any real
-touch, and the target does not move. With the exact zones a learner exploits it: on seed 14
-(exact zones, 100 × 15 episodes) the greedy third shot is unresolved for 66 % of the targets
-beyond 1.85 m (6 % in the 2.5 s window), its push falls with the target's distance
-(correlation −0.95) and every test episode ends in zone 2 near 1.9 m (1.70). With the blurred
-zones (the defaults) the slope of the final reward outweighs it; with ``--zone-smoothing 0``
-use ``--shot-duration 2.5``. The final greedy policies are also evaluated in the default 2.5 s
-window (``default_window_per_seed`` in the summary).
+slides is closed-form, and a shot whose control puck is still on course to the target at the
+end of the window is simulated again for the task's ``resolving_duration()`` (6.36 s), so a
+late contact is a contact. Before the task did that, the closed-form tail passed through the
+target (reward −min distance ≈ 0, better than the ≈ −0.074 m of a touch, target unmoved), and
+with the exact zones a learner exploited it: on seed 14 (exact zones, 100 × 15 episodes) the
+greedy third shot reached its target only after the window for 66 % of the targets beyond
+1.85 m (6 % in the 2.5 s window), and every test episode ended in zone 2 near 1.9 m (1.70). The
+exact-zone measurements below predate the fix. The final greedy policies are also evaluated in
+the default 2.5 s window (``default_window_per_seed`` in the summary).
 
 Settings the seed paper leaves open (time-indexed HiREPS alone unless said; greedy return on
 the 100 test episodes, optimum 3):
@@ -184,10 +183,9 @@ class Args:
     rbf_centers: int = 30
     """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
-    """simulated time per shot (s) while learning (the task's default is 2.5 s); a control puck
-    that reaches the target after the window passes through it unscored, which the exact zones
-    let the learners exploit: with ``zone_smoothing`` 0 use 2.5 (see the module docstring). The
-    final policies are also evaluated with the default window"""
+    """simulated time per shot (s) while learning (the task's default is 2.5 s); shots that
+    meet the target after it are simulated again with the task's resolving window (see the
+    module docstring). The final policies are also evaluated with the default window"""
     test_episodes: int = 100
     eval_every: int = 10
     """updates between greedy evaluations (and after the last one)"""
