@@ -335,21 +335,24 @@ class SequentialHockey(SequentialTask, MujocoTask):
         their outcome (``valid``, ``limit_excess``, ``ctrl_rest``, ``target_rest``,
         ``hit_time``, ``contact_time``, ``unresolved``) and ``min_distance`` come from that run,
         their paths stay the first window's; ``resimulated`` marks them."""
-        info = self.shooter.shoot(start, goal, goal_vel, tau)
-        sim_min = (info["ctrl_path"] - start[:, None]).norm(dim=-1).amin(dim=-1)
-        tail_min = hc.closest_approach(info["ctrl_path"][:, -1], info["ctrl_rest"], start)
-        info["min_distance"] = torch.minimum(sim_min, tail_min)
+
+        def shoot(shooter: HockeyShooter, rows=slice(None)) -> dict[str, torch.Tensor]:
+            out = shooter.shoot(start[rows], goal[rows], goal_vel[rows], tau[rows])
+            path, target = out["ctrl_path"], start[rows]
+            sim_min = (path - target[:, None]).norm(dim=-1).amin(dim=-1)
+            tail_min = hc.closest_approach(path[:, -1], out["ctrl_rest"], target)
+            out["min_distance"] = torch.minimum(sim_min, tail_min)
+            return out
+
+        info = shoot(self.shooter)
         late = info["valid"] & info["unresolved"]
         info["resimulated"] = late
-        if bool(late.any()) and self.resolving_duration() > self.shooter.duration:
+        window = self.resolving_duration()
+        if bool(late.any()) and window > self.shooter.duration:
             if self._late_shooter is None:
-                self._late_shooter = self._make_shooter(self.resolving_duration())
+                self._late_shooter = self._make_shooter(window)
             rows = late.nonzero()[:, 0]
-            again = self._late_shooter.shoot(start[rows], goal[rows], goal_vel[rows], tau[rows])
-            path = again["ctrl_path"]
-            sim_min = (path - start[rows, None]).norm(dim=-1).amin(dim=-1)
-            tail_min = hc.closest_approach(path[:, -1], again["ctrl_rest"], start[rows])
-            again["min_distance"] = torch.minimum(sim_min, tail_min)
+            again = shoot(self._late_shooter, rows)
             for key in (
                 "valid",
                 "limit_excess",
