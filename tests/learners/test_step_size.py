@@ -9,12 +9,7 @@ import torch
 from torch.testing import assert_close
 
 import torchreps
-from torchreps.learners.step_size import (
-    chi_mean,
-    cumulate_path,
-    weighted_mean_of_means,
-    whitened_mean_step,
-)
+from torchreps.learners.step_size import chi_mean, cumulate_path, whitened_mean_step
 from torchreps.policies import LinearGaussianPolicy
 
 
@@ -62,8 +57,9 @@ def test_whitened_mean_step_is_standard_normal_for_weights_blind_to_the_noise():
 
 
 def test_whitened_mean_step_from_the_weighted_mean_of_means_is_the_same():
-    """Passing Σ w̃_i μ(s_i) (weighted_mean_of_means: μ at the weighted feature average) gives
-    the z of the per-sample means, with context features and without a context."""
+    """Passing Σ w̃_i μ(s_i) (LinearGaussianPolicy.average_mean: μ at the weighted feature
+    average) gives the z of the per-sample means, with context features and without a
+    context."""
     g = torch.Generator().manual_seed(3)
     for policy, contexts in (
         (LinearGaussianPolicy(2, 3, context_features=lambda s: torch.cat([s, s**2], -1)), 2),
@@ -77,7 +73,7 @@ def test_whitened_mean_step_from_the_weighted_mean_of_means_is_the_same():
         weights = torch.rand(50, generator=g, dtype=torch.float64)
         cov = torch.eye(3, dtype=torch.float64) * 0.3
         z_each, ess_each = whitened_mean_step(policy.mean(s), cov, omega, weights)
-        average = weighted_mean_of_means(policy, s, weights)
+        average = policy.average_mean(s, weights)
         z_avg, ess_avg = whitened_mean_step(average, cov, omega, weights)
         assert_close(z_avg, z_each, rtol=0.0, atol=1e-12)
         assert ess_avg == ess_each

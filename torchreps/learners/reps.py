@@ -17,12 +17,7 @@ from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
 from ..timing import phase
 from .base import ContextBlind, Learner, SampleBuffer
-from .step_size import (
-    STEP_SIZE_CONTROLS,
-    cumulate_path,
-    weighted_mean_of_means,
-    whitened_mean_step,
-)
+from .step_size import STEP_SIZE_CONTROLS, cumulate_path, whitened_mean_step
 
 __all__ = ["REPS", "ContextualREPS", "reps_update"]
 
@@ -65,7 +60,7 @@ def reps_update(
             own_weights = result.weights[rows]
             if not float(own_weights.sum()) > 0:  # all weight on older samples: no step seen
                 own_weights = torch.ones_like(own_weights)
-            mean = weighted_mean_of_means(old, own_contexts, own_weights)
+            mean = old.average_mean(own_contexts, own_weights)
             z, ess = whitened_mean_step(mean, old.cov, params[rows], own_weights)
         policy.fit(contexts, params, result.weights)
         if path is not None:

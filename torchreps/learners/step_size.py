@@ -43,7 +43,6 @@ __all__ = [
     "STEP_SIZE_CONTROLS",
     "chi_mean",
     "cumulate_path",
-    "weighted_mean_of_means",
     "whitened_mean_step",
 ]
 
@@ -66,7 +65,7 @@ def whitened_mean_step(
         old_mean: μ_old(s_i) of the policy that drew the samples, `n x d_ω`, or their weighted
             average Σ_i w̃_i μ_old(s_i), `d_ω` (for a mean affine in the context features, μ_old
             at the weighted average of the features: no `n x d_ω` pass; see
-            :func:`weighted_mean_of_means`).
+            :meth:`~torchreps.policies.LinearGaussianPolicy.average_mean`).
         old_cov: Σ_old, `d_ω x d_ω` (symmetric positive definite; the symmetric inverse square
             root is taken, as in CMA-ES's C^{-1/2}).
         params: ω_i, `n x d_ω`.
@@ -82,14 +81,6 @@ def whitened_mean_step(
     average = w @ old_mean if old_mean.ndim == 2 else old_mean
     z = math.sqrt(ess) * (root @ (w @ params - average))
     return z, ess
-
-
-def weighted_mean_of_means(policy, contexts, weights: torch.Tensor) -> torch.Tensor:
-    """Σ_i w̃_i μ(s_i) = a + A Σ_i w̃_i ψ(s_i) for a linear-Gaussian ``policy`` (mean
-    a + A ψ(s)), w̃ the normalised ``weights``: one pass over the features, none over
-    `n x d_ω` means; `d_ω`."""
-    w = weights / weights.sum()
-    return policy.a + policy.A @ (w @ policy._contexts(contexts))
 
 
 def cumulate_path(

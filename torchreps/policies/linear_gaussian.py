@@ -210,6 +210,13 @@ class LinearGaussianPolicy(nn.Module):
         s = self._contexts(contexts)
         return self.a + s @ self.A.mT
 
+    def average_mean(self, contexts: torch.Tensor | int, weights: torch.Tensor) -> torch.Tensor:
+        """Σ_i w̃_i μ(s_i) = a + A Σ_i w̃_i ψ(s_i), w̃ the normalised ``weights`` (`n`): the mean
+        is affine in the features, so one pass over them and none over `n x d_ω` means;
+        `d_ω`."""
+        w = weights / weights.sum()
+        return self.a + self.A @ (w @ self._contexts(contexts))
+
     def sample(
         self, contexts: torch.Tensor | int, generator: torch.Generator | None = None
     ) -> torch.Tensor:
