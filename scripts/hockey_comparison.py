@@ -46,6 +46,9 @@ from torchreps.features import CenteredQuadratic, RBFFeatures
 from torchreps.models import GPDirect
 from torchreps.sweep import sweep
 
+LEARNERS = ("GPREPS", "GP direct", "REPS", "CrKR")
+"""The learners compared, in the order of the table (the keys of :func:`learners`)."""
+
 
 @dataclasses.dataclass
 class Args:
@@ -84,12 +87,7 @@ class Args:
     """run every (seed, learner) pair as a Ray task (one CPU each)"""
     ray_address: str | None = None
     """Ray cluster to join (e.g. "auto"); default: a local Ray started on demand"""
-    learners: tuple[Literal["GPREPS", "GP direct", "REPS", "CrKR"], ...] = (
-        "GPREPS",
-        "GP direct",
-        "REPS",
-        "CrKR",
-    )
+    learners: tuple[Literal["GPREPS", "GP direct", "REPS", "CrKR"], ...] = LEARNERS
     """the learners to run (e.g. ``--learners GPREPS "GP direct"`` to rerun the model-based
     rows); the episodes-to-match column needs GPREPS among them"""
 
@@ -237,8 +235,8 @@ def main(args: Args) -> dict:
     if args.eval_every is not None and args.eval_every < 1:
         raise ValueError(f"eval_every must be >= 1 episodes, got {args.eval_every}")
     if not args.learners:
-        raise ValueError("learners: expected at least one of GPREPS, GP direct, REPS, CrKR")
-    names = [name for name in learners(envs.make("hockey"), args, 0) if name in args.learners]
+        raise ValueError(f"learners: expected at least one of {', '.join(LEARNERS)}")
+    names = [name for name in LEARNERS if name in args.learners]
     jobs = [(args, seed, name) for seed in range(args.seeds) for name in names]
     curves_per_job = sweep(run_one, jobs, use_ray=args.ray, address=args.ray_address)
     runs: dict[str, list[dict]] = {}
