@@ -235,16 +235,18 @@ def shot_policies(
     std = task.exploration_std()
     cov = initial_cov(task, exploration)
     lo, hi = (torch.tensor(b, dtype=torch.float64) for b in (task.context_low, task.context_high))
-    centre = tuple(float(c) for c in (lo + hi) / 2)
-    if speeds:
+    if speeds:  # the same aimed shots for every step
+        centre = tuple(float(c) for c in (lo + hi) / 2)
+        aimed = torch.stack([task.aimed_params(centre, float(v)) for v in speeds])
         options = len(speeds)
     policies = []
     for _ in range(task.horizon):
-        z = torch.randn(options, task.param_dim, generator=g, dtype=torch.float64)
-        z[0] = 0.0
-        means = task.initial_params() + std * z
         if speeds:
-            means = torch.stack([task.aimed_params(centre, float(v)) for v in speeds])
+            means = aimed
+        else:
+            z = torch.randn(options, task.param_dim, generator=g, dtype=torch.float64)
+            z[0] = 0.0
+            means = task.initial_params() + std * z
         opts = [
             LinearGaussianPolicy.with_std(
                 2,
