@@ -238,6 +238,21 @@ def test_batch_broadcasting_matches_single():
             assert_close(acc[i, j], a)
 
 
+def test_batch_of_time_scales_with_one_start_and_goal():
+    gen = torch.Generator().manual_seed(16)
+    y0, yd0, g, gd = _random_state(gen, (), dofs=3)
+    tau = torch.tensor([0.8, 1.0, 1.3], dtype=torch.float64)
+    weights = 10 * torch.randn(3, 3, 6, generator=gen, dtype=torch.float64)
+    dmp = DMP(3, 6, duration=0.4, dt=0.01, horizon=0.6)
+    pos, vel, acc = dmp.trajectory(y0, yd0, g, gd, tau, weights)
+    assert pos.shape == (3, dmp.n_steps, 3)
+    for i in range(3):
+        p, v, a = dmp.trajectory(y0, yd0, g, gd, tau[i], weights[i])
+        assert_close(pos[i], p)
+        assert_close(vel[i], v)
+        assert_close(acc[i], a)
+
+
 def test_gradcheck_all_parameters():
     gen = torch.Generator().manual_seed(7)
     dmp = DMP(2, 4, duration=0.2, dt=0.01, horizon=0.3)

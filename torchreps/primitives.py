@@ -289,8 +289,8 @@ class DMP(nn.Module):
         # X = [g, Δ = y0 − g, V = τ ẏ0, G = τ ġ] (*B x 4 x D) enter linearly.
         tau_s = tau * self.duration  # *Bτ
         s = self.times / tau_s[..., None]  # *Bτ x T
-        y0, yd0, g, gd = torch.broadcast_tensors(y0, yd0, g, gd)
-        ts = tau_s[..., None]
+        # τ's batch takes part: a batch of time scales with one start and goal is a batch.
+        y0, yd0, g, gd, ts = torch.broadcast_tensors(y0, yd0, g, gd, tau_s[..., None])
         x_state = torch.stack([g, y0 - g, ts * yd0, ts * gd], dim=-2)
         # Unforced part = Φ(s) @ Z with the τ-free features Φ (*Bτ x T x 7, see
         # _unforced_features) and Z = map ⊗ X: *B x 7 x kD (orders k, joints D).
