@@ -253,6 +253,23 @@ def test_batch_of_time_scales_with_one_start_and_goal():
         assert_close(acc[i], a)
 
 
+def test_differentiated_and_forward_only_paths_agree():
+    # The forced part is a sparse product without autograd and an embedding_bag with it.
+    gen = torch.Generator().manual_seed(17)
+    y0, yd0, g, gd = _random_state(gen, (5,), dofs=3)
+    tau = 0.7 + 0.6 * torch.rand(5, generator=gen, dtype=torch.float64)
+    dmp = DMP(3, 9, duration=0.5, dt=0.005, horizon=0.8)
+    for weights in (
+        10 * torch.randn(3, 9, generator=gen, dtype=torch.float64),
+        10 * torch.randn(5, 3, 9, generator=gen, dtype=torch.float64),
+    ):
+        plain = dmp.trajectory(y0, yd0, g, gd, tau, weights)
+        tracked = dmp.trajectory(y0, yd0, g, gd, tau, weights.clone().requires_grad_())
+        for a, b in zip(plain, tracked, strict=True):
+            assert b.requires_grad
+            assert_close(a, b.detach(), rtol=0.0, atol=1e-12)
+
+
 def test_gradcheck_all_parameters():
     gen = torch.Generator().manual_seed(7)
     dmp = DMP(2, 4, duration=0.2, dt=0.01, horizon=0.3)

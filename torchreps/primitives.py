@@ -43,7 +43,8 @@ loop; everything is a tensor op over ``(*B, T, D)`` and differentiable w.r.t. st
 Cost. In normalised time the unforced solution is also τ-free: positions and scaled
 derivatives ``τ^j y^{(j)}`` are ``Φ(s) Z`` with seven features Φ per time step and a `7 x kD`
 matrix Z per sample (its start state and goal), one batched GEMM. The forced part is one
-``embedding_bag`` pass (four weighted table rows per output row). The result is written once
+sparse-times-dense product (four weighted table rows per output row; an ``embedding_bag``
+when it is differentiated). The result is written once
 into a `*B x T x k x D` tensor whose views are returned; this matters on CPU, where large
 fresh temporaries cost more in page faults than the arithmetic on them.
 """
@@ -51,6 +52,7 @@ fresh temporaries cost more in page faults than the arithmetic on them.
 from __future__ import annotations
 
 import math
+import warnings
 import weakref
 
 import torch
@@ -397,9 +399,11 @@ class DMP(nn.Module):
         with ``a0 = F_i``, ``a1 = Δs F'_i``, ``a2 = 3 (F_{i+1} − F_i) − Δs (2 F'_i + F'_{i+1})``,
         ``a3 = 2 (F_i − F_{i+1}) + Δs (F'_i + F'_{i+1})``. The coefficient rows of the knots
         are stacked into one `4 (S − 1) x kC` table (:meth:`_hermite_rows`) and every output is
-        one weighted bag of four rows (``embedding_bag`` with weights ``ρ^m``): a single
-        pass, no full-size temporaries. With shared weights v (`D x n_basis`) the responses
-        are contracted with v first (C = D); without, C = n_basis.
+        one weighted sum of four rows (weights ``ρ^m``): one sparse `N x 4 (S − 1)` matrix
+        times the table (:func:`_bag_product`; ``embedding_bag`` where autograd needs it), a
+        single pass, no full-size temporaries. With shared weights v
+        (`D x n_basis`) the responses are contracted with v first (C = D); without,
+        C = n_basis.
         """
         n_knots = self.response.shape[1]
         pos = s / self._ds  # *S x T
@@ -414,7 +418,10 @@ class DMP(nn.Module):
         bags = i.reshape(-1, 1) + step  # N x 4 rows: a0..a3 of knot i
         rho2 = rho * rho
         powers = torch.cat([torch.ones_like(rho), rho, rho2, rho2 * rho], dim=-1)
-        out = nn.functional.embedding_bag(bags, rows, per_sample_weights=powers, mode="sum")
+        if torch.is_grad_enabled() and (powers.requires_grad or rows.requires_grad):
+            out = nn.functional.embedding_bag(bags, rows, per_sample_weights=powers, mode="sum")
+        else:
+            out = _bag_product(bags, powers, rows)
         return out.view(*s.shape, -1)
 
     def _hermite_rows(self, k: int, v: Tensor | None, n_used: int) -> tuple[Tensor, int]:
@@ -570,6 +577,29 @@ class DMP(nn.Module):
         rhs = phi.T @ f_target  # *B x n_basis x D
         w = torch.linalg.solve(gram, rhs)
         return w.transpose(-1, -2)
+
+
+def _bag_product(bags: Tensor, weights: Tensor, rows: Tensor) -> Tensor:
+    """``out[i] = Σ_m weights[i, m] rows[bags[i, m]]`` (`N x C`), the sums of ``embedding_bag``
+    in ``"sum"`` mode, as one sparse `N x R` matrix (CSR, row i's entries at the ``M`` slots
+    ``M i .. M i + M − 1``) times the `R x C` rows: through the sparse BLAS, about half
+    ``embedding_bag``'s time on CPU for 64k outputs. Forward only: its backward is two orders of
+    magnitude slower than ``embedding_bag``'s, so differentiable calls use that.
+    """
+    n, m = bags.shape
+    crow = torch.arange(0, m * n + 1, m, dtype=bags.dtype, device=bags.device)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Sparse CSR tensor support is in beta")
+        matrix = torch.sparse_csr_tensor(
+            crow,
+            bags.reshape(-1),
+            weights.reshape(-1),
+            size=(n, rows.shape[0]),
+            check_invariants=False,  # valid by construction
+        )
+    # addmm with β = 0 ignores its input (a broadcast zero) and writes one fresh result;
+    # ``matrix @ rows`` zero-fills a result first and copies it once more.
+    return torch.addmm(rows.new_zeros(()).expand(n, rows.shape[1]), matrix, rows, beta=0.0)
 
 
 def _transition(t, alpha_z: float, beta_z: float, tau_s, omega_bar_sq: float):
