@@ -533,8 +533,11 @@ class Executor:
             reset &= ~np.all(states[:, 0] == self._default_state, axis=-1)
             bad[:, 1] |= reset
         phys = states[..., 1 : 1 + m.nq + m.nv + m.na]
-        # One pass over the whole (contiguous) array first; NaN propagates to both.
-        lo, hi = (float(states.min()), float(states.max())) if states.size else (0.0, 0.0)
+        # One pass over the whole (contiguous) array first (torch's aminmax: one read for
+        # both, where numpy's min and max make two); NaN propagates to both.
+        lo, hi = (
+            (float(v) for v in torch.aminmax(torch.from_numpy(states))) if states.size else (0, 0)
+        )
         if not (-self.state_limit <= lo and hi <= self.state_limit):
             with np.errstate(invalid="ignore"):
                 bad |= ~(np.abs(phys) <= self.state_limit).all(axis=-1)
