@@ -10,7 +10,7 @@ import torch
 
 from torchreps import ContextualREPS, HiREPS
 from torchreps.envs import Bimodal, LinearQuadratic
-from torchreps.policies import HierarchicalPolicy
+from torchreps.policies import HierarchicalPolicy, LinearGaussianPolicy
 
 F64 = torch.float64
 TASK = Bimodal()  # optima ±2 e_1 + M s + c, return 0 on both
@@ -614,3 +614,60 @@ def test_the_birth_setting_holds_both_optima_in_2d_and_on_bimodal():
             out.append(_covers_both(task, learner.policy))
     assert sum(held_2d) >= 9, held_2d
     assert sum(held_bimodal) >= 9, held_bimodal
+
+
+# -- holding against finding the narrow optimum in four dimensions --------------------------------
+def _placed_option_run(seed: int, distance: float, std: float) -> HiREPS:
+    """The birth setting on ``UNEQUAL`` with the first of the 15 random initial options replaced
+    by one ``distance`` from the narrow optimum (a random direction, the optimum's context slope)
+    exploring with standard deviation ``std``: whether the setting holds the narrow optimum once
+    an option is there, apart from whether it finds it."""
+    policy = HierarchicalPolicy.random(
+        1,
+        4,
+        15,
+        spread=2.0,
+        init_std=1.0,
+        generator=torch.Generator().manual_seed(seed),
+        entropy_loss_bound=0.25,
+    )
+    u = torch.randn(4, generator=torch.Generator().manual_seed(1000 + seed), dtype=F64)
+    narrow = UNEQUAL.optimal_params(torch.zeros(1, 1, dtype=F64))[1, 0]
+    placed = LinearGaussianPolicy(
+        1,
+        4,
+        mean=narrow + distance * u / u.norm(),
+        init_std=std,
+        entropy_loss_bound=0.25,
+    )
+    placed.A.copy_(UNEQUAL.M)
+    policy.options[0] = placed
+    learner = HiREPS(
+        1, 4, epsilon=0.5, history=2, policy=policy, option_birth=True, **BIRTH_SETTINGS
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # an infeasible entropy bound is dropped (and reported)
+        learner.optimize(UNEQUAL, 40, 200, generator=torch.Generator().manual_seed(seed))
+    return learner
+
+
+def test_an_option_in_the_narrow_basin_is_held_at_a_small_exploration_scale_only():
+    """Seed 0: an option started 1 from the narrow optimum (inside its basin, a ball of radius
+    1.9) is held with standard deviation 0.5 and carried to the wide optimum with 1 (its samples,
+    √d σ = 2 from its mean, span both basins, and the wide one's larger share of the
+    exp(R/η)-weighted volume moves the weighted mean; see the slow test below)."""
+    assert _held_wide(_placed_option_run(0, 1.0, 0.5).policy) == [True, True]
+    assert _held_wide(_placed_option_run(0, 1.0, 1.0).policy)[1] is False
+
+
+@pytest.mark.slow
+def test_the_narrow_optimum_is_held_once_found_at_a_small_scale():
+    """What is left on the 4-D objective is finding the narrow basin, not holding it: with one
+    initial option 1 from the narrow optimum exploring with standard deviation 0.5, the birth
+    setting holds both optima in ≥ 9 of seeds 0–9 (measured 9 of 10, seed 6 failing; 10 of 10
+    with the option on the optimum), against ≤ 5 with standard deviation 1 (measured 3 of 10,
+    the baseline without the placed option 7 of 10)."""
+    small = [all(_held_wide(_placed_option_run(seed, 1.0, 0.5).policy)) for seed in range(10)]
+    wide = [all(_held_wide(_placed_option_run(seed, 1.0, 1.0).policy)) for seed in range(10)]
+    assert sum(small) >= 9, small
+    assert sum(wide) <= 5, wide
