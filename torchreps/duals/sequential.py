@@ -40,6 +40,7 @@ from ._sequential_core import (
     _solve,
     _standardise,
 )
+from ._sequential_option_marginal import held_problem, option_kl, solve_held
 from .reps import KL_TOL
 from .result import DualResult
 
@@ -164,6 +165,8 @@ def solve_sequential_hireps(
     sample_weights: torch.Tensor | None = None,
     ridge: float = 0.0,
     max_iter: int = 100,
+    option_epsilon: float | None = None,
+    option_targets: torch.Tensor | None = None,
 ) -> DualResult:
     """Solve the joint time-indexed HiREPS dual (Eq. 12–15) for all K steps at once.
 
@@ -182,6 +185,15 @@ def solve_sequential_hireps(
         sample_weights: q_{k,i} ≥ 0, `N` (shared) or `K x N`; uniform if ``None``.
         ridge: ρ ≥ 0 of an optional penalty ρ Σ_k ‖θ_k‖².
         max_iter: Newton iteration limit (per active-set round).
+        option_epsilon: ``None`` (default): the seed paper's problem, whose marginals over
+            options p_k(o) follow the weights. 0: every step's marginal over options held at
+            ``option_targets``, with one KL bound KL(p_k(·|o) ‖ q_k(·|o)) ≤ ε and one value
+            function per option and step (see
+            :mod:`~torchreps.duals._sequential_option_marginal`). Bounds ε_o > 0 are not
+            implemented.
+        option_targets: for ``option_epsilon=0``: the marginals c_k(o) to hold, `K x O`
+            (non-negative, normalised per step over the options with samples); default
+            q_k(o) = Σ_i q_ki p̃_kio.
 
     Returns:
         :class:`DualResult` with ``weights`` p_k(s, ω, o) (`K x N x O`, each step summing to 1,
@@ -236,9 +248,100 @@ def solve_sequential_hireps(
     log_q = _log_sample_weights(sample_weights, k_steps, n)
 
     problem, scaling = _standardise(r64, phi, phi_next, final, log_q, log_resp, epsilon, kap, ridge)
+    if option_epsilon is not None:
+        option_epsilon = float(option_epsilon)
+        if option_epsilon != 0.0:
+            raise ValueError(
+                f"option_epsilon must be 0 (the marginals held) or None, got {option_epsilon}"
+            )
+        if log_resp.shape[2] > 1:
+            targets = _option_targets(option_targets, problem.log_w)
+            return _held_result(
+                held_problem(problem, targets),
+                problem.log_w,
+                scaling,
+                phi,
+                phi_next,
+                log_q,
+                max_iter,
+                out_dtype,
+            )
     eta, xi, theta, iterations, done = _solve(problem, max_iter)
     return _result(
         problem, scaling, eta, xi, theta, phi, phi_next, log_q, iterations, done, out_dtype
+    )
+
+
+def _option_targets(option_targets, log_w: torch.Tensor) -> torch.Tensor:
+    """c_k(o), `K x O`: q_k(o) by default, else the given targets (checked)."""
+    if option_targets is None:
+        return torch.exp(torch.logsumexp(log_w, 1))
+    c = _as_f64(option_targets, "option_targets")
+    shape = (log_w.shape[0], log_w.shape[2])
+    if c.shape != shape:
+        raise ValueError(f"option_targets must have shape {shape}, got {tuple(c.shape)}")
+    if (c < 0).any() or (c.sum(1) <= 0).any():
+        raise ValueError("option_targets must be non-negative with a positive sum per step")
+    return c
+
+
+def _held_result(held, log_w, scaling, phi, phi_next, log_q, max_iter, out_dtype) -> DualResult:
+    """Solve the held-marginal problem; weights, constraints and multipliers in original units.
+    ``eta`` is the c-weighted mean of the per-option η_ko, ``theta`` that of the per-option
+    value functions (V̄_k, the value the previous step sees)."""
+    held, x, iterations, done = solve_held(held, max_iter)
+    eta, xi, lam = held.unpack(x)
+    log_p = held.log_weights(x)
+    p = torch.exp(log_p)
+    epsilon = held.epsilon
+    log_q_o = torch.logsumexp(log_w, 1)  # `K x O`
+    # the step's KL(p_k ‖ q_k p̃_k) = Σ_o c_ko KL_ko + KL(c_k ‖ q_k(o))
+    kl = torch.where(p > 0, p * (log_p - torch.where(p > 0, log_w, 0.0)), 0.0).sum((1, 2))
+    kl_o = option_kl(held, log_p)
+    entropy = -(p * held.log_resp).sum((1, 2))
+    reached = torch.cat(
+        [(torch.exp(log_q[0]) @ phi[0])[None], torch.einsum("kn,knf->kf", p.sum(2)[:-1], phi_next)]
+    )
+    gap = held.c[..., None] * reached[:, None, :] - torch.einsum("kno,knf->kof", p, phi)
+    feature_error = torch.linalg.vector_norm(gap.sum(1), dim=1)
+    c = held.c.clamp_min(1e-300)[..., None]
+    # λ-gradient of the standardised dual per option: the feature mismatch plus 2ρλ, over c_ko
+    feat_grad = gap / scaling.sd[:, None, :] + 2.0 * held.ridge[:, None, :] * lam
+    feat_grad = torch.where(scaling.keep[:, None, :], feat_grad / c, 0.0)
+    feat_ok = bool((feat_grad[held.solved].abs() <= _FEATURE_TOL).all())
+    kl_ok = ((kl_o - epsilon).abs() <= KL_TOL * epsilon) | (
+        (kl_o <= epsilon * (1 + KL_TOL)) & (eta < 1e-5)
+    )
+    kap = held.kappa
+    ent_ok = entropy <= kap * (1 + ENTROPY_TOL) + 1e-12
+    converged = bool(kl_ok[held.solved].all() and ent_ok.all()) and feat_ok
+    if not converged:
+        warnings.warn(
+            f"sequential HiREPS dual (option marginals held) did not converge: per-option KL = "
+            f"{kl_o.tolist()} for epsilon = {epsilon:.6g}, entropy = {entropy.tolist()} for "
+            f"kappa = {kap.tolist()}, feature error = {feature_error.tolist()} after "
+            f"{iterations} iterations (done={done})",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+    s = scaling.scale
+    w = held.c * held.solved
+    w = w / w.sum(1, keepdim=True).clamp_min(1e-300)
+    mix = torch.einsum("ko,kof->kf", w, lam)
+    p_o = p.sum(1)
+    opt_kl = torch.where(p_o > 0, p_o * (torch.log(p_o.clamp_min(1e-300)) - log_q_o), 0.0).sum(1)
+    return DualResult(
+        weights=p.to(out_dtype),
+        eta=(w * eta).sum(1) * s,
+        theta=torch.where(scaling.keep, s * mix / scaling.sd, 0.0),
+        kl=kl,
+        feature_error=feature_error,
+        iterations=iterations,
+        converged=converged,
+        dual_value=s * float(held.dual(x)) + float(scaling.shifts.sum()),
+        xi=xi * s,
+        entropy=entropy,
+        option_kl=opt_kl,
     )
 
 
