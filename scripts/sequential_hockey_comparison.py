@@ -198,6 +198,11 @@ class Args:
     (:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the task's
     ``zone_smoothing``); the greedy evaluations always pay the zones as defined. 0: train on
     the zones themselves (the earlier default); see the module docstring"""
+    option_epsilon: float | None = None
+    """time-indexed HiREPS: None, the seed paper's M-step (each shot's marginal over options
+    follows the weights, and the gating's prior with it); 0: every shot's marginal over options
+    held, one KL bound and value function per option and shot, gating kept
+    (``option_epsilon`` of :class:`~torchreps.SequentialHiREPS`); see the module docstring"""
     entropy_loss_bound: float | None = None
     """γ: the most entropy (nats) one update may remove from each policy, for both learners
     (None: no bound, the seed paper's update)"""
@@ -278,6 +283,7 @@ def make_learners(
         history=args.history,
         features=None if args.value_features == "rbf" else args.value_features,
         rbf_centers=args.rbf_centers,
+        option_epsilon=args.option_epsilon,
         policies=shot_policies(
             task,
             args.options,

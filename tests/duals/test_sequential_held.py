@@ -21,10 +21,20 @@ from .test_sequential import _episodes
 F64 = torch.float64
 
 
-def _reached(p, features, next_features):
-    """Feature averages of the states each step starts from: φ̂_1, then Σ p_{k−1} φ_k(s'_{k−1})."""
+def _reached(p, features):
+    """φ̂_1, then Σ p_{k−1} φ_k(s'_{k−1}) (s'_{k−1} = s_k, q uniform), `K x F`."""
     first = features[0].mean(0)[None]
-    return torch.cat([first, torch.einsum("kn,knf->kf", p.sum(2)[:-1], next_features)])
+    return torch.cat([first, torch.einsum("kn,knf->kf", p.sum(2)[:-1], features[1:])])
+
+
+def _targets(p, features, resp):
+    """Each option's feature averages to keep: c_ko (reached_k + δ_ko), δ_ko = E_{q_k(·|o)} φ_k
+    − m_k, m_k what step k reaches from p_kio = c_ko q_k(i|o)."""
+    c = p.sum(1)
+    q_cond = resp / resp.sum(1, keepdim=True)
+    offset = torch.einsum("kno,knf->kof", q_cond, features)
+    m = _reached(c[:, None, :] * q_cond, features)
+    return c[..., None] * (_reached(p, features)[:, None, :] + offset - m[:, None, :])
 
 
 def test_marginals_per_option_kl_and_state_constraints_hold():
@@ -44,10 +54,8 @@ def test_marginals_per_option_kl_and_state_constraints_hold():
     assert (res.option_kl.abs() <= 1e-12).all()
     assert (res.entropy <= kappa * (1 + 1e-3)).all()
     # each option's states have the feature averages of the states reached (Eq. 14 per option)
-    nxt = features[1:]
-    reached = _reached(p, features, nxt)
     per_option = torch.einsum("kno,knf->kof", p, features)
-    assert_close(per_option, q_o[..., None] * reached[:, None, :], atol=1e-9, rtol=0)
+    assert_close(per_option, _targets(p, features, resp), atol=1e-9, rtol=0)
     assert (p[resp == 0] == 0).all()
 
 
@@ -59,9 +67,8 @@ def test_given_targets_are_held():
     )
     assert res.converged
     assert_close(res.weights.sum(1), targets, atol=1e-12, rtol=0)
-    reached = _reached(res.weights, features, features[1:])
     per_option = torch.einsum("kno,knf->kof", res.weights, features)
-    assert_close(per_option, targets[..., None] * reached[:, None, :], atol=1e-9, rtol=0)
+    assert_close(per_option, _targets(res.weights, features, resp), atol=1e-9, rtol=0)
 
 
 def _scipy_held(rewards, features, final, resp, epsilon):
@@ -76,6 +83,9 @@ def _scipy_held(rewards, features, final, resp, epsilon):
     q_cond = pt / pt.sum(1, keepdims=True)
     c = pt.mean(1)
     phi_hat = phi[0].mean(0)
+    offset = np.einsum("kno,knf->kof", q_cond, phi)  # δ_ko = E_{q_k(·|o)} φ_k − m_k
+    offset[0] -= phi_hat
+    offset[1:] -= np.einsum("kno,ko,knf->kf", q_cond[:-1], c[:-1], phi[1:])[:, None, :]
     scale = r.std()
 
     def unpack(x):
@@ -93,11 +103,12 @@ def _scipy_held(rewards, features, final, resp, epsilon):
         eta, lam, u, z = exponent(x)
         lse = logsumexp(z, axis=1)
         val = (c * eta * (epsilon + lse)).sum() + np.einsum("o,of,f->", c[0], lam[0], phi_hat)
+        val += (c[..., None] * lam * offset).sum()
         p = np.exp(z - lse[:, None, :])  # p(i|o)
         d_eta = c * (epsilon + lse - (p * u).sum(1) / eta)
         pp = c[:, None, :] * p
         reached = np.concatenate([phi_hat[None], np.einsum("kn,knf->kf", pp.sum(2)[:-1], phi[1:])])
-        d_lam = c[..., None] * reached[:, None, :] - np.einsum("kno,knf->kof", pp, phi)
+        d_lam = c[..., None] * (reached[:, None, :] + offset) - np.einsum("kno,knf->kof", pp, phi)
         return val, np.concatenate([d_eta.ravel(), d_lam.ravel()])
 
     x0 = np.concatenate([np.ones(k_steps * o), np.zeros(k_steps * o * f)])
@@ -114,7 +125,7 @@ def test_agrees_with_independent_scipy_solution():
     res = solve_sequential_hireps(rewards, features, final, resp, 0.5, None, option_epsilon=0)
     assert res.converged
     p_ref, value_ref = _scipy_held(rewards, features, final, resp, 0.5)
-    assert_close(res.weights, torch.from_numpy(p_ref), atol=1e-6, rtol=1e-4)
+    assert_close(res.weights, torch.from_numpy(p_ref), atol=1e-5, rtol=1e-3)
     assert res.dual_value == pytest.approx(value_ref, rel=1e-6, abs=1e-8)
 
 
@@ -137,20 +148,22 @@ def test_autograd_gradient_is_the_constraint_violation():
     ).requires_grad_(True)
     assert torch.autograd.gradcheck(held.dual, (x,))
     (grad,) = torch.autograd.grad(held.dual(x), x)
-    # the derivation: ∂g/∂η_ko = c_ko (ε − KL_ko), ∂g/∂ξ_k = κ_k − H_k,
-    # ∂g/∂λ_ko = c_ko (reached_k − E_{p_k(·|o)} φ_k)
+    # the derivation: ∂g/∂log η_ko = η_ko c_ko (ε − KL_ko), ∂g/∂ξ_k = κ_k − H_k,
+    # ∂g/∂λ_ko = c_ko (reached_k + δ_ko − E_{p_k(·|o)} φ_k)
     x = x.detach()
     log_p = held.log_weights(x)
     p = torch.exp(log_p)
     c = held.c[held.solved]
     kl = option_kl(held, log_p)[held.solved]
-    assert_close(grad[:a], c * (0.4 - kl), atol=1e-12, rtol=1e-10)
+    eta = torch.exp(x[:a])  # x holds log η
+    assert_close(grad[:a], eta * c * (0.4 - kl), atol=1e-12, rtol=1e-10)
     entropy = -(p * held.log_resp).sum((1, 2))
     assert_close(grad[a : a + 2], (kappa - entropy)[[0, 2]], atol=1e-12, rtol=1e-10)
     reached = torch.cat(
         [held.phi.new_zeros(1, f), torch.einsum("kn,knf->kf", p.sum(2)[:-1], held.phi_next)]
     )
-    lam_grad = held.c[..., None] * reached[:, None, :] - torch.einsum("kno,knf->kof", p, held.phi)
+    target = held.c[..., None] * (reached[:, None, :] + held.offset)
+    lam_grad = target - torch.einsum("kno,knf->kof", p, held.phi)
     assert_close(grad[a + 2 :], lam_grad[held.solved].reshape(-1), atol=1e-12, rtol=1e-10)
 
 

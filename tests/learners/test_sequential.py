@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import warnings
 
 import pytest
@@ -9,6 +10,7 @@ import torch
 
 from torchreps import ContextualREPS, SequentialHiREPS
 from torchreps.envs import OpenLoopTask, SequentialPush
+from torchreps.warnings import ConvergenceWarning
 
 F64 = torch.float64
 TASK = SequentialPush()  # 3 pushes, zones at 1 (pays 1) and 3 (pays 3), noisy transitions
@@ -122,3 +124,49 @@ def test_time_indexed_hireps_reaches_90_percent_on_every_seed():
     epi = [_episodic_return(seed) for seed in range(1, 5)]
     assert min(seq) >= 0.9 * opt, (seq, opt)
     assert sum(epi) / 4 < sum(seq) / 4 - 0.1 * opt, (epi, seq)
+
+
+def test_option_epsilon_zero_holds_every_steps_option_prior_and_gating():
+    learner = SequentialHiREPS(
+        1, 1, TASK.horizon, num_options=3, history=2, rbf_centers=5, seed=0, option_epsilon=0.0
+    )
+    assert learner.fit_gating is False
+    before = [copy.deepcopy(p.gating.state_dict()) for p in learner.policy]
+    means = [
+        torch.stack([o.mean(torch.zeros(1, 1, dtype=F64))[0] for o in p.options])
+        for p in learner.policy
+    ]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        learner.optimize(TASK, 3, 40, generator=torch.Generator().manual_seed(0))
+    for k, pol in enumerate(learner.policy):
+        assert pol.num_options == 3  # none pruned
+        for name, value in pol.gating.state_dict().items():
+            assert torch.equal(value, before[k][name])
+        moved = torch.stack([o.mean(torch.zeros(1, 1, dtype=F64))[0] for o in pol.options])
+        assert not torch.equal(moved, means[k])  # the options learn
+
+
+def test_option_epsilon_none_is_the_papers_update():
+    a = _sequential(seed=3)
+    b = SequentialHiREPS(
+        1,
+        1,
+        TASK.horizon,
+        num_options=3,
+        epsilon=EPSILON,
+        history=HISTORY,
+        init_spread=0.5,
+        rbf_centers=10,
+        seed=3,
+        option_epsilon=None,
+    )
+    assert b.fit_gating is True
+    for learner in (a, b):
+        learner.optimize(TASK, 2, 30, generator=torch.Generator().manual_seed(3))
+    assert a.state_dict().keys() == b.state_dict().keys()
+    for key, state in a.policy.state_dict().items():
+        for name, value in state.items():
+            assert torch.equal(value, b.policy.state_dict()[key][name]), (key, name)
+    with pytest.raises(ValueError, match="option_epsilon"):
+        SequentialHiREPS(1, 1, 3, option_epsilon=0.2)

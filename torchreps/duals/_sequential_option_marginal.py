@@ -11,27 +11,32 @@ value function per option:
     max Σ_k Σ_io p_kio r_k(i) + Σ_io p_Kio r_F(s'_Ki)
     s.t. Σ_i p_kio = c_ko,
          KL(p_k(·|o) ‖ q_k(·|o)) ≤ ε,            q_k(i|o) = q_ki p̃_kio / Σ_j q_kj p̃_kjo,
-         Σ_i p_kio φ_k(s_ki) = c_ko Σ_jo' p_{k−1,jo'} φ_k(s'_{k−1,j})     (k ≥ 2; φ̂_1 for k = 1),
+         Σ_i p_kio φ_k(s_ki) = c_ko (Σ_jo' p_{k−1,jo'} φ_k(s'_{k−1,j}) + δ_ko)   (φ̂_1 for k = 1),
          −Σ_io p_kio log p̃_kio ≤ κ_k                                                   (Eq. 10).
 
-The state constraint of Eq. 14 is kept per option: each option's states at step k have the
-feature averages of the states reached from step k − 1, i.e. p_k(s, o) = μ_k(s) c_k(o) on the
-features. That is exactly the joint of a gating π_k(o | s) = c_k(o) that does not depend on the
-context (as with equal gating Gaussians, the learner's gating left as it is); for a
-context-dependent gating it replaces π_k(o | s) by its marginal in the constraint. With
+with δ_ko = E_{q_k(·|o)} φ_k − m_k, m_1 = φ̂_1 and m_k = Σ_o c_{k−1,o} E_{q_{k−1}(·|o)}
+φ_k(s'_{k−1}) (what step k reaches from p_{k−1,io} = c_{k−1,o} q_{k−1}(i|o)). The state
+constraint of Eq. 14 is kept per option: each option's states at step k have the feature averages
+of the states reached from step k − 1, shifted by the offset δ_ko its own samples have:
+p_k(s, o) = μ_k(s) c_k(o) on the features up to that offset, the joint of a gating
+π_k(o | s) = c_k(o) that does not depend on the context (equal gating Gaussians, left as they
+are). The offset makes p_kio = c_ko q_k(i|o) feasible, as p = q is in the paper's problem;
+without it the sampling noise of each option's feature averages (N/O samples, F features) and
+of c_k against q_k(o) would have to be removed from the KL budget, which with few samples per
+option does not suffice (the dual diverges). With
 multipliers η_ko of the KL bounds, λ_ko of the state constraints (V_ko(s) = λ_koᵀφ_k(s), one
 value function per option) and ξ_k of the entropy bounds, maximising the Lagrangian per (k, o)
 over p_k(·, o) on the simplex of mass c_ko gives the dual
 
-    g = Σ_k ξ_k κ_k + Σ_ko c_ko [η_ko ε + η_ko log Σ_i q_k(i|o) exp(u_kio / η_ko)]
+    g = Σ_k ξ_k κ_k + Σ_ko c_ko [η_ko ε + η_ko log Σ_i q_k(i|o) exp(u_kio / η_ko) + λ_koᵀδ_ko]
         + Σ_o c_1o λ_1oᵀφ̂_1,
     u_kio = ξ_k log p̃_kio + r_k(i) + V̄_{k+1}(s'_ki) − V_ko(s_ki),
     V̄_{k+1}(s) = Σ_o c_{k+1,o} V_{k+1,o}(s),     V̄_{K+1} := r_F,
 
 the advantage of Eq. 15 with the next step's c-weighted mixture of option values, and the
 weights p_kio = c_ko softmax_i(log q_k(i|o) + u_kio/η_ko). The gradient is the constraint
-violation: ∂g/∂η_ko = c_ko (ε − KL_ko), ∂g/∂ξ_k = κ_k − H_k, ∂g/∂λ_ko = c_ko (reached_k −
-E_{p_k(·|o)} φ_k). g is convex (perspectives of log-sum-exp of affine maps). With c_k(o) = q_k(o)
+violation: ∂g/∂η_ko = c_ko (ε − KL_ko), ∂g/∂ξ_k = κ_k − H_k, ∂g/∂λ_ko = c_ko (reached_k + δ_ko
+− E_{p_k(·|o)} φ_k). g is convex (perspectives of log-sum-exp of affine maps). With c_k(o) = q_k(o)
 the step's KL(p_k ‖ q_k p̃_k) = Σ_o c_ko KL_ko ≤ ε, so the step stays inside the paper's bound;
 with one option per step it is the paper's dual (Eq. 15). The features are centred at their
 step-k average φ̂_k (both sides of every constraint have mass c_ko, so centring changes nothing),
@@ -53,12 +58,11 @@ from dataclasses import dataclass, replace
 import torch
 from torch.func import grad_and_value, hessian
 
-from ._newton import minimize_newton
+from ._sequential_core import _ETA_MIN, _minimize
 
 _KL_TOL = 1e-7  # what Newton iterates to (relative to ε, κ), far inside the reported 1e-3
 _FEATURE_TOL = 1e-10
 _MULT_FLOOR = 1e-10  # ξ' below this with its bound slack: the bound is inactive
-_ETA_MIN = 1e-6  # η' below this with KL_ko < ε: that option's KL bound is inactive
 
 
 @dataclass(frozen=True)
@@ -71,6 +75,7 @@ class _HeldProblem:
     log_q_cond: torch.Tensor  # log q_k(i|o), `K x N x O` (−inf where p̃ = 0; 0 for c_ko = 0)
     log_resp: torch.Tensor  # log p̃_kio, 0 where p̃ = 0, `K x N x O`
     c: torch.Tensor  # the held marginals c_ko, `K x O` (0: no such option)
+    offset: torch.Tensor  # δ_ko = E_{q_k(·|o)} φ'_k − m'_k, `K x O x F`
     solved: torch.Tensor  # (k, o) whose p_k(·|o) is solved for, `K x O` bool
     kappa: torch.Tensor  # κ_k, `K` (inf: no bound)
     ridge: torch.Tensor  # ρ' per step and feature, `K x F`
@@ -90,20 +95,17 @@ class _HeldProblem:
         return int(self.solved.sum())
 
     def unpack(self, x: torch.Tensor):
-        """x = [η (A), ξ_free (m), λ (A·F)] → η `K x O` (1 off the solved set), ξ `K`, λ
+        """x = [log η (A), ξ_free (m), λ (A·F)] → η `K x O` (1 off the solved set), ξ `K`, λ
         `K x O x F` (0 off the solved set); A = the solved (k, o)."""
         a, m, f = self.n_solved, self.free.shape[0], self.n_features
         idx = torch.nonzero(self.solved, as_tuple=True)
-        eta = x.new_ones(self.solved.shape).index_put(idx, x[:a])
+        eta = x.new_ones(self.solved.shape).index_put(idx, torch.exp(x[:a]))
         xi = x.new_zeros(self.steps).index_put((self.free,), x[a : a + m])
         lam = x.new_zeros((*self.solved.shape, f)).index_put(idx, x[a + m :].reshape(a, f))
         return eta, xi, lam
 
     def pack(self, eta, xi, lam) -> torch.Tensor:
-        return torch.cat([eta[self.solved], xi[self.free], lam[self.solved].reshape(-1)])
-
-    def positive(self) -> list[int]:
-        return list(range(self.n_solved + self.free.shape[0]))
+        return torch.cat([torch.log(eta[self.solved]), xi[self.free], lam[self.solved].reshape(-1)])
 
     def exponent(self, x: torch.Tensor):
         """u_kio (module docstring) and z = log q_k(i|o) + u/η_ko, both `K x N x O`."""
@@ -126,10 +128,12 @@ class _HeldProblem:
         q = torch.exp(self.log_q_cond)
         kept = self.c * torch.where(q > 0, q * u, 0.0).sum(1)
         terms = torch.where(self.solved, solved, torch.where(self.c > 0, kept, 0.0))
+        lam = self.unpack(x)[2]
         return (
             terms.sum()
+            + (self.c[..., None] * lam * self.offset).sum()
             + (xi[self.free] * self.kappa[self.free]).sum()
-            + (self.ridge[:, None, :] * self.unpack(x)[2] ** 2).sum()
+            + (self.ridge[:, None, :] * lam**2).sum()
         )
 
     def log_weights(self, x: torch.Tensor) -> torch.Tensor:
@@ -139,9 +143,15 @@ class _HeldProblem:
         cond = torch.where(self.solved[:, None, :], torch.log_softmax(z, 1), self.log_q_cond)
         return torch.where(self.c[:, None, :] > 0, torch.log(self.c)[:, None, :] + cond, -math.inf)
 
-    def derivatives(self, x: torch.Tensor):
-        grad, value = grad_and_value(self.dual)(x)
-        return float(value), grad, lambda: 0.5 * (h := hessian(self.dual)(x)) + 0.5 * h.T
+    def hessian(self, x: torch.Tensor) -> torch.Tensor:
+        """By torch.func (forward over reverse); in log η it is PSD only near the optimum, so
+        the log η block's diagonal term η ∂g/∂η is floored at 0, as in the paper's problem."""
+        h = hessian(self.dual)(x)
+        h = 0.5 * (h + h.T)
+        a = self.n_solved
+        grad = grad_and_value(self.dual)(x)[0][:a]  # ∂g/∂log η = η ∂g/∂η
+        h[range(a), range(a)] -= grad.clamp_max(0.0)
+        return h
 
 
 def held_problem(problem, c: torch.Tensor) -> _HeldProblem:
@@ -155,6 +165,11 @@ def held_problem(problem, c: torch.Tensor) -> _HeldProblem:
     log_q_cond = torch.where(has[:, None, :], problem.log_w - log_q_o[:, None, :], 0.0)
     ess = 1.0 / torch.exp(torch.logsumexp(2.0 * log_q_cond, 1))
     n_keep = (problem.phi.abs().amax(1) > 0).sum(1)  # V_ko's coefficients per step, `K`
+    q_cond = torch.exp(log_q_cond) * has[:, None, :]
+    offset = torch.einsum("kno,knf->kof", q_cond, problem.phi)
+    if len(c) > 1:  # − m'_k (m'_1 = 0: φ' is centred at φ̂_1)
+        reached = torch.einsum("kno,ko,knf->kf", q_cond[:-1], c[:-1], problem.phi_next)
+        offset[1:] -= reached[:, None, :]
     solved = has & (ess > n_keep[:, None] + 1.5)
     return _HeldProblem(
         problem.r,
@@ -163,6 +178,7 @@ def held_problem(problem, c: torch.Tensor) -> _HeldProblem:
         log_q_cond,
         problem.log_resp,
         c,
+        offset,
         solved,
         problem.kappa,
         problem.ridge,
@@ -203,42 +219,47 @@ def option_kl(problem: _HeldProblem, log_p: torch.Tensor) -> torch.Tensor:
     return torch.where(problem.c > 0, terms.sum(1), 0.0)
 
 
+@dataclass(frozen=True)
+class _NewtonView:
+    """What the core's projected Newton loop (:func:`~torchreps.duals._sequential_core._minimize`)
+    reads: ``steps`` log η entries at the front of x, then the free ξ, then the rest."""
+
+    steps: int
+    free: torch.Tensor
+    dual: object
+    hessian: object
+
+
 def _newton(problem: _HeldProblem, x0: torch.Tensor, max_iter: int):
     a, m = problem.n_solved, problem.free.shape[0]
-    c = problem.c[problem.solved].tolist()
-    kap = problem.kappa[problem.free].tolist()
+    c = problem.c[problem.solved]
+    kap = problem.kappa[problem.free].clamp_min(1e-12)
     f = problem.n_features
 
-    def is_done(x: list[float], grad: list[float]) -> bool:
-        for j in range(a):  # ∂g/∂η_ko = c_ko (ε − KL_ko)
-            gap = grad[j] / c[j]
-            if not (abs(gap) <= _KL_TOL * problem.epsilon or (x[j] <= _ETA_MIN and gap > 0)):
-                return False
-        for j in range(m):
-            gap = grad[a + j]
-            if not (
-                abs(gap) <= _KL_TOL * max(kap[j], 1e-12) or (x[a + j] <= _MULT_FLOOR and gap > 0)
-            ):
-                return False
-        feats = grad[a + m :]
-        return all(abs(feats[j * f + i]) <= _FEATURE_TOL * c[j] for j in range(a) for i in range(f))
+    def is_done(x: torch.Tensor, grad: torch.Tensor) -> bool:
+        eta = torch.exp(x[:a])
+        kl_gap = grad[:a] / (eta * c)  # ∂g/∂log η_ko = η_ko c_ko (ε − KL_ko)
+        at_min = eta <= _ETA_MIN * (1 + 1e-9)
+        if not bool(((kl_gap.abs() <= _KL_TOL * problem.epsilon) | (at_min & (kl_gap > 0))).all()):
+            return False
+        ent_gap, xi = grad[a : a + m], x[a : a + m]
+        if not bool(
+            ((ent_gap.abs() <= _KL_TOL * kap) | ((xi < _MULT_FLOOR) & (ent_gap > 0))).all()
+        ):
+            return False
+        feats = grad[a + m :].reshape(a, f)
+        return bool((feats.abs() <= _FEATURE_TOL * c[:, None]).all())
 
-    return minimize_newton(
-        problem.dual,
-        problem.derivatives,
-        x0,
-        problem.positive(),
-        is_done,
-        max_iter=max_iter,
-        boundary_fraction=0.5,
-        flat_tol=1e-13,
-    )
+    view = _NewtonView(a, problem.free, problem.dual, problem.hessian)
+    return _minimize(view, x0, is_done, max_iter)
 
 
 def solve_held(problem: _HeldProblem, max_iter: int = 100):
     """Newton from the least-squares start with an outer active set for ξ ≥ 0 (a step's ξ_k is
     an unknown only while its entropy bound is violated at ξ_k = 0); returns (problem, x,
-    iterations, done)."""
+    iterations, done). Up to 3 × ``max_iter`` Newton iterations per round: where early steps'
+    KL bounds are inactive (η_ko at η_min, as for the paper's problem) Newton approaches that
+    corner slowly (160 iterations measured on ``SequentialPush`` with 3 options, 80 samples)."""
     eta, lam = _start(problem)
     xi = eta.new_zeros(problem.steps)
     bounded = torch.isfinite(problem.kappa)
@@ -246,7 +267,7 @@ def solve_held(problem: _HeldProblem, max_iter: int = 100):
     iterations, done = 0, False
     for _ in range(problem.steps + 2):
         problem = replace(problem, free=torch.nonzero(free)[:, 0])
-        outcome = _newton(problem, problem.pack(eta, xi, lam), max_iter)
+        outcome = _newton(problem, problem.pack(eta, xi, lam), 3 * max_iter)
         iterations, done = iterations + outcome.iterations, outcome.done
         eta, xi, lam = problem.unpack(outcome.x)
         p = torch.exp(problem.log_weights(outcome.x))

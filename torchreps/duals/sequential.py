@@ -302,7 +302,13 @@ def _held_result(held, log_w, scaling, phi, phi_next, log_q, max_iter, out_dtype
     reached = torch.cat(
         [(torch.exp(log_q[0]) @ phi[0])[None], torch.einsum("kn,knf->kf", p.sum(2)[:-1], phi_next)]
     )
-    gap = held.c[..., None] * reached[:, None, :] - torch.einsum("kno,knf->kof", p, phi)
+    q_cond = torch.exp(held.log_q_cond) * (held.c > 0)[:, None, :]
+    m = torch.cat(  # what each step reaches from p_kio = c_ko q_k(i|o)
+        [reached[:1], torch.einsum("kno,ko,knf->kf", q_cond[:-1], held.c[:-1], phi_next)]
+    )
+    offset = torch.einsum("kno,knf->kof", q_cond, phi) - m[:, None, :]
+    target = held.c[..., None] * (reached[:, None, :] + offset)
+    gap = target - torch.einsum("kno,knf->kof", p, phi)
     feature_error = torch.linalg.vector_norm(gap.sum(1), dim=1)
     c = held.c.clamp_min(1e-300)[..., None]
     # λ-gradient of the standardised dual per option: the feature mismatch plus 2ρλ, over c_ko
@@ -310,7 +316,7 @@ def _held_result(held, log_w, scaling, phi, phi_next, log_q, max_iter, out_dtype
     feat_grad = torch.where(scaling.keep[:, None, :], feat_grad / c, 0.0)
     feat_ok = bool((feat_grad[held.solved].abs() <= _FEATURE_TOL).all())
     kl_ok = ((kl_o - epsilon).abs() <= KL_TOL * epsilon) | (
-        (kl_o <= epsilon * (1 + KL_TOL)) & (eta < 1e-5)
+        (kl_o <= epsilon * (1 + KL_TOL)) & (eta <= _ETA_MIN * (1 + 1e-9))
     )
     kap = held.kappa
     ent_ok = entropy <= kap * (1 + ENTROPY_TOL) + 1e-12

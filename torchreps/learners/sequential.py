@@ -91,6 +91,17 @@ class SequentialHiREPS(OptionsLearner):
             ``"reliability"`` (default, the seed paper's), ``"leverage"`` or ``"guarded"`` (no
             entropy lost to sampling noise; see
             :class:`~torchreps.policies.LinearGaussianPolicy`).
+        option_epsilon: ``None`` (default): the seed paper's M-step, in which each step's
+            marginal over options follows the weights (and the gating's prior with it, so an
+            option whose samples score lower while it explores is pruned). 0: every step's
+            marginal is held at the gating's prior on the step's samples, mean_i π_k(o | s_ki),
+            with one KL bound and one value function per option and step
+            (:func:`~torchreps.duals.solve_sequential_hireps` with ``option_epsilon=0``), and
+            the gating is not refitted (see ``fit_gating``); as ``option_epsilon=0`` of
+            :class:`~torchreps.learners.HiREPS`.
+        fit_gating: whether the M-step refits the gatings by weighted ML. ``None`` (default):
+            not with ``option_epsilon=0`` (the held joint p_k(s, o) = μ_k(s) c_k(o) says nothing
+            about which option suits which context), otherwise yes (the seed paper).
         dtype, device: of the policies and computations.
     """
 
@@ -116,11 +127,18 @@ class SequentialHiREPS(OptionsLearner):
         dual_ridge: float = 1e-6,
         seed: int = 0,
         covariance_estimate: str = "reliability",
+        option_epsilon: float | None = None,
+        fit_gating: bool | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if option_epsilon is not None and float(option_epsilon) != 0.0:
+            raise ValueError(f"option_epsilon must be 0 or None, got {option_epsilon}")
+        self.option_epsilon = None if option_epsilon is None else 0.0
+        held = self.option_epsilon == 0.0
+        self.fit_gating = not held if fit_gating is None else bool(fit_gating)
         super().__init__(
             context_dim, param_dim, epsilon, entropy_fraction, history, em_iterations, dual_ridge
         )
@@ -279,6 +297,10 @@ class SequentialHiREPS(OptionsLearner):
         def solve(resps, kappa):
             n_opt = max(rp.shape[1] for rp in resps)
             resp = torch.stack([_pad(rp, n_opt) for rp in resps])
+            targets = None
+            if self.option_epsilon == 0.0:  # the gating's prior on the step's samples
+                probs = [self.policy[k].gating.probs(s[k]).mean(0) for k in range(k_steps)]
+                targets = torch.stack([_pad(pr[None], n_opt)[0] for pr in probs])
             return solve_sequential_hireps(
                 r,
                 phi,
@@ -288,6 +310,8 @@ class SequentialHiREPS(OptionsLearner):
                 kappa,
                 next_features=phi_next,
                 ridge=self.dual_ridge,
+                option_epsilon=self.option_epsilon,
+                option_targets=targets,
             )
 
         def weights(result, resps):
@@ -301,6 +325,7 @@ class SequentialHiREPS(OptionsLearner):
             weights,
             self.entropy_fraction,
             self.em_iterations,
+            fit_gating=self.fit_gating,
         )
         return {
             "kl": float(em.result.kl.max()),
