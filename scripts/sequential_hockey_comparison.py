@@ -201,7 +201,8 @@ class Args:
     option_epsilon: float | None = None
     """time-indexed HiREPS: None, the seed paper's M-step (each shot's marginal over options
     follows the weights, and the gating's prior with it); 0: every shot's marginal over options
-    held, one KL bound and value function per option and shot, gating kept
+    held, one KL bound and value function per option and shot, gating kept; > 0: the held
+    marginal (and the prior) moved towards the paper's by at most this KL per update
     (``option_epsilon`` of :class:`~torchreps.SequentialHiREPS`); see the module docstring"""
     entropy_loss_bound: float | None = None
     """γ: the most entropy (nats) one update may remove from each policy, for both learners

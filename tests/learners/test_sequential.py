@@ -7,9 +7,11 @@ import warnings
 
 import pytest
 import torch
+from torch.testing import assert_close
 
 from torchreps import ContextualREPS, SequentialHiREPS
 from torchreps.envs import OpenLoopTask, SequentialPush
+from torchreps.learners.sequential import tilted_marginal
 from torchreps.warnings import ConvergenceWarning
 
 F64 = torch.float64
@@ -169,4 +171,31 @@ def test_option_epsilon_none_is_the_papers_update():
         for name, value in state.items():
             assert torch.equal(value, b.policy.state_dict()[key][name]), (key, name)
     with pytest.raises(ValueError, match="option_epsilon"):
-        SequentialHiREPS(1, 1, 3, option_epsilon=0.2)
+        SequentialHiREPS(1, 1, 3, option_epsilon=-0.1)
+
+
+def test_tilted_marginal_moves_at_most_the_bound_towards_the_target():
+    prior = torch.tensor([[0.5, 0.5], [0.2, 0.8], [0.3, 0.7]], dtype=F64)
+    target = torch.tensor([[0.9, 0.1], [0.21, 0.79], [1.0, 0.0]], dtype=F64)
+    c = tilted_marginal(prior, target, 0.02)
+    kl = (c * torch.log(c / prior)).sum(1)
+    assert_close(kl[[0, 2]], torch.full((2,), 0.02, dtype=F64), atol=1e-9, rtol=0)
+    assert_close(c[1], target[1], atol=1e-12, rtol=0)  # within the bound: the target itself
+    assert (c[:, 0] > prior[:, 0])[[0, 2]].all()  # towards the target
+
+
+def test_positive_option_epsilon_moves_each_steps_prior_by_at_most_the_bound():
+    learner = SequentialHiREPS(
+        1, 1, TASK.horizon, num_options=2, history=2, rbf_centers=5, seed=1, option_epsilon=0.05
+    )
+    g = torch.Generator().manual_seed(1)
+    moved = False
+    for _ in range(2):
+        priors = [p.gating.prior.clone() for p in learner.policy]
+        learner.step(TASK, 40, g)
+        for k, pol in enumerate(learner.policy):
+            assert pol.num_options == 2
+            kl = float((pol.gating.prior * torch.log(pol.gating.prior / priors[k])).sum())
+            assert kl <= 0.05 * (1 + 1e-6)
+            moved |= kl > 1e-6
+    assert moved

@@ -21,6 +21,7 @@ from ..duals import solve_sequential_hireps
 from ..features import FeatureMap, RBFFeatures, make_features
 from ..policies import HierarchicalPolicy
 from ..timing import phase
+from ..warnings import ConvergenceWarning
 from .hireps import OptionsLearner, em_update
 
 __all__ = ["PolicySequence", "SequentialHiREPS"]
@@ -98,7 +99,13 @@ class SequentialHiREPS(OptionsLearner):
             with one KL bound and one value function per option and step
             (:func:`~torchreps.duals.solve_sequential_hireps` with ``option_epsilon=0``), and
             the gating is not refitted (see ``fit_gating``); as ``option_epsilon=0`` of
-            :class:`~torchreps.learners.HiREPS`.
+            :class:`~torchreps.learners.HiREPS`. ε_o > 0: the marginal held in the M-step is
+            moved towards the paper's first: c_k ∝ π_k^{1−τ} p*_k^τ, p*_k the marginal of the
+            paper's weights (Eq. 15) and τ ∈ [0, 1] the largest with KL(c_k ‖ π_k) ≤ ε_o (the
+            maximiser of E_c log(p*_k / π_k) in that ball), and the gating's prior is set to c_k
+            (and options under ``prune_threshold`` pruned), so the prior follows the returns at
+            most ε_o nats per update while every option moves by ε. A two-stage scheme, not
+            the joint dual of the bound.
         fit_gating: whether the M-step refits the gatings by weighted ML. ``None`` (default):
             not with ``option_epsilon=0`` (the held joint p_k(s, o) = μ_k(s) c_k(o) says nothing
             about which option suits which context), otherwise yes (the seed paper).
@@ -134,10 +141,10 @@ class SequentialHiREPS(OptionsLearner):
     ) -> None:
         if int(horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
-        if option_epsilon is not None and float(option_epsilon) != 0.0:
-            raise ValueError(f"option_epsilon must be 0 or None, got {option_epsilon}")
-        self.option_epsilon = None if option_epsilon is None else 0.0
-        held = self.option_epsilon == 0.0
+        if option_epsilon is not None and not float(option_epsilon) >= 0.0:
+            raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
+        self.option_epsilon = None if option_epsilon is None else float(option_epsilon)
+        held = self.option_epsilon is not None
         self.fit_gating = not held if fit_gating is None else bool(fit_gating)
         super().__init__(
             context_dim, param_dim, epsilon, entropy_fraction, history, em_iterations, dual_ridge
@@ -294,25 +301,38 @@ class SequentialHiREPS(OptionsLearner):
         phi = torch.stack([_pad(p, width) for p in phis])
         phi_next = torch.stack([_pad(p, width) for p in nxt]) if nxt else phi[:0]
 
+        held = {}  # the marginals c_k the M-steps of this update hold
+
         def solve(resps, kappa):
             n_opt = max(rp.shape[1] for rp in resps)
             resp = torch.stack([_pad(rp, n_opt) for rp in resps])
-            targets = None
-            if self.option_epsilon == 0.0:  # the gating's prior on the step's samples
+
+            def dual(option_epsilon, targets=None):
+                return solve_sequential_hireps(
+                    r,
+                    phi,
+                    r_final,
+                    resp,
+                    self.epsilon,
+                    kappa,
+                    next_features=phi_next,
+                    ridge=self.dual_ridge,
+                    option_epsilon=option_epsilon,
+                    option_targets=targets,
+                )
+
+            if self.option_epsilon is None:
+                return dual(None)
+            if "c" not in held:  # the gating's prior on the step's samples, moved by ≤ ε_o
                 probs = [self.policy[k].gating.probs(s[k]).mean(0) for k in range(k_steps)]
-                targets = torch.stack([_pad(pr[None], n_opt)[0] for pr in probs])
-            return solve_sequential_hireps(
-                r,
-                phi,
-                r_final,
-                resp,
-                self.epsilon,
-                kappa,
-                next_features=phi_next,
-                ridge=self.dual_ridge,
-                option_epsilon=self.option_epsilon,
-                option_targets=targets,
-            )
+                prior = torch.stack([_pad(pr[None], n_opt)[0] for pr in probs])
+                held["c"] = prior
+                if self.option_epsilon > 0:
+                    with warnings.catch_warnings():  # only its marginal is used
+                        warnings.simplefilter("ignore", ConvergenceWarning)
+                        paper = dual(None).weights.sum(1)
+                    held["c"] = tilted_marginal(prior, paper, self.option_epsilon)
+            return dual(0.0, held["c"])
 
         def weights(result, resps):
             return [result.weights[k][:, : rp.shape[1]] for k, rp in enumerate(resps)]
@@ -327,6 +347,11 @@ class SequentialHiREPS(OptionsLearner):
             self.em_iterations,
             fit_gating=self.fit_gating,
         )
+        if self.option_epsilon is not None and self.option_epsilon > 0:
+            for k, pol in enumerate(self.policy):
+                c = held["c"][k, : pol.num_options]
+                pol.gating.log_prior = torch.log(c / c.sum()).to(pol.gating.log_prior)
+                pol.prune()
         return {
             "kl": float(em.result.kl.max()),
             "eta": float(em.result.eta.mean()),
@@ -394,6 +419,26 @@ class SequentialHiREPS(OptionsLearner):
         if samples_per_iteration is None:
             raise TypeError("optimize() needs samples_per_iteration (episodes per update)")
         return super().optimize(task, iterations, samples_per_iteration, generator, callback)
+
+
+def tilted_marginal(prior: torch.Tensor, target: torch.Tensor, bound: float) -> torch.Tensor:
+    """Per row: c ∝ prior^{1−τ} target^τ with the largest τ ∈ [0, 1] such that KL(c ‖ prior) ≤
+    ``bound`` (bisection; the KL grows with τ), `K x O`. Entries with prior 0 stay 0."""
+    log_prior = torch.log(prior)
+    log_ratio = torch.where(prior > 0, torch.log(target.clamp_min(1e-300)) - log_prior, 0.0)
+
+    def at(tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        log_c = torch.log_softmax(log_prior + tau[:, None] * log_ratio, 1)
+        c = torch.exp(log_c)
+        return c, torch.where(c > 0, c * (log_c - log_prior), 0.0).sum(1)
+
+    lo, hi = torch.zeros(len(prior), dtype=prior.dtype), torch.ones(len(prior), dtype=prior.dtype)
+    inside = at(hi)[1] <= bound
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        ok = at(mid)[1] <= bound
+        lo, hi = torch.where(ok, mid, lo), torch.where(ok, hi, mid)
+    return at(torch.where(inside, torch.ones_like(lo), lo))[0]
 
 
 def _pad(x: torch.Tensor, width: int) -> torch.Tensor:
