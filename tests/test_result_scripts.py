@@ -222,3 +222,17 @@ def test_sequential_hockey_option_speeds_start_one_option_per_speed(load_script)
     assert all(step.num_options == 2 for step in seq.policy)
     with pytest.raises(ValueError, match="option_speeds"):
         script.main(script.Args(option_speeds=(2.2, 0.0)))
+
+
+def test_sequential_hockey_option_epsilon_reaches_time_indexed_hireps(load_script):
+    """--option-epsilon is time-indexed HiREPS's bound on each shot's marginal over options
+    (None, the default, the seed paper's M-step; then the gating is refitted)."""
+    script = load_script("sequential_hockey_comparison.py")
+    from torchreps import envs
+
+    task = envs.make("sequential-hockey", shot_duration=0.1)
+    seq, _ = script.make_learners(script.Args(option_speeds=(2.2, 2.6)), task, seed=0)
+    assert seq.option_epsilon is None and seq.fit_gating
+    held = script.Args(option_speeds=(2.2, 2.6), option_epsilon=0.02)
+    seq, _ = script.make_learners(held, task, seed=0)
+    assert seq.option_epsilon == 0.02 and not seq.fit_gating
