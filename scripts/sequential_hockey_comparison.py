@@ -33,8 +33,9 @@ target (reward −min distance ≈ 0, better than the ≈ −0.074 m of a touch,
 with the exact zones a learner exploited it: on seed 14 (exact zones, 100 × 15 episodes) the
 greedy third shot reached its target only after the window for 66 % of the targets beyond
 1.85 m (6 % in the 2.5 s window), and every test episode ended in zone 2 near 1.9 m (1.70). The
-exact-zone measurements below predate the fix. The final greedy policies are also evaluated in
-the default 2.5 s window (``default_window_per_seed`` in the summary).
+exact-zone measurements below predate the fix, except those of ``--option-epsilon``. The final
+greedy policies are also evaluated in the default 2.5 s window (``default_window_per_seed`` in
+the summary).
 
 Settings the seed paper leaves open (time-indexed HiREPS alone unless said; greedy return on
 the 100 test episodes, optimum 3):
@@ -49,6 +50,28 @@ the 100 test episodes, optimum 3):
   2.5 m/s 1.87 after 60 updates (seed 12). The gating's prior follows the weights, and the
   weaker options of shots 2 and 3 are pruned within 20–50 updates: what is left is one option
   per shot from another start, not a strong and a soft shot chosen by the context.
+  ``--option-epsilon`` bounds that (exact zones, 2.5 s window, 100 × 15, history 7, 2.2 / 2.6
+  m/s, on the present task): 0 holds every shot's marginal (one KL bound and value function
+  per option and shot), > 0 moves it towards the paper's by at most ε_o nats per update. Tuning
+  seed 15: the paper's M-step 1.82, ε_o = 0 1.82 (both options kept at 0.5; the greedy policy
+  takes the first of the tied options, and half the episodes go to each), 0.005 2.41, 0.02
+  2.54 (one option 2.45; seed 12: the paper's 2.79, one option 2.80). Seeds 2–6, none used
+  for a choice:
+
+  ===================  ==============================  ===========
+  exact zones          seeds 2 … 6                     mean ± std
+  ===================  ==============================  ===========
+  one option           2.03 2.74 2.68 1.81 2.65        2.38 ± 0.43
+  2 options, paper's   2.18 1.80 1.79 1.82 1.70        1.86 ± 0.19
+  2 options, ε_o 0.02  1.81 1.80 1.78 2.78 2.58        2.15 ± 0.49
+  episodic REPS        0.04 0.15 0.39 0.29 0.13        0.20 ± 0.14
+  ===================  ==============================  ===========
+
+  The bound keeps more of the 2-option runs (+0.29 ± 0.59 against the paper's M-step) but not
+  above one option (−0.23 ± 0.78). It slows the first updates only: KL(c ‖ π) ≤ ε_o allows ever
+  larger log-odds steps as an option's share falls, so the weaker option of each shot is still
+  pruned within 40–60 updates (ε_o = 0.005: 40), while the exploring episodes are still in zones
+  0–2; what decides a run is still the plateau below, not the options.
 * Schedule (seeds 0 / 1). 30 × 50 episodes, history 2: 0.98 (seed 0); 60 × 25, history 4 (each
   fit still sees 100 episodes, twice as many KL-bounded steps): 2.74 / 2.76, the default; with a
   1.8 m/s demonstration instead of 2.2 m/s 1.70; history 6 2.24 / 0.75.
