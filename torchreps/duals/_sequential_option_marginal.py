@@ -12,7 +12,7 @@ value function per option:
     s.t. Σ_i p_kio = c_ko,
          KL(p_k(·|o) ‖ q_k(·|o)) ≤ ε,            q_k(i|o) = q_ki p̃_kio / Σ_j q_kj p̃_kjo,
          Σ_i p_kio φ_k(s_ki) = c_ko (Σ_jo' p_{k−1,jo'} φ_k(s'_{k−1,j}) + δ_ko)   (φ̂_1 for k = 1),
-         −Σ_io p_kio log p̃_kio ≤ κ_k                                                   (Eq. 10).
+         −Σ_io p_kio log p̃_kio ≤ κ_k                                                   (Eq. 10),
 
 with δ_ko = E_{q_k(·|o)} φ_k − m_k, m_1 = φ̂_1 and m_k = Σ_o c_{k−1,o} E_{q_{k−1}(·|o)}
 φ_k(s'_{k−1}) (what step k reaches from p_{k−1,io} = c_{k−1,o} q_{k−1}(i|o)). The state
@@ -45,9 +45,10 @@ which removes the φ̂_1 term.
 An option with no more effective samples 1/Σ_i q_k(i|o)² than V_ko has coefficients plus one
 cannot be reweighted meaningfully: it keeps p_k(·|o) = q_k(·|o) (its term is then the η → ∞
 limit, c_ko E_{q_k(·|o)} u_kio, without λ_ko), as :func:`~torchreps.duals.solve_hireps` does.
-Solved by damped Newton (:func:`~torchreps.duals._newton.minimize_newton`) on the standardised
-problem of :mod:`~torchreps.duals._sequential_core`, value and gradient from torch.func, the
-Hessian from torch.func.hessian (a few hundred unknowns at most), with an active set for ξ ≥ 0.
+Solved on the standardised problem of :mod:`~torchreps.duals._sequential_core` by its projected
+damped Newton loop in [log η, ξ, λ] (|Δ log η| ≤ 1 per step, η ≥ η_min: directly in η, Newton
+stalled in the flat η → 0 region), value and gradient from torch.func, the Hessian from
+torch.func.hessian (a few hundred unknowns at most), with an active set for ξ ≥ 0.
 """
 
 from __future__ import annotations
