@@ -55,23 +55,24 @@ the 100 test episodes, optimum 3):
   per option and shot), > 0 moves it towards the paper's by at most ε_o nats per update. Tuning
   seed 15: the paper's M-step 1.82, ε_o = 0 1.82 (both options kept at 0.5; the greedy policy
   takes the first of the tied options, and half the episodes go to each), 0.005 2.41, 0.02
-  2.54 (one option 2.45; seed 12: the paper's 2.79, one option 2.80). Seeds 2–6, none used
-  for a choice:
+  2.54 (one option 2.45; seed 12: the paper's 2.79, one option 2.80). Seeds 2–11, none used
+  for a choice (one option and episodic REPS rerun on seeds 2–6 only):
 
-  ===================  ==============================  ===========
-  exact zones          seeds 2 … 6                     mean ± std
-  ===================  ==============================  ===========
-  one option           2.03 2.74 2.68 1.81 2.65        2.38 ± 0.43
-  2 options, paper's   2.18 1.80 1.79 1.82 1.70        1.86 ± 0.19
-  2 options, ε_o 0.02  1.81 1.80 1.78 2.78 2.58        2.15 ± 0.49
-  episodic REPS        0.04 0.15 0.39 0.29 0.13        0.20 ± 0.14
-  ===================  ==============================  ===========
+  ===================  ========================  ========================  ===========
+  exact zones          seeds 2–6                 seeds 7–11                mean ± std
+  ===================  ========================  ========================  ===========
+  one option           2.03 2.74 2.68 1.81 2.65                            2.38 ± 0.43
+  2 options, paper's   2.18 1.80 1.79 1.82 1.70  2.80 2.63 2.81 2.75 2.81  2.31 ± 0.49
+  2 options, ε_o 0.02  1.81 1.80 1.78 2.78 2.58  2.74 1.81 2.66 1.64 2.81  2.24 ± 0.51
+  episodic REPS        0.04 0.15 0.39 0.29 0.13                            0.20 ± 0.14
+  ===================  ========================  ========================  ===========
 
-  The bound keeps more of the 2-option runs (+0.29 ± 0.59 against the paper's M-step) but not
-  above one option (−0.23 ± 0.78). It slows the first updates only: KL(c ‖ π) ≤ ε_o allows ever
-  larger log-odds steps as an option's share falls, so the weaker option of each shot is still
-  pruned within 40–60 updates (ε_o = 0.005: 40), while the exploring episodes are still in zones
-  0–2; what decides a run is still the plateau below, not the options.
+  The bound changes which seeds fail, not how many (paired −0.07 ± 0.64 against the paper's
+  M-step, better in 2 of 10, worse in 5; ≥ 2.5 in 5 of 10 either way). It slows the first
+  updates only: KL(c ‖ π) ≤ ε_o allows ever larger log-odds steps as an option's share falls,
+  so the weaker option of each shot is still pruned within 40–60 updates (ε_o = 0.005: 40),
+  while the exploring episodes are still in zones 0–2; what decides a run is still the plateau
+  below, not the options.
 * Schedule (seeds 0 / 1). 30 × 50 episodes, history 2: 0.98 (seed 0); 60 × 25, history 4 (each
   fit still sees 100 episodes, twice as many KL-bounded steps): 2.74 / 2.76, the default; with a
   1.8 m/s demonstration instead of 2.2 m/s 1.70; history 6 2.24 / 0.75.
