@@ -72,7 +72,9 @@ the 100 test episodes, optimum 3):
   updates only: KL(c ‖ π) ≤ ε_o allows ever larger log-odds steps as an option's share falls,
   so the weaker option of each shot is still pruned within 40–60 updates (ε_o = 0.005: 40),
   while the exploring episodes are still in zones 0–2; what decides a run is still the plateau
-  below, not the options.
+  below, not the options. With the blurred zones (the defaults otherwise), 2 options and ε_o =
+  0.02: 2.79 2.76 2.48 2.49 2.08 on seeds 2–6 (one option 2.74 2.73 2.82 2.65 2.72) and 2.21
+  on seed 7 (one option 1.76 on this code).
 * Schedule (seeds 0 / 1). 30 × 50 episodes, history 2: 0.98 (seed 0); 60 × 25, history 4 (each
   fit still sees 100 episodes, twice as many KL-bounded steps): 2.74 / 2.76, the default; with a
   1.8 m/s demonstration instead of 2.2 m/s 1.70; history 6 2.24 / 0.75.
