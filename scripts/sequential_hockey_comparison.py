@@ -33,8 +33,9 @@ target (reward −min distance ≈ 0, better than the ≈ −0.074 m of a touch,
 with the exact zones a learner exploited it: on seed 14 (exact zones, 100 × 15 episodes) the
 greedy third shot reached its target only after the window for 66 % of the targets beyond
 1.85 m (6 % in the 2.5 s window), and every test episode ended in zone 2 near 1.9 m (1.70). The
-exact-zone measurements below predate the fix. The final greedy policies are also evaluated in
-the default 2.5 s window (``default_window_per_seed`` in the summary).
+exact-zone measurements below predate the fix, except those of ``--option-epsilon``. The final
+greedy policies are also evaluated in the default 2.5 s window (``default_window_per_seed`` in
+the summary).
 
 Settings the seed paper leaves open (time-indexed HiREPS alone unless said; greedy return on
 the 100 test episodes, optimum 3):
@@ -49,6 +50,31 @@ the 100 test episodes, optimum 3):
   2.5 m/s 1.87 after 60 updates (seed 12). The gating's prior follows the weights, and the
   weaker options of shots 2 and 3 are pruned within 20–50 updates: what is left is one option
   per shot from another start, not a strong and a soft shot chosen by the context.
+  ``--option-epsilon`` bounds that (exact zones, 2.5 s window, 100 × 15, history 7, 2.2 / 2.6
+  m/s, on the present task): 0 holds every shot's marginal (one KL bound and value function
+  per option and shot), > 0 moves it towards the paper's by at most ε_o nats per update. Tuning
+  seed 15: the paper's M-step 1.82, ε_o = 0 1.82 (both options kept at 0.5; the greedy policy
+  takes the first of the tied options, and half the episodes go to each), 0.005 2.41, 0.02
+  2.54 (one option 2.45; seed 12: the paper's 2.79, one option 2.80). Seeds 2–11, none used
+  for a choice (one option and episodic REPS rerun on seeds 2–6 only):
+
+  ===================  ========================  ========================  ===========
+  exact zones          seeds 2–6                 seeds 7–11                mean ± std
+  ===================  ========================  ========================  ===========
+  one option           2.03 2.74 2.68 1.81 2.65                            2.38 ± 0.43
+  2 options, paper's   2.18 1.80 1.79 1.82 1.70  2.80 2.63 2.81 2.75 2.81  2.31 ± 0.49
+  2 options, ε_o 0.02  1.81 1.80 1.78 2.78 2.58  2.74 1.81 2.66 1.64 2.81  2.24 ± 0.51
+  episodic REPS        0.04 0.15 0.39 0.29 0.13                            0.20 ± 0.14
+  ===================  ========================  ========================  ===========
+
+  The bound changes which seeds fail, not how many (paired −0.07 ± 0.64 against the paper's
+  M-step, better in 2 of 10, worse in 5; ≥ 2.5 in 5 of 10 either way). It slows the first
+  updates only: KL(c ‖ π) ≤ ε_o allows ever larger log-odds steps as an option's share falls,
+  so the weaker option of each shot is still pruned within 40–60 updates (ε_o = 0.005: 40),
+  while the exploring episodes are still in zones 0–2; what decides a run is still the plateau
+  below, not the options. With the blurred zones (the defaults otherwise), 2 options and ε_o =
+  0.02: 2.79 2.76 2.48 2.49 2.08 on seeds 2–6 (one option 2.74 2.73 2.82 2.65 2.72) and 2.21
+  on seed 7 (one option 1.76 on this code).
 * Schedule (seeds 0 / 1). 30 × 50 episodes, history 2: 0.98 (seed 0); 60 × 25, history 4 (each
   fit still sees 100 episodes, twice as many KL-bounded steps): 2.74 / 2.76, the default; with a
   1.8 m/s demonstration instead of 2.2 m/s 1.70; history 6 2.24 / 0.75.
@@ -198,6 +224,12 @@ class Args:
     (:func:`~torchreps.envs.sequential_hockey.smoothed_zone_reward`, the task's
     ``zone_smoothing``); the greedy evaluations always pay the zones as defined. 0: train on
     the zones themselves (the earlier default); see the module docstring"""
+    option_epsilon: float | None = None
+    """time-indexed HiREPS: None, the seed paper's M-step (each shot's marginal over options
+    follows the weights, and the gating's prior with it); 0: every shot's marginal over options
+    held, one KL bound and value function per option and shot, gating kept; > 0: the held
+    marginal (and the prior) moved towards the paper's by at most this KL per update
+    (``option_epsilon`` of :class:`~torchreps.SequentialHiREPS`); see the module docstring"""
     entropy_loss_bound: float | None = None
     """γ: the most entropy (nats) one update may remove from each policy, for both learners
     (None: no bound, the seed paper's update)"""
@@ -278,6 +310,7 @@ def make_learners(
         history=args.history,
         features=None if args.value_features == "rbf" else args.value_features,
         rbf_centers=args.rbf_centers,
+        option_epsilon=args.option_epsilon,
         policies=shot_policies(
             task,
             args.options,
