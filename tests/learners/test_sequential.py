@@ -20,7 +20,7 @@ TASK = SequentialPush()  # 3 pushes, zones at 1 (pays 1) and 3 (pays 3), noisy t
 ITERATIONS, EPISODES, HISTORY, EPSILON = 30, 50, 2, 0.5
 
 
-def _sequential(seed: int) -> SequentialHiREPS:
+def _sequential(seed: int, **settings) -> SequentialHiREPS:
     return SequentialHiREPS(
         1,
         1,
@@ -31,6 +31,7 @@ def _sequential(seed: int) -> SequentialHiREPS:
         init_spread=0.5,
         rbf_centers=10,
         seed=seed,
+        **settings,
     )
 
 
@@ -151,18 +152,7 @@ def test_option_epsilon_zero_holds_every_steps_option_prior_and_gating():
 
 def test_option_epsilon_none_is_the_papers_update():
     a = _sequential(seed=3)
-    b = SequentialHiREPS(
-        1,
-        1,
-        TASK.horizon,
-        num_options=3,
-        epsilon=EPSILON,
-        history=HISTORY,
-        init_spread=0.5,
-        rbf_centers=10,
-        seed=3,
-        option_epsilon=None,
-    )
+    b = _sequential(seed=3, option_epsilon=None)
     assert b.fit_gating is True
     for learner in (a, b):
         learner.optimize(TASK, 2, 30, generator=torch.Generator().manual_seed(3))
