@@ -583,8 +583,9 @@ def _bag_product(bags: Tensor, weights: Tensor, rows: Tensor) -> Tensor:
     """``out[i] = Σ_m weights[i, m] rows[bags[i, m]]`` (`N x C`), the sums of ``embedding_bag``
     in ``"sum"`` mode, as one sparse `N x R` matrix (CSR, row i's entries at the ``M`` slots
     ``M i .. M i + M − 1``) times the `R x C` rows: through the sparse BLAS, about half
-    ``embedding_bag``'s time on CPU for 64k outputs. Forward only: its backward is two orders of
-    magnitude slower than ``embedding_bag``'s, so differentiable calls use that.
+    ``embedding_bag``'s time on CPU for 64k outputs. Forward only: through it, forward and
+    backward took about 40× as long as through ``embedding_bag`` (B = 64, T = 501, D = 7 with
+    per-episode weights), so differentiable calls use that.
     """
     n, m = bags.shape
     crow = torch.arange(0, m * n + 1, m, dtype=bags.dtype, device=bags.device)
