@@ -110,7 +110,9 @@ class _HeldProblem:
 
     def exponent(self, x: torch.Tensor):
         """u_kio (module docstring) and z = log q_k(i|o) + u/η_ko, both `K x N x O`."""
-        eta, xi, lam = self.unpack(x)
+        return self._exponent(*self.unpack(x))
+
+    def _exponent(self, eta: torch.Tensor, xi: torch.Tensor, lam: torch.Tensor):
         value = torch.einsum("knf,kof->kno", self.phi, lam)  # V_ko(s_ki)
         adv = self.r[..., None] - value
         if self.steps > 1:  # + V̄_{k+1}(s'_ki) = Σ_o c_{k+1,o} V_{k+1,o}(s'_ki)
@@ -121,15 +123,14 @@ class _HeldProblem:
         return u, self.log_q_cond + u / eta[:, None, :]
 
     def dual(self, x: torch.Tensor) -> torch.Tensor:
-        eta, xi, _ = self.unpack(x)
-        u, z = self.exponent(x)
+        eta, xi, lam = self.unpack(x)
+        u, z = self._exponent(eta, xi, lam)
         lse = torch.logsumexp(z, 1)  # `K x O`
         solved = self.c * eta * (self.epsilon + lse)
         # options kept at q_k(·|o): the η → ∞ limit c_ko E_{q_k(·|o)} u_kio
         q = torch.exp(self.log_q_cond)
         kept = self.c * torch.where(q > 0, q * u, 0.0).sum(1)
         terms = torch.where(self.solved, solved, torch.where(self.c > 0, kept, 0.0))
-        lam = self.unpack(x)[2]
         return (
             terms.sum()
             + (self.c[..., None] * lam * self.offset).sum()
@@ -199,16 +200,17 @@ def _start(problem: _HeldProblem) -> tuple[torch.Tensor, torch.Tensor]:
         target = problem.r[k].clone()
         if k < k_steps - 1:
             target = target + problem.phi_next[k] @ (problem.c[k + 1] @ lam[k + 1])
-        phi = problem.phi[k]
-        for j in range(o):
-            if not bool(problem.solved[k, j]):
-                continue
-            w = q[k, :, j]
-            gram = (phi.T * w) @ phi + torch.diag(problem.ridge[k])
-            lam[k, j] = torch.linalg.pinv(gram, hermitian=True) @ ((phi.T * w) @ target)
-            adv = target - phi @ lam[k, j]
-            spread = float(torch.sqrt(w @ (adv - w @ adv) ** 2))
-            eta[k, j] = max(spread / math.sqrt(2.0 * problem.epsilon), 1e-3)
+        phi, w = problem.phi[k], q[k].T  # `N x F`, `O x N`: all options in one batched solve
+        wphi = w[:, :, None] * phi  # `O x N x F`
+        gram = wphi.transpose(1, 2) @ phi + torch.diag(problem.ridge[k])
+        fit = torch.linalg.pinv(gram, hermitian=True) @ (wphi.transpose(1, 2) @ target)[..., None]
+        solved = problem.solved[k]
+        lam[k] = torch.where(solved[:, None], fit[..., 0], 0.0)
+        adv = target - lam[k] @ phi.T  # `O x N`
+        spread = torch.sqrt((w * (adv - (w * adv).sum(1, keepdim=True)) ** 2).sum(1))
+        eta[k] = torch.where(
+            solved, (spread / math.sqrt(2.0 * problem.epsilon)).clamp_min(1e-3), 1.0
+        )
     return eta, lam
 
 
