@@ -254,20 +254,29 @@ def test_batch_of_time_scales_with_one_start_and_goal():
 
 
 def test_differentiated_and_forward_only_paths_agree():
-    # The forced part is a sparse product without autograd and an embedding_bag with it.
+    # Without autograd, shared weights take one sparse product for the forced and the unforced
+    # part and per-sample weights a sparse product plus a GEMM; with autograd an embedding_bag
+    # plus a GEMM. Per-sample and one shared time scale, moving and braking phases, zero weights.
     gen = torch.Generator().manual_seed(17)
     y0, yd0, g, gd = _random_state(gen, (5,), dofs=3)
-    tau = 0.7 + 0.6 * torch.rand(5, generator=gen, dtype=torch.float64)
     dmp = DMP(3, 9, duration=0.5, dt=0.005, horizon=0.8)
-    for weights in (
-        10 * torch.randn(3, 9, generator=gen, dtype=torch.float64),
-        10 * torch.randn(5, 3, 9, generator=gen, dtype=torch.float64),
-    ):
-        plain = dmp.trajectory(y0, yd0, g, gd, tau, weights)
-        tracked = dmp.trajectory(y0, yd0, g, gd, tau, weights.clone().requires_grad_())
-        for a, b in zip(plain, tracked, strict=True):
-            assert b.requires_grad
-            assert_close(a, b.detach(), rtol=0.0, atol=1e-12)
+    for tau in (0.7 + 0.6 * torch.rand(5, generator=gen, dtype=torch.float64), 0.9):
+        for weights in (
+            10 * torch.randn(3, 9, generator=gen, dtype=torch.float64),
+            10 * torch.randn(5, 3, 9, generator=gen, dtype=torch.float64),
+            torch.zeros(3, 9, dtype=torch.float64),
+        ):
+            for acceleration in (True, False):
+                plain = dmp.trajectory(y0, yd0, g, gd, tau, weights, acceleration=acceleration)
+                tracked = dmp.trajectory(
+                    y0, yd0, g, gd, tau, weights.clone().requires_grad_(), acceleration=acceleration
+                )
+                for a, b in zip(plain[:2], tracked[:2], strict=True):
+                    assert b.requires_grad
+                    assert_close(a, b.detach(), rtol=0.0, atol=1e-12)
+                assert (plain[2] is None) == (not acceleration)
+                if acceleration:
+                    assert_close(plain[2], tracked[2].detach(), rtol=0.0, atol=1e-10)
 
 
 def test_gradcheck_all_parameters():

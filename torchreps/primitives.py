@@ -44,9 +44,11 @@ Cost. In normalised time the unforced solution is also τ-free: positions and sc
 derivatives ``τ^j y^{(j)}`` are ``Φ(s) Z`` with seven features Φ per time step and a `7 x kD`
 matrix Z per sample (its start state and goal), one batched GEMM. The forced part is one
 sparse-times-dense product (four weighted table rows per output row; an ``embedding_bag``
-when it is differentiated). The result is written once
-into a `*B x T x k x D` tensor whose views are returned; this matters on CPU, where large
-fresh temporaries cost more in page faults than the arithmetic on them.
+when it is differentiated). With shared weights and nothing differentiated (execution, the
+common case) the unforced part joins that product as four more entries per output row, so
+the result is one pass. It is written once into a `*B x T x k x D` tensor whose views are
+returned; this matters on CPU, where large fresh temporaries cost more in page faults than the
+arithmetic on them.
 """
 
 from __future__ import annotations
@@ -296,10 +298,20 @@ class DMP(nn.Module):
         x_state = torch.stack([g, y0 - g, ts * yd0, ts * gd], dim=-2)
         # Unforced part = Φ(s) @ Z with the τ-free features Φ (*Bτ x T x 7, see
         # _unforced_features) and Z = map ⊗ X: *B x 7 x kD (orders k, joints D).
-        phi = self._unforced_features(s)
         z = torch.einsum("fjm,...md->...fjd", self.unforced_map[:, :k], x_state)
         z = z.reshape(*z.shape[:-2], k * n_d)
+        differentiated = torch.is_grad_enabled() and any(
+            x.requires_grad for x in (y0, yd0, g, gd, tau, v)
+        )
+        if v.ndim == 2 and not differentiated:
+            # Shared weights, nothing differentiated: forced and unforced part in one sparse
+            # product (no Φ, no forced temporary, no second pass to add them).
+            n = math.prod(batch)
+            s_all = s.expand(*batch, n_t).reshape(n, n_t)
+            out = self._shared_weights_sum(s_all, k, v, z.reshape(n, 7, k * n_d))
+            return self._to_seconds(out.view(*batch, n_t, k, n_d), tau_s, acceleration)
 
+        phi = self._unforced_features(s)
         forced = None  # *B' x T x kD
         if weights is not None or bool(torch.any(v != 0)):
             if v.ndim == 2:  # shared weights: contract the tables first (C = D)
@@ -324,8 +336,15 @@ class DMP(nn.Module):
                 out = out + forced
             if out.shape != full:
                 out = out.expand(full).clone()
-        out = out.view(*batch, n_t, k, n_d)
-        # Back to seconds: derivative j of Y(s) scales with τ^{-j}.
+        return self._to_seconds(out.view(*batch, n_t, k, n_d), tau_s, acceleration)
+
+    @staticmethod
+    def _to_seconds(
+        out: Tensor, tau_s: Tensor, acceleration: bool
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
+        """``(pos, vel, acc)`` views of ``out`` (`*B x T x k x D`, normalised time), its
+        derivative j scaled in place by ``τ^{-j}`` (τ in seconds)."""
+        k = out.shape[-2]
         inv_tau = 1.0 / tau_s
         scale = torch.stack([inv_tau, inv_tau * inv_tau][: k - 1], dim=-1)[..., None, :, None]
         out[..., 1:, :].mul_(scale)
@@ -350,13 +369,21 @@ class DMP(nn.Module):
         ``[c0 μ, c1 μ, c0 (1−μ), c1 (1−μ), min(s − 1, 0), μ, 1]`` (μ = 1 while moving) with
         the constant coefficients :attr:`unforced_map` (`7 x 3 x 4`: feature, order, X).
         """
-        s_1 = s - 1.0
-        ramp = torch.clamp(s_1, max=0.0)  # s − 1 while moving, 0 after
-        moving = (s <= 1.0).to(s.dtype)
-        sigma = s_1 + moving  # s while moving, s − 1 after
-        c0, c1 = _transition(sigma, self.alpha_z, self.beta_z, 1.0, self._omega_bar_sq)
+        c0, c1, ramp, moving = self._unforced_terms(s)
+        moving = moving.to(s.dtype)
         c0m, c1m = c0 * moving, c1 * moving
         return torch.stack([c0m, c1m, c0 - c0m, c1 - c1m, ramp, moving, torch.ones_like(s)], dim=-1)
+
+    def _unforced_terms(self, s: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(c0, c1, min(s − 1, 0), s ≤ 1)`` at normalised times ``s``, the transition
+        coefficients taken at ``σ = s`` while moving and ``σ = s − 1`` while braking (see
+        :meth:`_unforced_features`); the last one bool."""
+        s_1 = s - 1.0
+        ramp = torch.clamp(s_1, max=0.0)  # s − 1 while moving, 0 after
+        moving = s <= 1.0
+        sigma = torch.where(moving, s, s_1)  # s while moving, s − 1 after
+        c0, c1 = _transition(sigma, self.alpha_z, self.beta_z, 1.0, self._omega_bar_sq)
+        return c0, c1, ramp, moving
 
     def _unforced_map(self) -> Tensor:
         """The constant `7 x 3 x 4` map (features -> order, X) of :meth:`_unforced_coefficients`."""
@@ -390,6 +417,45 @@ class DMP(nn.Module):
         w[5, 1, 3] = 1.0  # reference velocity G while moving
         w[6, 0, 0] = 1.0  # position: + g
         return w
+
+    def _shared_weights_sum(self, s: Tensor, k: int, v: Tensor, z: Tensor) -> Tensor:
+        """``F(s) + Φ(s) Z`` for shared weights v (`D x n_basis`): `N x T x kD` at the
+        normalised times ``s`` (`N x T`), ``z`` the samples' `N x 7 x kD` unforced
+        coefficients; forward only.
+
+        Both parts are weighted sums of rows, so one sparse `NT x (4 n + 8 N)` matrix times one
+        table computes them in a single pass: the Hermite rows of :meth:`_interpolate_response`
+        (weights ``1, ρ, ρ², ρ³``) followed by eight rows per sample. Of the seven features
+        ``[c0 μ, c1 μ, c0 (1−μ), c1 (1−μ), min(s − 1, 0), μ, 1]`` at most four are nonzero at
+        one time: ``c0``, ``c1``, the ramp and 1, on the rows of the moving phase (``c0 μ``,
+        ``c1 μ``, ramp, and the sum of the ``μ`` and ``1`` rows) or of the braking phase
+        (``c0 (1−μ)``, ``c1 (1−μ)``, ramp, whose weight is then 0, and the ``1`` row). Eight
+        entries per output row, against a second pass over the output for ``Φ Z``.
+        """
+        n, n_t = s.shape
+        pos = s / self._ds
+        n_knots = self.response.shape[1]
+        n_used = min(n_knots, math.ceil(float(pos.max())) + 2)
+        rows, n_rows = self._hermite_rows(k, v, n_used)
+        i = torch.clamp(pos.floor(), 0, n_used - 2).to(torch.int32)
+        rho = pos - i
+        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
+            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
+        c0, c1, ramp, moving = self._unforced_terms(s)
+        rho2 = rho * rho
+        one = torch.ones_like(rho)
+        weights = torch.stack([one, rho, rho2, rho2 * rho, c0, c1, ramp, one], dim=-1)
+        # Row of each sample's block: c0 μ, c1 μ, c0 (1−μ), c1 (1−μ), ramp, μ, 1, μ + 1.
+        braking = (~moving).to(torch.int32)
+        block = 4 * n_rows + 8 * torch.arange(n, dtype=torch.int32, device=s.device)[:, None]
+        c_row = block + 2 * braking
+        hermite = [i + m * n_rows for m in range(4)]
+        sample = [c_row, c_row + 1, block.expand(n, n_t) + 4, block + 7 - braking]
+        bags = torch.stack(hermite + sample, dim=-1)
+        coefficients = torch.cat([z, z[:, 5:6] + z[:, 6:7]], dim=1).reshape(8 * n, -1)
+        table = torch.cat([rows, coefficients])
+        out = _bag_product(bags.view(n * n_t, 8), weights.view(n * n_t, 8), table)
+        return out.view(n, n_t, -1)
 
     def _interpolate_response(self, s: Tensor, k: int, v: Tensor | None) -> Tensor:
         """Forced error and its first k − 1 s-derivatives at ``s``; `*S x T x kC`.

@@ -457,13 +457,14 @@ class Executor:
                     sensors[sub] = sd[:, ::s]
 
         time0 = init_all[:, 0]
-        expected = time0[:, None] + np.arange(t) * self.dt
+        grid = np.arange(t) * self.dt
         extra_expected = time0 + ((t - 1) * s + 1) * float(m.opt.timestep)
-        bad = self._divergence(states, expected, extra_time, extra_expected)
+        bad = self._divergence(states, grid, extra_time, extra_expected)
         bad[~valid_np] = False
         diverged = bad.any(axis=1)
-        diverged_at = np.where(diverged, bad.argmax(axis=1), -1)
+        diverged_at = np.full(b, -1)
         if diverged.any():
+            diverged_at[diverged] = bad[diverged].argmax(axis=1)
             warnings.warn(
                 f"{int(diverged.sum())} of {b} episodes diverged (MuJoCo instability); see "
                 "Execution.diverged and Execution.report()",
@@ -478,7 +479,7 @@ class Executor:
         qpos_t = state_t[..., 1 : 1 + m.nq]
         qvel_t = state_t[..., 1 + m.nq : 1 + m.nq + m.nv]
         return Execution(
-            time=to(expected[0] if b else np.arange(t) * self.dt),
+            time=to(time0[0] + grid if b else grid),
             state=state_t,
             qpos=qpos_t,
             qvel=qvel_t,
@@ -495,7 +496,7 @@ class Executor:
     def _divergence(
         self,
         states: np.ndarray,
-        expected: np.ndarray,
+        grid: np.ndarray,
         extra_time: np.ndarray,
         extra_expected: np.ndarray,
     ) -> np.ndarray:
@@ -516,18 +517,27 @@ class Executor:
         - as an independent check of the latter, row 1 is flagged when it equals, bit for bit,
           what a reset in the first step produces.
 
+        A stopped episode's clock stays frozen to its end, the state after the extra step
+        included, so only the episodes whose ``extra_time`` is not due are checked row by row
+        (``grid``: the offsets ``k dt`` of the rows from each episode's ``t_0``); the others,
+        nearly always all of them, cost one comparison each.
+
         Non-finite or huge (``> state_limit``) positions, velocities or activations are
         flagged as well (with ``mjDSBL_AUTORESET`` MuJoCo leaves them in place).
         """
         m = self.model
         tol = 0.25 * m.opt.timestep
-        clock = states[..., 0]
-        bad = ~(np.abs(clock - expected) <= tol)  # NaN counts as bad
-        if clock.shape[1]:
-            successor = np.concatenate([clock[:, 1:], extra_time[:, None]], axis=1)
-            bad |= successor == clock
-            bad[:, -1] |= ~(np.abs(extra_time - extra_expected) <= tol)
-        if states.shape[1] > 1 and self.substeps == 1:
+        b, t = states.shape[:2]
+        bad = np.zeros((b, t), dtype=bool)
+        stopped = np.flatnonzero(~(np.abs(extra_time - extra_expected) <= tol))  # NaN: stopped
+        if stopped.size and t:
+            clock = states[stopped, :, 0]
+            rows = ~(np.abs(clock - (states[stopped, 0, :1] + grid)) <= tol)
+            successor = np.concatenate([clock[:, 1:], extra_time[stopped, None]], axis=1)
+            rows |= successor == clock
+            rows[:, -1] = True  # the state after the extra step is not due
+            bad[stopped] = rows
+        if t > 1 and self.substeps == 1:
             reset = np.all(states[:, 1] == self._reset_successor, axis=-1)
             # A healthy first step can only land there from the default state itself.
             reset &= ~np.all(states[:, 0] == self._default_state, axis=-1)
