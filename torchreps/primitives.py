@@ -122,23 +122,23 @@ class DMP(nn.Module):
             raise ValueError(f"n_dofs: expected a positive int, got {n_dofs!r}")
         if not isinstance(n_basis, int) or n_basis < 2:
             raise ValueError(f"n_basis: expected an int >= 2, got {n_basis!r}")
-        if not duration > 0:
-            raise ValueError(f"duration: expected > 0 seconds, got {duration!r}")
+        if not 0 < duration < math.inf:
+            raise ValueError(f"duration: expected finite and > 0 seconds, got {duration!r}")
         if not 0 < dt <= duration:
             raise ValueError(f"dt: expected 0 < dt <= duration, got {dt!r}")
         horizon = duration if horizon is None else horizon
-        if not horizon >= dt:
-            raise ValueError(f"horizon: expected >= dt, got {horizon!r}")
-        if not alpha_z > 0:
-            raise ValueError(f"alpha_z: expected > 0, got {alpha_z!r}")
+        if not dt <= horizon < math.inf:
+            raise ValueError(f"horizon: expected finite and >= dt, got {horizon!r}")
+        if not 0 < alpha_z < math.inf:
+            raise ValueError(f"alpha_z: expected finite and > 0, got {alpha_z!r}")
         beta_z = alpha_z / 4.0 if beta_z is None else beta_z
-        if not beta_z > 0:
-            raise ValueError(f"beta_z: expected > 0, got {beta_z!r}")
+        if not 0 < beta_z < math.inf:
+            raise ValueError(f"beta_z: expected finite and > 0, got {beta_z!r}")
         alpha_x = math.log(100.0) if alpha_x is None else alpha_x
-        if not alpha_x > 0:
-            raise ValueError(f"alpha_x: expected > 0, got {alpha_x!r}")
-        if not width_scale > 0:
-            raise ValueError(f"width_scale: expected > 0, got {width_scale!r}")
+        if not 0 < alpha_x < math.inf:
+            raise ValueError(f"alpha_x: expected finite and > 0, got {alpha_x!r}")
+        if not 0 < width_scale < math.inf:
+            raise ValueError(f"width_scale: expected finite and > 0, got {width_scale!r}")
         if not dtype.is_floating_point:
             raise ValueError(f"dtype: expected a floating dtype, got {dtype}")
 
@@ -199,17 +199,23 @@ class DMP(nn.Module):
             raise ValueError(
                 f"{name}: expected shape (*B, {self.n_dofs}, {self.n_basis}), got {tuple(w.shape)}"
             )
+        if not bool(torch.isfinite(w).all()):
+            raise ValueError(f"{name}: expected finite values")
         return w
 
     def _as(self, value, name: str) -> Tensor:
         t = torch.as_tensor(value, dtype=self.dtype, device=self.device)
         if t.ndim == 0 or t.shape[-1] not in (1, self.n_dofs):
             raise ValueError(f"{name}: expected shape (*B, {self.n_dofs}), got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name}: expected finite values")
         return t
 
     def phase(self, tau: Tensor | float = 1.0) -> Tensor:
         """Phase ``x(t_k) = exp(−α_x t_k / (tau · duration))``; shape `*B x T`."""
         tau = torch.as_tensor(tau, dtype=self.dtype, device=self.device)
+        if not bool(torch.all((tau > 0) & (tau < math.inf))):
+            raise ValueError("tau: expected finite, strictly positive time scales")
         return torch.exp(-self.alpha_x * self.times / (tau[..., None] * self.duration))
 
     def basis(self, x: Tensor) -> Tensor:
@@ -272,8 +278,8 @@ class DMP(nn.Module):
         tau = torch.as_tensor(tau, dtype=self.dtype, device=self.device)
         if tau.ndim > 0 and tau.shape[-1] == 1:
             tau = tau[..., 0]
-        if not bool(torch.all(tau > 0)):
-            raise ValueError("tau: expected strictly positive time scales")
+        if not bool(torch.all((tau > 0) & (tau < math.inf))):
+            raise ValueError("tau: expected finite, strictly positive time scales")
         v = (
             self.weights
             if weights is None
@@ -611,9 +617,11 @@ class DMP(nn.Module):
             raise ValueError(
                 f"positions: expected shape (*B, N >= 3, {self.n_dofs}), got {tuple(y.shape)}"
             )
+        if not bool(torch.isfinite(y).all()):
+            raise ValueError("positions: expected finite values")
         dt = self.dt if dt is None else float(dt)
-        if not dt > 0:
-            raise ValueError(f"dt: expected > 0, got {dt!r}")
+        if not 0 < dt < math.inf:
+            raise ValueError(f"dt: expected finite and > 0, got {dt!r}")
         if ridge < 0:
             raise ValueError(f"ridge: expected >= 0, got {ridge!r}")
         n = y.shape[-2]
@@ -628,6 +636,8 @@ class DMP(nn.Module):
         for name, a in (("velocities", yd), ("accelerations", ydd)):
             if a.shape != y.shape:
                 raise ValueError(f"{name}: expected shape {tuple(y.shape)}, got {tuple(a.shape)}")
+            if not bool(torch.isfinite(a).all()):
+                raise ValueError(f"{name}: expected finite values")
 
         tau_s = (n - 1) * dt
         t = torch.arange(n, dtype=self.dtype, device=self.device)[:, None] * dt  # N x 1

@@ -46,6 +46,13 @@ def check_epsilon(epsilon: float, name: str = "epsilon") -> float:
     return epsilon
 
 
+def check_max_iter(max_iter: int) -> int:
+    """``max_iter`` as an int ≥ 1 (Newton's iteration limit)."""
+    if isinstance(max_iter, bool) or int(max_iter) != max_iter or int(max_iter) < 1:
+        raise ValueError(f"max_iter must be an int >= 1, got {max_iter!r}")
+    return int(max_iter)
+
+
 def check_features(features: torch.Tensor, n: int, name: str = "features") -> torch.Tensor:
     """Features as a detached float64 `N x F` matrix with N matching the returns; rejects
     NaN/inf."""

@@ -29,7 +29,13 @@ import warnings
 import torch
 
 from ..warnings import ConvergenceWarning
-from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
+from ._checks import (
+    check_epsilon,
+    check_features,
+    check_max_iter,
+    check_returns,
+    log_sample_weights,
+)
 from ._option_marginal import _Problem as _MarginalProblem
 from ._option_marginal import per_option_problem, solve_option_marginal, solve_per_option
 from ._sequential_core import _solve, _standardise
@@ -127,11 +133,16 @@ def responsibility_entropy(
     Returns:
         Scalar entropy in nats (float64).
     """
-    resp = responsibilities.to(torch.float64)
-    plogp = torch.where(resp > 0, resp * torch.log(resp.clamp_min(1e-300)), 0.0).sum(-1)
-    if weights is None:
-        return -plogp.mean()
-    w = weights.to(resp)
+    if not isinstance(responsibilities, torch.Tensor) or responsibilities.ndim != 2:
+        shape = getattr(responsibilities, "shape", type(responsibilities))
+        raise ValueError(f"responsibilities must have shape (N, O), got {shape}")
+    if not bool(torch.isfinite(responsibilities).all()):
+        raise ValueError("responsibilities must be finite")
+    log_resp = log_responsibilities(responsibilities)  # checks p̃ ≥ 0 and the rows' sums
+    resp = torch.exp(log_resp)
+    plogp = torch.where(resp > 0, resp * log_resp, 0.0).sum(-1)
+    n = resp.shape[0]
+    w = torch.exp(log_sample_weights(weights, n, resp.device, "weights"))
     return -(w / w.sum()) @ plogp
 
 
@@ -189,6 +200,7 @@ def solve_hireps(
     r64 = check_returns(returns)
     n = r64.shape[0]
     epsilon = check_epsilon(epsilon)
+    max_iter = check_max_iter(max_iter)
     phi64 = check_features(features, n).to(r64.device)
     if (
         not isinstance(responsibilities, torch.Tensor)
@@ -209,6 +221,10 @@ def solve_hireps(
         if not option_epsilon >= 0 or math.isnan(option_epsilon):
             raise ValueError(f"option_epsilon must be >= 0 (or None), got {option_epsilon}")
     if option_targets is not None:
+        if option_epsilon != 0:
+            raise ValueError(
+                f"option_targets is used with option_epsilon = 0 only, got {option_epsilon}"
+            )
         option_targets = torch.as_tensor(option_targets).to(torch.float64)
         if (
             not torch.isfinite(option_targets).all()

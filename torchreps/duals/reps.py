@@ -31,7 +31,13 @@ import torch
 
 from ..warnings import ConvergenceWarning
 from ._blocked import column_range_of, column_sums, weighted_gram
-from ._checks import check_epsilon, check_features, check_returns, log_sample_weights
+from ._checks import (
+    check_epsilon,
+    check_features,
+    check_max_iter,
+    check_returns,
+    log_sample_weights,
+)
 from ._newton import minimize_newton
 from .result import DualResult
 
@@ -517,6 +523,7 @@ def solve_creps(
     out_dtype = returns.dtype if returns.is_floating_point() else torch.float64
     r64 = check_returns(returns)
     epsilon = check_epsilon(epsilon)
+    max_iter = check_max_iter(max_iter)
     phi64 = check_features(features, r64.shape[0]).to(r64.device)
     ridge = float(ridge)
     if not math.isfinite(ridge) or ridge < 0:
@@ -626,7 +633,8 @@ def _solve_episodic(
         mean = first / total  # E_p[u] − shift
         variance = max(second / total - mean * mean, 0.0)
         grad = epsilon + lse - (shift + mean) / eta
-        return eta * (epsilon + lse), grad, variance / eta**3, e, total
+        # η'³ as a product: it overflows to inf (h" → 0) where ** would raise (ε ≈ 1e-300)
+        return eta * (epsilon + lse), grad, variance / (eta * eta * eta), e, total
 
     stages = []
     if n > 4 * _SUBSAMPLE:  # the warm start: every (n // 20,000)-th sample

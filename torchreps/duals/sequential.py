@@ -34,7 +34,7 @@ from collections.abc import Sequence
 import torch
 
 from ..warnings import ConvergenceWarning
-from ._checks import check_epsilon
+from ._checks import check_epsilon, check_max_iter
 from ._sequential_core import (
     _ETA_MIN,
     _solve,
@@ -233,6 +233,7 @@ def solve_sequential_hireps(
                 f"{tuple(phi_next.shape)}"
             )
     epsilon = check_epsilon(epsilon)
+    max_iter = check_max_iter(max_iter)
     kap = _kappa_vector(kappa, k_steps)
     ridge = float(ridge)
     if not math.isfinite(ridge) or ridge < 0:

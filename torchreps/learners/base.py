@@ -43,7 +43,9 @@ def check_episodes(
     ref: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Checks one ``tell`` batch (`n x d_s`, `n x d_ω`, `n`, all finite, n ≥ 1) and returns it
-    detached, on ``ref``'s device and dtype. Lists are accepted like tensors."""
+    detached, on ``ref``'s device: contexts and params in its dtype, returns in float64 (the
+    duals solve in float64, and a float32 policy must not round its returns first: 1e8 plus
+    O(1) in float32 is quantised in steps of 8). Lists are accepted like tensors."""
     params = _as_batch_tensor("params", params)
     if params.ndim != 2 or params.shape[0] == 0:
         raise ValueError(f"params must have shape (n, {param_dim}) with n >= 1 (an empty batch?)")
@@ -62,7 +64,7 @@ def check_episodes(
     for name, t in (("params", params), ("contexts", contexts), ("returns", returns)):
         if not _all_finite(t):
             raise ValueError(f"{name} contains NaN/inf; every episode needs finite values")
-    return contexts.to(ref), params.to(ref), returns.to(ref)
+    return contexts.to(ref), params.to(ref), returns.to(ref.device, torch.float64)
 
 
 def check_contexts(contexts: Any, context_dim: int, ref: torch.Tensor) -> torch.Tensor:
@@ -98,8 +100,10 @@ class SampleBuffer:
     """
 
     def __init__(self, history: int | None = 1) -> None:
-        if history is not None and int(history) < 1:
-            raise ValueError(f"history must be >= 1 (or None for all), got {history}")
+        if history is not None and (
+            isinstance(history, bool) or int(history) != history or int(history) < 1
+        ):
+            raise ValueError(f"history must be an int >= 1 (or None for all), got {history!r}")
         self.history = None if history is None else int(history)
         self._batches: list[tuple[torch.Tensor, ...]] = []
 

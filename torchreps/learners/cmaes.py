@@ -98,6 +98,12 @@ class CMAES(ContextBlind, Learner):
         self.popsize = None if popsize is None else int(popsize)
         self._bounds = self._scaled_bounds(bounds)
         self.options = dict(options or {})
+        for key in ("popsize", "bounds", "seed", "randn"):
+            if key in self.options:
+                raise ValueError(
+                    f"options: {key!r} is set by the learner (use its own argument, or the "
+                    "generator of ask)"
+                )
         self.policy = LinearGaussianPolicy(
             0, d, mean=mean, cov=torch.diag(std**2), dtype=dtype, device=device
         )

@@ -23,6 +23,7 @@ information to :meth:`GPREPS.tell`.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from typing import Any
 
@@ -146,6 +147,23 @@ class GPREPS(ContextualREPS):
         return super().tell(contexts, params, returns, info=info)
 
     def _update(self, batch, info=None) -> dict[str, float]:
+        # A failed update leaves the learner as it was (the base class restores the buffer):
+        # the model holds the batch from its first line on, and the policy is refitted in place.
+        saved = copy.deepcopy(
+            (self.model.state_dict(), self.density.state_dict(), self.policy.state_dict())
+        )
+        generator_state = self.generator.get_state()
+        try:
+            return self._refit_and_step(batch, info)
+        except BaseException:
+            model, density, policy = saved
+            self.model.load_state_dict(model)
+            self.density.load_state_dict(density)
+            self.policy.load_state_dict(policy)
+            self.generator.set_state(generator_state)
+            raise
+
+    def _refit_and_step(self, batch, info) -> dict[str, float]:
         contexts, params, returns = batch
         with phase("model refit"):
             self.model.add(contexts, params, returns, info)

@@ -16,6 +16,7 @@ entropy of the current responsibilities, so options are pushed apart at a fixed 
 from __future__ import annotations
 
 import copy
+import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -144,8 +145,8 @@ class OptionsLearner(Learner):
         em_iterations: int,
         dual_ridge: float,
     ) -> None:
-        if not float(epsilon) > 0:
-            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if not 0 < float(epsilon) < math.inf:
+            raise ValueError(f"epsilon must be a finite KL bound > 0, got {epsilon}")
         if int(em_iterations) < 1:
             raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)

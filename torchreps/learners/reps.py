@@ -8,6 +8,7 @@ policy by weighted maximum likelihood on (s_i, ω_i, p_i).
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 
 import torch
@@ -51,25 +52,26 @@ def reps_update(
         phi = features.fit(contexts)(contexts)
     with phase("dual"):
         result = solve_creps(returns, phi, epsilon, ridge=ridge)
+        weights = result.weights.to(params.dtype)  # the returns are float64 (check_episodes)
     old = copy.deepcopy(policy)
     with phase("fit"):
         extra = {}
         if path is not None:
             rows = slice(-int(recent) if recent else 0, None)
             own_contexts = contexts[rows] if isinstance(contexts, torch.Tensor) else contexts
-            own_weights = result.weights[rows]
+            own_weights = weights[rows]
             if not float(own_weights.sum()) > 0:  # all weight on older samples: no step seen
                 own_weights = torch.ones_like(own_weights)
             mean = old.average_mean(own_contexts, own_weights)
             z, ess = whitened_mean_step(mean, old.cov, params[rows], own_weights)
-        policy.fit(contexts, params, result.weights)
+        policy.fit(contexts, params, weights)
         if path is not None:
             new_path, factor, ratio = cumulate_path(path, z, ess)
             path.copy_(new_path)
             policy.scale_covariance_(factor)
             extra = {"path_ratio": ratio, "step_size_factor": factor}
         if project:
-            t, fit_kl = policy.project_onto_trust_region_(old, contexts, epsilon, result.weights)
+            t, fit_kl = policy.project_onto_trust_region_(old, contexts, epsilon, weights)
             extra |= {"fit_kl": fit_kl, "projection_t": t}
     with phase("diagnostics"):
         return extra | {
@@ -171,8 +173,8 @@ class ContextualREPS(Learner):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
-        if not float(epsilon) > 0:
-            raise ValueError(f"epsilon must be > 0, got {epsilon}")
+        if not 0 < float(epsilon) < math.inf:
+            raise ValueError(f"epsilon must be a finite KL bound > 0, got {epsilon}")
         if not isinstance(step_size_control, str) or step_size_control not in STEP_SIZE_CONTROLS:
             raise ValueError(
                 f"step_size_control must be one of {STEP_SIZE_CONTROLS}, got {step_size_control!r}"

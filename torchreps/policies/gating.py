@@ -8,6 +8,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from .weighted_fit import check_covariance
+
 __all__ = ["GaussianGating"]
 
 
@@ -60,26 +62,36 @@ class GaussianGating(nn.Module):
             raise ValueError(f"context_dim must be >= 0, got {context_dim}")
         if int(num_options) < 1:
             raise ValueError(f"num_options must be >= 1, got {num_options}")
-        if not float(init_std) > 0:
-            raise ValueError(f"init_std must be > 0, got {init_std}")
-        if not float(min_eigenvalue) > 0:
-            raise ValueError(f"min_eigenvalue must be > 0, got {min_eigenvalue}")
+        if not 0 < float(init_std) < math.inf:
+            raise ValueError(f"init_std must be finite and > 0, got {init_std}")
+        if not 0 < float(min_eigenvalue) < math.inf:
+            raise ValueError(f"min_eigenvalue must be finite and > 0, got {min_eigenvalue}")
         self.context_dim, self.min_eigenvalue = int(context_dim), float(min_eigenvalue)
         o, d = int(num_options), int(context_dim)
         kw = {"dtype": dtype, "device": device}
         if prior is None:
             prior = torch.full((o,), 1.0 / o, **kw)
         prior = torch.as_tensor(prior).to(**kw)
-        if prior.shape != (o,) or (prior < 0).any() or prior.sum() <= 0:
-            raise ValueError(f"prior must be non-negative with shape ({o},) and a positive sum")
+        if (
+            prior.shape != (o,)
+            or not bool(torch.isfinite(prior).all())
+            or (prior < 0).any()
+            or prior.sum() <= 0
+        ):
+            raise ValueError(
+                f"prior must be finite and non-negative with shape ({o},) and a positive sum"
+            )
         means = torch.zeros(o, d, **kw) if means is None else torch.as_tensor(means).to(**kw)
         if means.shape != (o, d):
             raise ValueError(f"means must have shape ({o}, {d}), got {tuple(means.shape)}")
+        if not bool(torch.isfinite(means).all()):
+            raise ValueError("means must be finite")
         if covs is None:
             covs = float(init_std) ** 2 * torch.eye(d, **kw).expand(o, d, d)
         covs = torch.as_tensor(covs).to(**kw)
         if covs.shape != (o, d, d):
             raise ValueError(f"covs must have shape ({o}, {d}, {d}), got {tuple(covs.shape)}")
+        check_covariance(covs, "covs")
         covs, chol = _floored(covs, self.min_eigenvalue)
         self.register_buffer("log_prior", torch.log(prior / prior.sum()))
         self.register_buffer("means", means.clone())

@@ -119,8 +119,18 @@ class HierarchicalPolicy(nn.Module):
         for tasks with several solutions; HiREPS removes the superfluous ones).
         """
         kw = {"dtype": dtype, "device": device}
+        if int(num_options) < 1:
+            raise ValueError(f"num_options must be >= 1, got {num_options}")
         mean = torch.zeros(param_dim, **kw) if mean is None else torch.as_tensor(mean).to(**kw)
+        if mean.shape != (int(param_dim),) or not bool(torch.isfinite(mean).all()):
+            raise ValueError(
+                f"mean must be finite with shape ({param_dim},), got {tuple(mean.shape)}"
+            )
         spread = torch.as_tensor(spread).to(**kw)
+        if spread.ndim > 1 or spread.numel() not in (1, int(param_dim)):
+            raise ValueError(f"spread must be a scalar or have shape ({param_dim},)")
+        if not bool((torch.isfinite(spread) & (spread >= 0)).all()):
+            raise ValueError("spread must be finite and >= 0")
         z = torch.randn(int(num_options), int(param_dim), generator=generator, dtype=dtype)
         a = mean + z.to(mean.device) * spread
         options = [
@@ -140,6 +150,10 @@ class HierarchicalPolicy(nn.Module):
             if context_mean is None
             else torch.as_tensor(context_mean).to(**kw)
         )
+        if c_mean.shape != (int(context_dim),):
+            raise ValueError(
+                f"context_mean must have shape ({context_dim},), got {tuple(c_mean.shape)}"
+            )
         gating = GaussianGating(
             context_dim,
             int(num_options),
@@ -275,6 +289,8 @@ class HierarchicalPolicy(nn.Module):
         """Remove options with π(o) < threshold (default ``prune_threshold``); the most probable
         option always stays. Returns the indices of the kept options (into the old list)."""
         threshold = self.prune_threshold if threshold is None else float(threshold)
+        if not 0.0 <= threshold < 1.0:
+            raise ValueError(f"threshold must be in [0, 1), got {threshold}")
         prior = self.gating.prior
         keep = prior >= threshold
         keep[prior.argmax()] = True

@@ -78,6 +78,8 @@ class CrKRPolicy:
         self.prior_mean = mean.to(**kw).clone()
         if self.prior_mean.shape != (self.param_dim,):
             raise ValueError(f"prior_mean must have shape ({param_dim},)")
+        if not bool(torch.isfinite(self.prior_mean).all()):
+            raise ValueError("prior_mean must be finite")
         scale = torch.as_tensor(scale).to(**kw)
         d = self.param_dim
         if scale.ndim == 2:

@@ -19,6 +19,7 @@ from .weighted_fit import (
     _scatter_about,
     _weighted_mean_and_scatter,
     bound_entropy_loss,
+    check_covariance,
     project_onto_trust_region,
     weighted_residual_covariance,
 )
@@ -141,8 +142,10 @@ class LinearGaussianPolicy(nn.Module):
             raise ValueError(f"context_dim must be >= 0, got {context_dim}")
         if int(param_dim) < 1:
             raise ValueError(f"param_dim must be >= 1, got {param_dim}")
-        if not float(init_std) > 0:
-            raise ValueError(f"init_std must be > 0, got {init_std}")
+        if not 0 < float(init_std) < math.inf:
+            raise ValueError(f"init_std must be finite and > 0, got {init_std}")
+        if not dtype.is_floating_point:
+            raise TypeError(f"dtype must be a floating-point dtype, got {dtype}")
         if float(ridge) < 0 or float(min_eigenvalue) <= 0:
             raise ValueError("ridge must be >= 0 and min_eigenvalue > 0")
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)
@@ -154,15 +157,20 @@ class LinearGaussianPolicy(nn.Module):
         self.feature_dim = self.context_dim
         if context_features is not None:
             probe = context_features(torch.zeros(1, self.context_dim, **kw))
+            if not bool(torch.isfinite(probe).all()):
+                raise ValueError("context_features returned non-finite values at s = 0")
             self.feature_dim = int(probe.shape[-1])
         a = torch.zeros(param_dim, **kw) if mean is None else torch.as_tensor(mean).to(**kw)
         if a.shape != (param_dim,):
             raise ValueError(f"mean must have shape ({param_dim},), got {tuple(a.shape)}")
+        if not bool(torch.isfinite(a).all()):
+            raise ValueError("mean must be finite")
         if cov is None:
             cov = float(init_std) ** 2 * torch.eye(param_dim, **kw)
         cov = torch.as_tensor(cov).to(**kw)
         if cov.shape != (param_dim, param_dim):
             raise ValueError(f"cov must have shape ({param_dim}, {param_dim}), got {cov.shape}")
+        check_covariance(cov, "cov")
         cov, chol = _floored_cholesky(cov, self.min_eigenvalue)
         self.register_buffer("a", a.clone())
         self.register_buffer("A", torch.zeros(param_dim, self.feature_dim, **kw))
@@ -376,10 +384,23 @@ class LinearGaussianPolicy(nn.Module):
         cov, denom, _ = weighted_residual_covariance(
             X, w, None, gram, self.cov, self.covariance_estimate, scatter=scatter
         )
+        support = int((w > 0).sum())
         if denom <= 1e-12:
             warnings.warn(
                 "the weights leave no degrees of freedom for the covariance (all weight on as "
                 "few samples as the mean has coefficients); using the floor",
+                NumericalWarning,
+                stacklevel=2,
+            )
+        elif support - (1 + self.feature_dim) < self.param_dim:
+            # Residuals of `support` samples about a mean with 1 + d_s coefficients span at most
+            # support − 1 − d_s directions: the others get the eigenvalue floor, the entropy
+            # collapses in them, and nothing in the data asked for it.
+            warnings.warn(
+                f"the covariance is fitted from {support} weighted samples, too few for "
+                f"{self.param_dim} parameters with {1 + self.feature_dim} mean coefficients per "
+                "parameter: the directions they do not span get the eigenvalue floor (use more "
+                "samples per update, or history > 1)",
                 NumericalWarning,
                 stacklevel=2,
             )

@@ -37,6 +37,23 @@ def _floored_cholesky(
     return cov, torch.linalg.cholesky(cov)
 
 
+def check_covariance(cov: torch.Tensor, name: str) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``cov`` (`* x d x d`) is finite, symmetric and
+    positive semi-definite up to rounding (relative 1e-8 asymmetry, eigenvalues ≥ −1e-10 of the
+    largest); eigenvalues below a policy's floor are raised to it afterwards."""
+    if cov.numel() == 0:
+        return
+    if not bool(torch.isfinite(cov).all()):
+        raise ValueError(f"{name} must be finite")
+    if float((cov - cov.mT).abs().amax()) > 1e-8 * float(cov.abs().amax()):
+        raise ValueError(f"{name} must be symmetric")
+    evals = torch.linalg.eigvalsh(0.5 * (cov + cov.mT))
+    if float(evals.amin()) < -1e-10 * max(float(evals.abs().amax()), 1e-300):
+        raise ValueError(
+            f"{name} must be positive semi-definite (smallest eigenvalue {float(evals.amin()):.3g})"
+        )
+
+
 COVARIANCE_ESTIMATES = ("reliability", "leverage", "guarded")
 
 _CHUNK = 8192  # rows per chunk of the residual scatter (in cache between its three steps)
