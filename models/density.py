@@ -203,10 +203,10 @@ class UniformBoxContextDensity(ContextDensity):
         dtype: torch.dtype = torch.float64,
     ) -> None:
         super().__init__(device=device, dtype=dtype)
-        if margin < 0:
-            raise ValueError(f"margin must be >= 0, got {margin}")
-        if not min_width > 0:
-            raise ValueError(f"min_width must be > 0, got {min_width}")
+        if not 0 <= margin < math.inf:
+            raise ValueError(f"margin must be finite and >= 0, got {margin}")
+        if not 0 < min_width < math.inf:
+            raise ValueError(f"min_width must be finite and > 0, got {min_width}")
         self.margin = float(margin)
         self.min_width = float(min_width)
         self._fitted_buffers = ("low", "high")

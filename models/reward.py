@@ -157,11 +157,32 @@ class GPDirect(ReturnModel):
         self._data: list[tuple[torch.Tensor, ...]] = []
 
     def add(self, contexts, params, returns, info=None) -> None:
-        self._data.append(
-            tuple(t.detach().to("cpu", torch.float64) for t in (contexts, params, returns))
+        batch = tuple(
+            as_tensor(t, name, dtype=torch.float64, device="cpu").detach()
+            for t, name in ((contexts, "contexts"), (params, "params"), (returns, "returns"))
         )
+        s, omega, r = batch
+        n = omega.shape[0] if omega.ndim == 2 else -1
+        if n < 1 or s.ndim != 2 or s.shape[0] != n or r.shape != (n,):
+            raise ValueError(
+                "contexts, params and returns must have shapes (n, d_s), (n, d_ω) and (n,) with "
+                f"n >= 1, got {tuple(s.shape)}, {tuple(omega.shape)} and {tuple(r.shape)}"
+            )
+        if self._data and (s.shape[1], omega.shape[1]) != tuple(
+            d.shape[1] for d in self._data[0][:2]
+        ):
+            raise ValueError(
+                f"contexts and params have {s.shape[1]} and {omega.shape[1]} columns, the data "
+                f"added before {self._data[0][0].shape[1]} and {self._data[0][1].shape[1]}"
+            )
+        for name, t in zip(("contexts", "params", "returns"), batch, strict=True):
+            if not bool(torch.isfinite(t).all()):
+                raise ValueError(f"{name} contains NaN/inf")
+        self._data.append(batch)
 
     def fit(self) -> None:
+        if not self._data:
+            raise ValueError("no data: add episodes before fitting")
         s, omega, r = (torch.cat(parts) for parts in zip(*self._data, strict=True))
         self.model.fit(s, omega, r)
 

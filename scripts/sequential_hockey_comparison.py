@@ -90,6 +90,16 @@ the 100 test episodes, optimum 3):
   "guarded" only what the weights ask for. Exact zones, seeds 12–17: shaped, "reliability" 1.35
   / 1.76 (12 / 13); shaped, "guarded" 2.41 / 2.77 / 2.46 / 1.70 / 2.81 / 2.15.
 
+Episodic REPS's covariance. Its first update fits 42 parameters from 25 episodes, so the
+weighted scatter spans at most 22 directions and the "reliability" fit puts the other 20–21 at
+the eigenvalue floor (measured after update 1 on seeds 2–6; the entropy drops to −315 nats at
+once), where they stay, since later samples have no spread there; the fit warns
+(``NumericalWarning``). ``--reps-covariance guarded`` keeps them (entropy −262 after update 1)
+but not the outcome: REPS alone, the defaults otherwise, seeds 2–6: "guarded" 1.02 0.37 0.34
+0.93 0.74 (0.68 ± 0.30) against "reliability" 0.99 0.77 0.48 0.18 0.45 (0.57 ± 0.31), paired
++0.11 ± 0.44. The open-loop vector's weakness is its own, not this collapse; the default stays
+"reliability" (the seed paper's), and the tables below use it.
+
 Blurred zone edges (the defaults: ``--zone-smoothing 0.1 --exploration shaped
 --hireps-covariance guarded``). The zone reward is flat inside a zone: shot 1 is paid only
 through V_2, and once no sample crosses the next boundary nothing points further out (seed 12,
@@ -204,8 +214,12 @@ class Args:
     hireps_covariance: str = "guarded"
     """covariance estimate of time-indexed HiREPS's options (``covariance_estimate`` of
     :class:`~torchreps.policies.LinearGaussianPolicy`: "reliability", "guarded" or "leverage");
-    episodic REPS keeps "reliability"; the earlier default was "reliability"; see the module
-    docstring"""
+    episodic REPS has its own (``reps_covariance``); the earlier default was "reliability"; see
+    the module docstring"""
+    reps_covariance: str = "reliability"
+    """covariance estimate of episodic REPS (as ``hireps_covariance``). With "reliability" its
+    first update, 25 episodes for 42 parameters, floors 20–21 directions at the eigenvalue floor
+    for good (the fit warns); "guarded" keeps them (see the module docstring)"""
     rbf_centers: int = 30
     """RBF centres of the "rbf" value-function features"""
     shot_duration: float = 1.5
@@ -329,6 +343,7 @@ def make_learners(
         init_mean=task.initial_params().repeat(task.horizon),
         init_cov=torch.block_diag(*[initial_cov(task, args.exploration)] * task.horizon),
         entropy_loss_bound=args.entropy_loss_bound,
+        covariance_estimate=args.reps_covariance,
     )
     return seq, epi
 
@@ -406,11 +421,11 @@ def main(args: Args) -> dict:
         )
     if args.exploration not in EXPLORATIONS:
         raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {args.exploration!r}")
-    if args.hireps_covariance not in COVARIANCE_ESTIMATES:
-        raise ValueError(
-            f"hireps_covariance must be one of {COVARIANCE_ESTIMATES}, "
-            f"got {args.hireps_covariance!r}"
-        )
+    for name in ("hireps_covariance", "reps_covariance"):
+        if getattr(args, name) not in COVARIANCE_ESTIMATES:
+            raise ValueError(
+                f"{name} must be one of {COVARIANCE_ESTIMATES}, got {getattr(args, name)!r}"
+            )
     if not all(v > 0 for v in args.option_speeds):
         raise ValueError(f"option_speeds must all be > 0 (m/s), got {args.option_speeds}")
     if not args.zone_smoothing >= 0:

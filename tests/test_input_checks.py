@@ -14,7 +14,7 @@ import torchreps
 from torchreps import NumericalWarning
 from torchreps.duals import responsibility_entropy, solve_creps, solve_hireps, solve_reps
 from torchreps.envs.multimodal import Bimodal
-from torchreps.models import GPDirect
+from torchreps.models import GPDirect, UniformBoxContextDensity
 from torchreps.policies import GaussianGating, HierarchicalPolicy, LinearGaussianPolicy
 from torchreps.primitives import DMP
 
@@ -97,14 +97,21 @@ CASES = {
         lambda: responsibility_entropy(RESP, -torch.ones(4)),
         "weights",
     ),
+    # learned models
+    "GPDirect fit without data": (lambda: GPDirect().fit(), "no data"),
+    "GPDirect NaN returns": (
+        lambda: GPDirect().add(torch.zeros(2, 1), torch.zeros(2, 2), torch.tensor([1.0, NAN])),
+        "returns",
+    ),
+    "GPDirect mismatched rows": (
+        lambda: GPDirect().add(torch.zeros(2, 1), torch.zeros(3, 2), torch.zeros(2)),
+        "shapes",
+    ),
+    "density margin NaN": (lambda: UniformBoxContextDensity(margin=NAN), "margin"),
+    "density min_width inf": (lambda: UniformBoxContextDensity(min_width=INF), "min_width"),
     # movement primitives
     "DMP tau inf": (lambda: _dmp().trajectory(Z2, Z2, Z2 + 1, Z2, tau=INF), "tau"),
-    "DMP goal NaN": (lambda: _dmp().trajectory(Z2, Z2, Z2 + NAN, Z2, tau=1.0), "goal"),
-    "DMP start_vel inf": (lambda: _dmp().trajectory(Z2, Z2 + INF, Z2, Z2, tau=1.0), "start_vel"),
-    "DMP weights NaN": (
-        lambda: _dmp().trajectory(Z2, Z2, Z2, Z2, 1.0, torch.full((2, 5), NAN)),
-        "weights",
-    ),
+    "DMP weights NaN": (lambda: DMP(2, 5, 1.0, 0.01, weights=torch.full((2, 5), NAN)), "weights"),
     "DMP alpha_z inf": (lambda: DMP(2, 5, 1.0, 0.01, alpha_z=INF), "alpha_z"),
     "DMP duration inf": (lambda: DMP(2, 5, INF, 0.01), "duration"),
     "DMP phase at tau 0": (lambda: _dmp().phase(0.0), "tau"),
@@ -179,3 +186,23 @@ def test_a_tiny_kl_bound_reports_non_convergence_instead_of_overflowing():
         result = solve_reps(torch.randn(200, generator=torch.Generator().manual_seed(0)), 1e-300)
     assert not result.converged
     assert bool(torch.isfinite(result.weights).all())
+
+
+def test_a_non_finite_sample_of_a_dmp_batch_spoils_its_own_rows_only():
+    """Explored batches may hold a non-finite goal or weight (the tasks pay it a penalty): the
+    DMP keeps every other sample as it is alone, for shared and per-sample weights."""
+    dmp = _dmp()
+    goal = torch.tensor([[1.0, 0.5], [NAN, 0.5], [0.2, -0.3]], dtype=F64)
+    per_sample = torch.randn(3, 2, 5, generator=torch.Generator().manual_seed(3), dtype=F64)
+    per_sample[2, 1, 2] = INF
+    for weights in (torch.ones(2, 5, dtype=F64), per_sample):
+        pos, vel, _ = dmp.trajectory(Z2, Z2, goal, Z2, 1.0, weights)
+        for b in range(3):
+            w_b = weights if weights.ndim == 2 else weights[b]
+            alone = dmp.trajectory(Z2, Z2, goal[b], Z2, 1.0, w_b)
+            finite = bool(torch.isfinite(goal[b]).all() & torch.isfinite(w_b).all())
+            if finite:
+                torch.testing.assert_close(pos[b], alone[0], rtol=0, atol=1e-12)
+                torch.testing.assert_close(vel[b], alone[1], rtol=0, atol=1e-12)
+            else:
+                assert not bool(torch.isfinite(pos[b]).all())

@@ -50,6 +50,8 @@ def test_sequential_hockey_script_names_a_bad_feature_or_covariance_choice(load_
         script.main(script.Args(value_features="splines"))
     with pytest.raises(ValueError, match="hireps_covariance"):
         script.main(script.Args(hireps_covariance="sample"))
+    with pytest.raises(ValueError, match="reps_covariance"):
+        script.main(script.Args(reps_covariance="sample"))
 
 
 def test_hockey_comparison_runs_the_model_free_learners_to_a_number_of_episodes(tmp_path):
@@ -147,6 +149,9 @@ def test_sequential_hockey_learners_share_the_chosen_exploration(load_script):
             torch.testing.assert_close(option.cov, cov)
             assert option.covariance_estimate == estimate
         torch.testing.assert_close(epi.policy.cov, torch.block_diag(cov, cov, cov))
+        assert epi.policy.covariance_estimate == "reliability"
+    _, epi = script.make_learners(script.Args(reps_covariance="guarded"), task, seed=0)
+    assert epi.policy.covariance_estimate == "guarded"
     with pytest.raises(ValueError, match="exploration"):
         script.main(script.Args(exploration="wide"))
 

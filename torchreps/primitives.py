@@ -167,6 +167,8 @@ class DMP(nn.Module):
             weights = torch.zeros(n_dofs, n_basis, **kw)
         else:
             weights = self._check_weights(torch.as_tensor(weights, **kw), "weights")
+            if not bool(torch.isfinite(weights).all()):
+                raise ValueError("weights: expected finite values")
         self.register_buffer("weights", weights)
         self._build_response_tables()
         self._rows_cache = None  # see _hermite_rows
@@ -199,16 +201,12 @@ class DMP(nn.Module):
             raise ValueError(
                 f"{name}: expected shape (*B, {self.n_dofs}, {self.n_basis}), got {tuple(w.shape)}"
             )
-        if not bool(torch.isfinite(w).all()):
-            raise ValueError(f"{name}: expected finite values")
         return w
 
     def _as(self, value, name: str) -> Tensor:
         t = torch.as_tensor(value, dtype=self.dtype, device=self.device)
         if t.ndim == 0 or t.shape[-1] not in (1, self.n_dofs):
             raise ValueError(f"{name}: expected shape (*B, {self.n_dofs}), got {tuple(t.shape)}")
-        if not bool(torch.isfinite(t).all()):
-            raise ValueError(f"{name}: expected finite values")
         return t
 
     def phase(self, tau: Tensor | float = 1.0) -> Tensor:
@@ -267,6 +265,9 @@ class DMP(nn.Module):
         Returns:
             ``(pos, vel, acc)``, each `*B x T x D` with ``T = n_steps`` (``acc`` is ``None``
             when ``acceleration=False``). Leading dimensions of all arguments are broadcast.
+            A non-finite start, goal or weight of one sample gives non-finite rows of that
+            sample only (a batch of explored parameters may hold a few; the tasks pay them a
+            penalty); ``tau`` must be finite and positive.
             The three are views of one `*B x T x k x D` tensor (k = 3, or 2 without
             accelerations): position and velocity of a time step lie next to each other in
             memory, as a controller's targets ``[q_des, qd_des]`` do.
