@@ -79,6 +79,20 @@ CASES = {
         lambda: torchreps.CMAES(3, popsize=10, options={"popsize": 5}),
         "popsize",
     ),
+    "REPS param_dim -3": (lambda: torchreps.REPS(-3), "param_dim"),
+    "HiREPS integer dtype": (lambda: torchreps.HiREPS(2, 3, dtype=torch.int64), "dtype"),
+    "HiREPS context_mean NaN": (
+        lambda: torchreps.HiREPS(2, 3, context_mean=torch.full((2,), NAN)),
+        "context_mean",
+    ),
+    "CMA-ES bounds shape": (
+        lambda: torchreps.CMAES(3, bounds=(-torch.ones(5), torch.ones(5))),
+        "bounds",
+    ),
+    "log_prob rows": (
+        lambda: LinearGaussianPolicy(2, 3).log_prob(torch.zeros(10, 2), torch.zeros(9, 3)),
+        "one row per context",
+    ),
     # duals
     "solve_creps max_iter -1": (
         lambda: solve_creps(torch.randn(20), torch.randn(20, 2), 0.5, max_iter=-1),
@@ -115,6 +129,11 @@ CASES = {
     "DMP alpha_z inf": (lambda: DMP(2, 5, 1.0, 0.01, alpha_z=INF), "alpha_z"),
     "DMP duration inf": (lambda: DMP(2, 5, INF, 0.01), "duration"),
     "DMP phase at tau 0": (lambda: _dmp().phase(0.0), "tau"),
+    "DMP batches": (
+        lambda: _dmp().trajectory(torch.zeros(3, 2), Z2, torch.zeros(4, 2), Z2, 1.0),
+        r"start_pos \(3,\).*goal \(4,\)",
+    ),
+    "DMP forcing weights": (lambda: _dmp().forcing(torch.zeros(10), torch.zeros(3, 3)), "weights"),
     "DMP imitate NaN": (lambda: _dmp().imitate(torch.full((10, 2), NAN)), "positions"),
 }
 

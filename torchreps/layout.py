@@ -68,6 +68,7 @@ class ParamLayout:
 
     def split(self, omega: Tensor) -> dict[str, Tensor]:
         """Split ``omega`` of shape `*B x d_ω` into views of shape `*B x size` per block."""
+        omega = torch.as_tensor(omega)
         if omega.shape[-1:] != (self.dim,):
             raise ValueError(
                 f"omega: expected last dimension {self.dim}, got shape {tuple(omega.shape)}"

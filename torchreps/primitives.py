@@ -231,6 +231,7 @@ class DMP(nn.Module):
         Returns:
             `*B x T x D`.
         """
+        weights = self._check_weights(torch.as_tensor(weights, dtype=self.dtype), "weights")
         x = torch.exp(-self.alpha_x * s)
         return self.basis(x) @ weights.transpose(-1, -2)
 
@@ -288,9 +289,19 @@ class DMP(nn.Module):
                 torch.as_tensor(weights, dtype=self.dtype, device=self.device), "weights"
             )
         )
-        batch = torch.broadcast_shapes(
-            y0.shape[:-1], yd0.shape[:-1], g.shape[:-1], gd.shape[:-1], tau.shape, v.shape[:-2]
-        )
+        shapes = {
+            "start_pos": y0.shape[:-1],
+            "start_vel": yd0.shape[:-1],
+            "goal": g.shape[:-1],
+            "goal_vel": gd.shape[:-1],
+            "tau": tau.shape,
+            "weights": v.shape[:-2],
+        }
+        try:
+            batch = torch.broadcast_shapes(*shapes.values())
+        except RuntimeError as err:
+            batches = ", ".join(f"{k} {tuple(s)}" for k, s in shapes.items())
+            raise ValueError(f"the batch shapes do not broadcast: {batches}") from err
         k = 3 if acceleration else 2
         n_t, n_d = self.n_steps, self.n_dofs
 

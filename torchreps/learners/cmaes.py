@@ -115,7 +115,14 @@ class CMAES(ContextBlind, Learner):
     def _scaled_bounds(self, bounds) -> list | None:
         if bounds is None:
             return None
-        low, high = (torch.as_tensor(b, dtype=torch.float64).expand(self.param_dim) for b in bounds)
+        low, high = (torch.as_tensor(b, dtype=torch.float64) for b in bounds)
+        for name, b in (("low", low), ("high", high)):
+            if b.ndim > 1 or b.numel() not in (1, self.param_dim):
+                raise ValueError(
+                    f"bounds: {name} must be a scalar or have shape ({self.param_dim},), got "
+                    f"{tuple(b.shape)}"
+                )
+        low, high = low.expand(self.param_dim), high.expand(self.param_dim)
         if not bool((low < high).all()) or bool(low.isnan().any() | high.isnan().any()):
             raise ValueError("bounds must satisfy low < high in every coordinate")
         x0 = torch.from_numpy(self._x0)

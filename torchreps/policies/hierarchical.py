@@ -119,6 +119,8 @@ class HierarchicalPolicy(nn.Module):
         for tasks with several solutions; HiREPS removes the superfluous ones).
         """
         kw = {"dtype": dtype, "device": device}
+        if not dtype.is_floating_point:
+            raise TypeError(f"dtype must be a floating-point dtype, got {dtype}")
         if int(num_options) < 1:
             raise ValueError(f"num_options must be >= 1, got {num_options}")
         mean = torch.zeros(param_dim, **kw) if mean is None else torch.as_tensor(mean).to(**kw)
@@ -150,9 +152,10 @@ class HierarchicalPolicy(nn.Module):
             if context_mean is None
             else torch.as_tensor(context_mean).to(**kw)
         )
-        if c_mean.shape != (int(context_dim),):
+        if c_mean.shape != (int(context_dim),) or not bool(torch.isfinite(c_mean).all()):
             raise ValueError(
-                f"context_mean must have shape ({context_dim},), got {tuple(c_mean.shape)}"
+                f"context_mean must be finite with shape ({context_dim},), got "
+                f"{tuple(c_mean.shape)}"
             )
         gating = GaussianGating(
             context_dim,

@@ -190,6 +190,10 @@ class LinearGaussianPolicy(nn.Module):
         """N(mean, diag(std²)) with A = 0; ``std`` a scalar or `d_ω`, all > 0 (the initial
         policy of the learners); a full ``cov`` (`d_ω x d_ω`, symmetric positive definite)
         replaces diag(std²) when given; ``kwargs`` as for the constructor."""
+        if int(context_dim) < 0 or int(param_dim) < 1:
+            raise ValueError(
+                f"context_dim must be >= 0 and param_dim >= 1, got {context_dim} and {param_dim}"
+            )
         if cov is not None:
             cov = torch.as_tensor(cov, dtype=kwargs.get("dtype", torch.float64))
             d = int(param_dim)
@@ -239,6 +243,13 @@ class LinearGaussianPolicy(nn.Module):
         params = params.to(mu)
         if params.shape[-1] != self.param_dim:
             raise ValueError(f"params must have shape (..., {self.param_dim}), got {params.shape}")
+        try:
+            torch.broadcast_shapes(params.shape[:-1], mu.shape[:-1])
+        except RuntimeError as err:
+            raise ValueError(
+                f"params must broadcast with one row per context, {tuple(mu.shape[:-1])}, got "
+                f"{tuple(params.shape)}"
+            ) from err
         diff = params - mu
         log_norm = self.scale_tril.diagonal().log().sum() + 0.5 * self.param_dim * math.log(
             2 * math.pi
