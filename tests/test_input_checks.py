@@ -93,6 +93,12 @@ CASES = {
         lambda: LinearGaussianPolicy(2, 3).log_prob(torch.zeros(10, 2), torch.zeros(9, 3)),
         "one row per context",
     ),
+    "HiREPS params beyond float range": (
+        lambda: torchreps.HiREPS(2, 3, num_options=3).tell(
+            torch.rand(20, 2, dtype=F64), torch.full((20, 3), 1e200, dtype=F64), torch.randn(20)
+        ),
+        "params",
+    ),
     # duals
     "solve_creps max_iter -1": (
         lambda: solve_creps(torch.randn(20), torch.randn(20, 2), 0.5, max_iter=-1),

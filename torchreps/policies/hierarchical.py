@@ -210,7 +210,13 @@ class HierarchicalPolicy(nn.Module):
     ) -> torch.Tensor:
         """log p̃(o | s, ω) = log π(o|s) π(ω|s,o) − log Σ_o' π(o'|s) π(ω|s,o') (Eq. 9), `* x O`."""
         joint = self.log_joint(contexts, params)
-        return joint - torch.logsumexp(joint, -1, keepdim=True)
+        norm = torch.logsumexp(joint, -1, keepdim=True)
+        if not bool(torch.isfinite(norm).all()):
+            raise ValueError(
+                "params: a sample has density 0 (or NaN) under every option (non-finite, or "
+                "beyond float's range from the options); its responsibilities are undefined"
+            )
+        return joint - norm
 
     def responsibilities(self, contexts: torch.Tensor | int, params: torch.Tensor) -> torch.Tensor:
         """p̃(o | s, ω), `* x O` (rows sum to 1)."""

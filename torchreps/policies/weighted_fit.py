@@ -26,7 +26,8 @@ def _floored_cholesky(
     """
     if not torch.isfinite(cov).all():
         raise ValueError(
-            "params: the covariance of the parameters overflows float64 (|ω| beyond ~1e150?)"
+            f"params: the covariance of the parameters is not finite in {cov.dtype} (|ω| beyond "
+            "the square root of its largest value?)"
         )
     cov = 0.5 * (cov + cov.mT)
     evals, evecs = torch.linalg.eigh(cov)
