@@ -212,8 +212,7 @@ class DMP(nn.Module):
     def phase(self, tau: Tensor | float = 1.0) -> Tensor:
         """Phase ``x(t_k) = exp(−α_x t_k / (tau · duration))``; shape `*B x T`."""
         tau = torch.as_tensor(tau, dtype=self.dtype, device=self.device)
-        if not bool(torch.all((tau > 0) & (tau < math.inf))):
-            raise ValueError("tau: expected finite, strictly positive time scales")
+        _check_tau(tau)
         return torch.exp(-self.alpha_x * self.times / (tau[..., None] * self.duration))
 
     def basis(self, x: Tensor) -> Tensor:
@@ -280,8 +279,7 @@ class DMP(nn.Module):
         tau = torch.as_tensor(tau, dtype=self.dtype, device=self.device)
         if tau.ndim > 0 and tau.shape[-1] == 1:
             tau = tau[..., 0]
-        if not bool(torch.all((tau > 0) & (tau < math.inf))):
-            raise ValueError("tau: expected finite, strictly positive time scales")
+        _check_tau(tau)
         v = (
             self.weights
             if weights is None
@@ -451,14 +449,7 @@ class DMP(nn.Module):
         entries per output row, against a second pass over the output for ``Φ Z``.
         """
         n, n_t = s.shape
-        pos = s / self._ds
-        n_knots = self.response.shape[1]
-        n_used = min(n_knots, math.ceil(float(pos.max())) + 2)
-        rows, n_rows = self._hermite_rows(k, v, n_used)
-        i = torch.clamp(pos.floor(), 0, n_used - 2).to(torch.int32)
-        rho = pos - i
-        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
-            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
+        rows, n_rows, i, rho = self._knots(s, k, v)
         c0, c1, ramp, moving = self._unforced_terms(s)
         rho2 = rho * rho
         one = torch.ones_like(rho)
@@ -489,14 +480,7 @@ class DMP(nn.Module):
         (`D x n_basis`) the responses are contracted with v first (C = D); without,
         C = n_basis.
         """
-        n_knots = self.response.shape[1]
-        pos = s / self._ds  # *S x T
-        n_used = min(n_knots, math.ceil(float(pos.detach().max())) + 2)
-        rows, n_rows = self._hermite_rows(k, v, n_used)
-        i = torch.clamp(pos.detach().floor(), 0, n_used - 2).to(torch.int32)  # int32: faster
-        rho = pos - i
-        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
-            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
+        rows, n_rows, i, rho = self._knots(s, k, v)
         rho = rho.reshape(-1, 1)
         step = torch.arange(4, dtype=torch.int32, device=s.device) * n_rows
         bags = i.reshape(-1, 1) + step  # N x 4 rows: a0..a3 of knot i
@@ -507,6 +491,20 @@ class DMP(nn.Module):
         else:
             out = _bag_product(bags, powers, rows)
         return out.view(*s.shape, -1)
+
+    def _knots(self, s: Tensor, k: int, v: Tensor | None) -> tuple[Tensor, int, Tensor, Tensor]:
+        """``(rows, n, i, ρ)`` for normalised times ``s``: the Hermite rows of the knots used
+        (:meth:`_hermite_rows`, n intervals), each time's interval i (int32) and its position ρ in
+        it (differentiable in s)."""
+        n_knots = self.response.shape[1]
+        pos = s / self._ds  # *S x T
+        n_used = min(n_knots, math.ceil(float(pos.detach().max())) + 2)
+        rows, n_rows = self._hermite_rows(k, v, n_used)
+        i = torch.clamp(pos.detach().floor(), 0, n_used - 2).to(torch.int32)  # int32: faster
+        rho = pos - i
+        if n_used == n_knots:  # past the end of the tables the response is 0: the last knot
+            rho = torch.where(pos >= n_used - 1, torch.ones_like(pos), rho)
+        return rows, n_rows, i, rho
 
     def _hermite_rows(self, k: int, v: Tensor | None, n_used: int) -> tuple[Tensor, int]:
         """Hermite coefficient rows of :meth:`_interpolate_response` for the first ``n_used``
@@ -665,6 +663,12 @@ class DMP(nn.Module):
         rhs = phi.T @ f_target  # *B x n_basis x D
         w = torch.linalg.solve(gram, rhs)
         return w.transpose(-1, -2)
+
+
+def _check_tau(tau: Tensor) -> None:
+    """Raises ``ValueError`` unless every time scale is finite and > 0 (NaN fails both)."""
+    if not bool(torch.all((tau > 0) & (tau < math.inf))):
+        raise ValueError("tau: expected finite, strictly positive time scales")
 
 
 def _bag_product(bags: Tensor, weights: Tensor, rows: Tensor) -> Tensor:

@@ -16,7 +16,6 @@ entropy of the current responsibilities, so options are pushed apart at a fixed 
 from __future__ import annotations
 
 import copy
-import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from typing import Any
 import torch
 
 from ..duals import responsibility_entropy, solve_hireps
+from ..duals._checks import check_epsilon
 from ..features import FeatureMap, make_features
 from ..policies import HierarchicalPolicy
 from ..policies.option_birth import birth_options
@@ -145,8 +145,7 @@ class OptionsLearner(Learner):
         em_iterations: int,
         dual_ridge: float,
     ) -> None:
-        if not 0 < float(epsilon) < math.inf:
-            raise ValueError(f"epsilon must be a finite KL bound > 0, got {epsilon}")
+        check_epsilon(epsilon)
         if int(em_iterations) < 1:
             raise ValueError(f"em_iterations must be >= 1, got {em_iterations}")
         self.context_dim, self.param_dim = int(context_dim), int(param_dim)

@@ -8,12 +8,12 @@ policy by weighted maximum likelihood on (s_i, ω_i, p_i).
 from __future__ import annotations
 
 import copy
-import math
 from collections.abc import Callable
 
 import torch
 
 from ..duals import solve_creps
+from ..duals._checks import check_epsilon
 from ..features import FeatureMap, make_features
 from ..policies import LinearGaussianPolicy
 from ..timing import phase
@@ -173,8 +173,7 @@ class ContextualREPS(Learner):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ) -> None:
-        if not 0 < float(epsilon) < math.inf:
-            raise ValueError(f"epsilon must be a finite KL bound > 0, got {epsilon}")
+        check_epsilon(epsilon)
         if not isinstance(step_size_control, str) or step_size_control not in STEP_SIZE_CONTROLS:
             raise ValueError(
                 f"step_size_control must be one of {STEP_SIZE_CONTROLS}, got {step_size_control!r}"
